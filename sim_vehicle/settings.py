@@ -1,0 +1,68 @@
+"""The simulated CLOVER rover and its physics, as one validated settings record."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+EARTH_GRAVITY_M_S2 = 9.81
+LUNAR_GRAVITY_M_S2 = 1.62
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """CLOVER to the paper's specification (section IV.D) and Bullet as the paper ran it.
+
+    The wheels are modelled as spheres of the wheel radius: on a heightfield they make one clean
+    contact point each, where cylinder rims chatter on triangle edges; rolling radius, mass and
+    the motor limits are the paper's.
+    """
+
+    chassis_length_m: float = 0.3
+    chassis_width_m: float = 0.3
+    chassis_height_m: float = 0.1
+    wheel_radius_m: float = 0.1
+    wheel_mass_kg: float = 0.5
+    total_mass_kg: float = 7.5
+    # Wheel centres: +-wheelbase/2 forward, +-track/2 sideways from the chassis centre.
+    wheelbase_m: float = 0.26
+    track_m: float = 0.42
+    max_wheel_torque_nm: float = 200.0
+    max_wheel_speed_rad_s: float = 2.0
+    wheel_friction: float = 1.0
+    ground_friction: float = 1.0
+    physics_dt_s: float = 0.005
+    solver_iterations: int = 100
+    gravity_m_s2: float = EARTH_GRAVITY_M_S2
+    control_period_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{f.name} must be a positive finite number, got {value!r}")
+        if self.total_mass_kg <= 4 * self.wheel_mass_kg:
+            raise ValueError(
+                f"total_mass_kg ({self.total_mass_kg}) must exceed the four wheels' "
+                f"{4 * self.wheel_mass_kg} kg"
+            )
+        ratio = self.control_period_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(
+                f"control_period_s ({self.control_period_s}) must be a whole number of "
+                f"physics steps of {self.physics_dt_s} s"
+            )
+        if self.track_m < self.chassis_width_m:
+            raise ValueError(f"track_m ({self.track_m}) must be at least the chassis width")
+
+    @property
+    def chassis_mass_kg(self) -> float:
+        return self.total_mass_kg - 4 * self.wheel_mass_kg
+
+    @property
+    def steps_per_control(self) -> int:
+        return round(self.control_period_s / self.physics_dt_s)
+
+    @property
+    def top_speed_m_s(self) -> float:
+        return self.max_wheel_speed_rad_s * self.wheel_radius_m

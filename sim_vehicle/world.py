@@ -1,0 +1,201 @@
+"""The PyBullet world: CLOVER on a terrain map, with no Gym and no sockets in it.
+
+The Gymnasium env (trainer) and the ``ppmc-sim`` process both wrap this object, so training,
+evaluation and the closed loop drive the same physics through the same four calls:
+``reset`` / ``command`` / ``step`` / ``state``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as p
+from pybullet_utils.bullet_client import BulletClient
+
+from protocols.contract import VehicleState
+from sim_vehicle.settings import SimSettings
+from sim_vehicle.terrain import Terrain, load_terrain
+
+# Joint order = wheel order of VehicleState: front-left, rear-left, front-right, rear-right.
+_WHEEL_SIGNS = ((1, 1), (-1, 1), (1, -1), (-1, -1))  # (forward, left) sign of each wheel centre
+
+
+class CloverWorld:
+    """One Bullet client (DIRECT) holding the terrain and the rover."""
+
+    def __init__(self, terrain: Terrain | str | int = "1", settings: SimSettings | None = None):
+        self.settings = settings or SimSettings()
+        self.terrain = terrain if isinstance(terrain, Terrain) else load_terrain(terrain)
+        self._client = BulletClient(connection_mode=p.DIRECT)
+        c = self._client
+        c.setPhysicsEngineParameter(
+            fixedTimeStep=self.settings.physics_dt_s,
+            numSolverIterations=self.settings.solver_iterations,
+            deterministicOverlappingPairs=1,
+        )
+        c.setGravity(0, 0, -self.settings.gravity_m_s2)
+        self._ground = self._make_ground()
+        self._rover = self._make_rover()
+        self._wheels = list(range(4))
+        self._time_s = 0.0
+        self._command = (0.0, 0.0)
+        self.reset()
+
+    # -- construction -------------------------------------------------------------------------
+
+    def _make_ground(self) -> int:
+        c, t = self._client, self.terrain
+        z = t.heights_m
+        shape = c.createCollisionShape(
+            p.GEOM_HEIGHTFIELD,
+            meshScale=[t.params.cell_m, t.params.cell_m, 1.0],
+            heightfieldData=z.ravel().tolist(),
+            numHeightfieldRows=t.num_points,
+            numHeightfieldColumns=t.num_points,
+        )
+        # Bullet centres a heightfield on the middle of its height range.
+        body = c.createMultiBody(0, shape, basePosition=[0, 0, (z.max() + z.min()) / 2])
+        c.changeDynamics(body, -1, lateralFriction=self.settings.ground_friction)
+        return int(body)
+
+    def _make_rover(self) -> int:
+        c, s = self._client, self.settings
+        chassis = c.createCollisionShape(
+            p.GEOM_BOX,
+            halfExtents=[s.chassis_length_m / 2, s.chassis_width_m / 2, s.chassis_height_m / 2],
+        )
+        wheel = c.createCollisionShape(p.GEOM_SPHERE, radius=s.wheel_radius_m)
+        positions = [[fx * s.wheelbase_m / 2, ly * s.track_m / 2, 0.0] for fx, ly in _WHEEL_SIGNS]
+        body = c.createMultiBody(
+            baseMass=s.chassis_mass_kg,
+            baseCollisionShapeIndex=chassis,
+            basePosition=[0, 0, 1],
+            linkMasses=[s.wheel_mass_kg] * 4,
+            linkCollisionShapeIndices=[wheel] * 4,
+            linkVisualShapeIndices=[-1] * 4,
+            linkPositions=positions,
+            linkOrientations=[[0, 0, 0, 1]] * 4,
+            linkInertialFramePositions=[[0, 0, 0]] * 4,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * 4,
+            linkParentIndices=[0] * 4,
+            linkJointTypes=[p.JOINT_REVOLUTE] * 4,
+            linkJointAxis=[[0, 1, 0]] * 4,
+        )
+        for j in range(4):
+            c.changeDynamics(
+                body,
+                j,
+                lateralFriction=s.wheel_friction,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                maxJointVelocity=10 * s.max_wheel_speed_rad_s,
+            )
+        c.changeDynamics(body, -1, lateralFriction=0.5)
+        return int(body)
+
+    # -- the four calls -----------------------------------------------------------------------
+
+    def reset(self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0) -> VehicleState:
+        """Put the rover at rest on the surface at (x, y) facing ``yaw_rad``; time restarts at 0.
+
+        It is dropped from just above the highest point under its wheels and left to settle for
+        0.5 s with the motors holding zero speed, so the first state is a rover at rest.
+        """
+        s = self.settings
+        if not self.terrain.contains(x_m, y_m, margin_m=1.0):
+            raise ValueError(f"start ({x_m}, {y_m}) m is not on map {self.terrain.name!r}")
+        c = self._client
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        ground = max(
+            self.terrain.height(
+                x_m + cy * fx * s.wheelbase_m / 2 - sy * ly * s.track_m / 2,
+                y_m + sy * fx * s.wheelbase_m / 2 + cy * ly * s.track_m / 2,
+            )
+            for fx, ly in _WHEEL_SIGNS
+        )
+        orientation = c.getQuaternionFromEuler([0.0, 0.0, yaw_rad])
+        c.resetBasePositionAndOrientation(
+            self._rover, [x_m, y_m, ground + s.wheel_radius_m + 0.01], orientation
+        )
+        c.resetBaseVelocity(self._rover, [0, 0, 0], [0, 0, 0])
+        for j in self._wheels:
+            c.resetJointState(self._rover, j, 0.0, 0.0)
+        self.command(0.0, 0.0)
+        for _ in range(round(0.5 / s.physics_dt_s)):
+            c.stepSimulation()
+        self._time_s = 0.0
+        return self.state()
+
+    def command(self, left_rad_s: float, right_rad_s: float) -> None:
+        """Wheel speed targets for the left and right pairs, clipped to the motor's limit."""
+        if not (math.isfinite(left_rad_s) and math.isfinite(right_rad_s)):
+            raise ValueError(f"wheel commands must be finite, got ({left_rad_s}, {right_rad_s})")
+        limit = self.settings.max_wheel_speed_rad_s
+        left = min(max(float(left_rad_s), -limit), limit)
+        right = min(max(float(right_rad_s), -limit), limit)
+        self._command = (left, right)
+        self._client.setJointMotorControlArray(
+            self._rover,
+            self._wheels,
+            p.VELOCITY_CONTROL,
+            targetVelocities=[left, left, right, right],
+            forces=[self.settings.max_wheel_torque_nm] * 4,
+        )
+
+    def step(self, physics_steps: int | None = None) -> None:
+        """Advance by ``physics_steps`` Bullet steps (default: one control period)."""
+        n = self.settings.steps_per_control if physics_steps is None else physics_steps
+        step = self._client.stepSimulation
+        for _ in range(n):
+            step()
+        self._time_s += n * self.settings.physics_dt_s
+
+    def state(self) -> VehicleState:
+        c = self._client
+        pos, quat = c.getBasePositionAndOrientation(self._rover)
+        lin, ang = c.getBaseVelocity(self._rover)
+        rot = np.array(c.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        v_body = rot.T @ np.asarray(lin)
+        w_body = rot.T @ np.asarray(ang)
+        roll, pitch, yaw = c.getEulerFromQuaternion(quat)
+        joints = c.getJointStates(self._rover, self._wheels)
+        return VehicleState(
+            time_s=self._time_s,
+            position_m=(pos[0], pos[1], pos[2]),
+            velocity_world_m_s=(lin[0], lin[1], lin[2]),
+            velocity_body_m_s=(float(v_body[0]), float(v_body[1]), float(v_body[2])),
+            angular_velocity_body_rad_s=(float(w_body[0]), float(w_body[1]), float(w_body[2])),
+            roll_rad=roll,
+            pitch_rad=pitch,
+            yaw_rad=yaw,
+            wheel_speeds_rad_s=(joints[0][1], joints[1][1], joints[2][1], joints[3][1]),
+            wheel_torques_nm=(joints[0][3], joints[1][3], joints[2][3], joints[3][3]),
+        )
+
+    @property
+    def time_s(self) -> float:
+        return self._time_s
+
+    @property
+    def wheel_command_rad_s(self) -> tuple[float, float]:
+        return self._command
+
+    def wheel_contact_heights(self) -> list[float]:
+        """Height of each wheel's lowest point minus the terrain under it (m); < 0 = sunk in."""
+        out = []
+        for link in self._client.getLinkStates(self._rover, self._wheels):
+            x, y, z = link[0]
+            out.append(z - self.settings.wheel_radius_m - self.terrain.height(x, y))
+        return out
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.disconnect()
+            self._client = None  # type: ignore[assignment]
+
+    def __enter__(self) -> CloverWorld:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,280 @@
+"""``ppmc/Clover-v0``: the PPMC training algorithm (paper, section III) as a Gymnasium env.
+
+Each episode starts at the map origin with a random heading and M waypoints drawn uniformly in
+the training perimeter (or fixed ones from ``reset(options={"waypoints": ...})``). The policy sees
+the current and the next goal through the observation layout of ``protocols.contract``; reaching
+a waypoint (|Px-Gx| <= BX and |Py-Gy| <= BY) advances the goal array and extends the time limit.
+
+Action: ``Box(-1, 1, (2,))``, left and right wheel pair (``protocols.contract.ActionMapping``).
+
+Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_terms"]``:
+
+| term    | value per control step                                  | default weight |
+|---------|---------------------------------------------------------|----------------|
+| V_G     | velocity toward the current waypoint (m/s)              | 12.5           |
+| A       | alive bonus, 1                                          | 1/40           |
+| Rv      | reversing: 1 while driving backwards (body x < -0.01 m/s)| -1/100        |
+| T       | torque use: sum of the four |wheel torque| (N m)         | -1/500         |
+| Tr      | turning: |yaw rate| (rad/s)                             | -1/18          |
+| reach   | 1 on the step a waypoint is reached (not in the paper)  | 0              |
+
+``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (roll
+or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the last waypoint beyond
+``max_turn_rad``: circling instead of driving) and leaving the map. ``truncated`` when the time
+limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
+``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step.
+
+Time limits: random waypoints get ``time_limit_s`` plus ``time_extension_s`` per reached
+intermediate waypoint (the paper's 100 s + 100 s). Fixed waypoints follow the evaluation protocol
+of DESIGN.md: each leg gets max(time_limit_s, 2 x leg length / top speed), so every test case is
+feasible at the rover's 0.2 m/s.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from protocols.contract import (
+    ActionMapping,
+    ObservationLayout,
+    VehicleState,
+    get_layout,
+    observe,
+)
+from sim_vehicle.settings import SimSettings
+from sim_vehicle.terrain import Terrain, load_terrain, map_params
+from sim_vehicle.world import CloverWorld
+
+Waypoint = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of eq. 2; signs are applied in the env (penalties are subtracted)."""
+
+    velocity: float = 12.5
+    alive: float = 1.0 / 40.0
+    reverse: float = 1.0 / 100.0
+    torque: float = 1.0 / 500.0
+    turn: float = 1.0 / 18.0
+    reach: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(
+                    f"reward weight {f.name} must be a finite number >= 0, got {value!r}"
+                )
+
+
+@dataclass(frozen=True)
+class PpmcSettings:
+    """The PPMC training algorithm's knobs (DESIGN.md defaults)."""
+
+    map: str = "1"
+    layout: str = "ego-20"
+    num_waypoints: int = 2
+    perimeter_half_m: float = 5.0
+    reach_box_m: tuple[float, float] = (0.5, 0.5)
+    time_limit_s: float = 100.0
+    time_extension_s: float = 100.0
+    reward: RewardWeights = field(default_factory=RewardWeights)
+    physics: SimSettings = field(default_factory=SimSettings)
+    max_tilt_rad: float = math.radians(60.0)
+    max_turn_rad: float = 4.0 * math.pi
+    map_margin_m: float = 1.0
+    start_jitter_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        map_params(self.map)  # raises for an unknown map
+        get_layout(self.layout)
+        if self.num_waypoints < 1:
+            raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
+        if not 0 < self.perimeter_half_m <= 18:
+            raise ValueError(f"perimeter_half_m must be in (0, 18], got {self.perimeter_half_m}")
+        if len(self.reach_box_m) != 2 or min(self.reach_box_m) <= 0:
+            raise ValueError(f"reach_box_m must be two positive numbers, got {self.reach_box_m}")
+        for name in ("time_limit_s", "max_tilt_rad", "max_turn_rad"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("time_extension_s", "map_margin_m", "start_jitter_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> PpmcSettings:
+        """Build from plain values (YAML configs, gym.make kwargs): nested dicts become records."""
+        if isinstance(kwargs.get("reward"), dict):
+            kwargs["reward"] = RewardWeights(**kwargs["reward"])
+        if isinstance(kwargs.get("physics"), dict):
+            kwargs["physics"] = SimSettings(**kwargs["physics"])
+        if "map" in kwargs:
+            kwargs["map"] = str(kwargs["map"])
+        if "reach_box_m" in kwargs:
+            kwargs["reach_box_m"] = tuple(float(v) for v in kwargs["reach_box_m"])
+        unknown = set(kwargs) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown PPMC setting(s): {', '.join(sorted(unknown))}")
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["reach_box_m"] = list(self.reach_box_m)
+        return d
+
+
+def leg_budgets_s(
+    waypoints: Sequence[Waypoint], start: Waypoint, time_limit_s: float, top_speed_m_s: float
+) -> list[float]:
+    """The evaluation protocol's time per leg: max(limit, 2 x straight length / top speed)."""
+    budgets, prev = [], start
+    for wp in waypoints:
+        length = math.dist(prev, wp)
+        budgets.append(max(time_limit_s, 2.0 * length / top_speed_m_s))
+        prev = wp
+    return budgets
+
+
+class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
+    """See the module docstring. Keyword arguments are the fields of :class:`PpmcSettings`."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+
+    def __init__(self, settings: PpmcSettings | None = None, **kwargs: Any) -> None:
+        if settings is not None and kwargs:
+            raise TypeError("pass either settings or keyword arguments, not both")
+        self.settings = settings or PpmcSettings.from_kwargs(**kwargs)
+        s = self.settings
+        self.layout: ObservationLayout = get_layout(s.layout)
+        self.action_mapping = ActionMapping(s.physics.max_wheel_speed_rad_s)
+        self.terrain: Terrain = load_terrain(s.map)
+        self.world = CloverWorld(self.terrain, s.physics)
+        self.dt_s = s.physics.control_period_s
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (self.layout.size,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.waypoints: list[Waypoint] = []
+        self._state: VehicleState | None = None
+
+    # -- episode bookkeeping -------------------------------------------------------------------
+
+    def _goals(self) -> tuple[Waypoint, Waypoint]:
+        # After the last waypoint the final one stays the goal (it is reached; the episode ends).
+        i = min(self.goal_index, len(self.waypoints) - 1)
+        return self.waypoints[i], self.waypoints[min(i + 1, len(self.waypoints) - 1)]
+
+    def _obs(self) -> npt.NDArray[np.float32]:
+        assert self._state is not None
+        goal, next_goal = self._goals()
+        return observe(self.layout, self._state, goal, next_goal, self.elapsed_s)
+
+    def _info(self) -> dict[str, Any]:
+        assert self._state is not None
+        return {
+            "is_success": self.goal_index >= len(self.waypoints),
+            "goal_index": self.goal_index,
+            "position_m": self._state.position_m,
+            "yaw_rad": self._state.yaw_rad,
+            "time_limit_s": self.time_limit_s,
+        }
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
+        """Options: ``waypoints`` (fixed list of (x, y) m), ``yaw_rad`` (start heading),
+        ``start_xy_m`` (start position, default the origin plus ``start_jitter_m`` jitter)."""
+        super().reset(seed=seed)
+        s, rng = self.settings, self.np_random
+        options = options or {}
+        if "waypoints" in options:
+            wps = [(float(x), float(y)) for x, y in options["waypoints"]]
+            if not wps:
+                raise ValueError("waypoints must not be empty")
+            for wp in wps:
+                if not (
+                    all(math.isfinite(v) for v in wp)
+                    and self.terrain.contains(*wp, margin_m=s.map_margin_m)
+                ):
+                    raise ValueError(f"waypoint {wp} is not on map {self.terrain.name!r}")
+            fixed = True
+        else:
+            h = s.perimeter_half_m
+            wps = [(float(x), float(y)) for x, y in rng.uniform(-h, h, (s.num_waypoints, 2))]
+            fixed = False
+        yaw = float(options.get("yaw_rad", rng.uniform(-math.pi, math.pi)))
+        jitter = rng.uniform(-s.start_jitter_m, s.start_jitter_m, 2) if s.start_jitter_m else (0, 0)
+        start = options.get("start_xy_m", (float(jitter[0]), float(jitter[1])))
+        self.waypoints = wps
+        if fixed:
+            self._extensions = leg_budgets_s(wps, start, s.time_limit_s, s.physics.top_speed_m_s)
+        else:
+            self._extensions = [s.time_limit_s] + [s.time_extension_s] * (len(wps) - 1)
+        self.time_limit_s = self._extensions[0]
+        self.goal_index = 0
+        self.elapsed_s = 0.0
+        self._net_turn_rad = 0.0
+        self._state = self.world.reset(float(start[0]), float(start[1]), yaw)
+        return self._obs(), self._info()
+
+    def step(
+        self, action: npt.NDArray[np.float32]
+    ) -> tuple[npt.NDArray[np.float32], float, bool, bool, dict[str, Any]]:
+        s, w = self.settings, self.settings.reward
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        left, right = self.action_mapping.to_wheel_speeds(action)
+        self.world.command(left, right)
+        self.world.step()
+        prev, state = self._state, self.world.state()
+        self._state = state
+        self.elapsed_s += self.dt_s
+
+        goal, _ = self._goals()
+        x, y, _ = state.position_m
+        to_goal = np.array([goal[0] - x, goal[1] - y])
+        dist = float(np.hypot(*to_goal))
+        v_goal = float(np.dot(state.velocity_world_m_s[:2], to_goal) / dist) if dist > 1e-9 else 0.0
+        reversing = 1.0 if state.velocity_body_m_s[0] < -0.01 else 0.0
+        torque = float(sum(abs(t) for t in state.wheel_torques_nm))
+        turn = abs(state.angular_velocity_body_rad_s[2])
+        terms = {
+            "velocity": w.velocity * v_goal,
+            "alive": w.alive,
+            "reverse": -w.reverse * reversing,
+            "torque": -w.torque * torque,
+            "turn": -w.turn * turn,
+            "reach": 0.0,
+        }
+        self._net_turn_rad += (state.yaw_rad - prev.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+
+        if abs(x - goal[0]) <= s.reach_box_m[0] and abs(y - goal[1]) <= s.reach_box_m[1]:
+            terms["reach"] = w.reach
+            self.goal_index += 1
+            self._net_turn_rad = 0.0
+            if self.goal_index < len(self.waypoints):
+                self.time_limit_s += self._extensions[self.goal_index]
+
+        failure = None
+        if max(abs(state.roll_rad), abs(state.pitch_rad)) > s.max_tilt_rad:
+            failure = "roll_over"
+        elif abs(self._net_turn_rad) > s.max_turn_rad:
+            failure = "excessive_turning"
+        elif not self.terrain.contains(x, y, margin_m=s.map_margin_m) or not state.is_finite():
+            failure = "left_map"
+        info = self._info()
+        success = info["is_success"]
+        terminated = success or failure is not None
+        truncated = not terminated and self.elapsed_s >= self.time_limit_s - 1e-9
+        info["failure"] = failure
+        info["reward_terms"] = terms
+        return self._obs(), float(sum(terms.values())), terminated, truncated, info
+
+    def close(self) -> None:
+        self.world.close()
