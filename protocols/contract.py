@@ -22,6 +22,11 @@ import numpy.typing as npt
 # Every observation value lies strictly inside (-1, 1): scaled values are clipped to this bound.
 OBS_BOUND = np.float32(1.0 - 1e-6)
 
+# An exported policy is an ONNX graph from float32 ``obs`` [batch, layout.size] to float32
+# ``action`` [batch, 2] already clipped to [-1, 1], with PolicyContract.to_metadata() as metadata.
+ONNX_INPUT = "obs"
+ONNX_OUTPUT = "action"
+
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
