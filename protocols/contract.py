@@ -78,11 +78,6 @@ def heading_error(state: VehicleState, goal_xy_m: Vec2) -> float:
     return wrap_angle(math.atan2(dy, dx) - state.yaw_rad)
 
 
-def _world_to_body_xy(state: VehicleState, dx: float, dy: float) -> Vec2:
-    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
-    return (c * dx + s * dy, -s * dx + c * dy)
-
-
 @dataclass(frozen=True)
 class ObsField:
     """One row of a layout's table: what index i holds and how it is scaled (value / scale)."""
@@ -181,9 +176,12 @@ PAPER_29 = ObservationLayout(
 
 def _ego20(state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float) -> list[float]:
     dx, dy = goal[0] - state.position_m[0], goal[1] - state.position_m[1]
+    dist = math.hypot(dx, dy)
     err = heading_error(state, goal)
-    gx, gy = _world_to_body_xy(state, dx, dy)
-    nx, ny = _world_to_body_xy(state, next_goal[0] - goal[0], next_goal[1] - goal[1])
+    ndx, ndy = next_goal[0] - goal[0], next_goal[1] - goal[1]
+    next_err = wrap_angle(math.atan2(ndy, ndx) - state.yaw_rad)
+    vx, vy = state.velocity_world_m_s[0], state.velocity_world_m_s[1]
+    v_goal = (vx * dx + vy * dy) / dist if dist > 1e-9 else 0.0
     return [
         *state.wheel_speeds_rad_s,
         *state.velocity_body_m_s,
@@ -192,12 +190,12 @@ def _ego20(state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float) -
         state.pitch_rad,
         math.cos(err),
         math.sin(err),
-        math.hypot(dx, dy),
-        gx,
-        gy,
-        nx,
-        ny,
-        min(math.hypot(dx, dy), 2.0),
+        dist,
+        dist,
+        math.cos(next_err),
+        math.sin(next_err),
+        math.hypot(ndx, ndy),
+        v_goal,
     ]
 
 
@@ -219,19 +217,19 @@ EGO_20 = ObservationLayout(
         ObsField("pitch", "rad", math.pi),
         ObsField("cos_heading_error_to_goal", "1", 1.0),
         ObsField("sin_heading_error_to_goal", "1", 1.0),
-        ObsField("distance_to_goal", "m", 30.0),
-        ObsField("goal_body_x", "m (body, forward)", 30.0),
-        ObsField("goal_body_y", "m (body, left)", 30.0),
-        ObsField("next_goal_from_goal_body_x", "m (body, forward)", 30.0),
-        ObsField("next_goal_from_goal_body_y", "m (body, left)", 30.0),
+        ObsField("distance_to_goal", "m (saturates at 10 m)", 10.0),
         ObsField("distance_to_goal_near", "m (saturates at 2 m)", 2.0),
+        ObsField("cos_heading_error_goal_to_next", "1", 1.0),
+        ObsField("sin_heading_error_goal_to_next", "1", 1.0),
+        ObsField("distance_goal_to_next", "m (saturates at 10 m)", 10.0),
+        ObsField("velocity_toward_goal", "m/s", 0.5),
     ),
     raw=_ego20,
     summary=(
-        "Goals relative to the rover, in its body frame; no absolute position or time. What the "
-        "policy sees does not depend on where on the map the rover is, so waypoints outside the "
-        "training perimeter look like ones inside it. The heading error is sin/cos encoded (no "
-        "jump at +-pi); the distance comes twice: coarse over the map, fine within 2 m."
+        "Goals relative to the rover: heading errors (sin/cos, no jump at +-pi) and saturating "
+        "distances, no absolute position or time. What the policy sees does not depend on where "
+        "on the map it is, and a goal 28 m away looks like one 10 m away, so waypoints outside "
+        "the training perimeter look like ones inside it."
     ),
 )
 
