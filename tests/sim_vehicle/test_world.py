@@ -1,0 +1,148 @@
+"""Physics sanity of the simulated CLOVER: speed, turning both ways, no tunnelling, determinism."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from protocols.contract import wrap_angle
+from sim_vehicle.settings import LUNAR_GRAVITY_M_S2, SimSettings
+from sim_vehicle.terrain import MAPS, Terrain, load_terrain, map_params
+from sim_vehicle.world import CloverWorld
+
+
+@pytest.fixture(scope="module")
+def flat() -> CloverWorld:
+    world = CloverWorld("flat")
+    yield world
+    world.close()
+
+
+def test_full_forward_settles_at_top_speed_on_flat_ground(flat: CloverWorld) -> None:
+    flat.reset(0, 0, 0.3)
+    flat.command(2.0, 2.0)
+    for _ in range(30):  # 3 s
+        flat.step()
+    speeds = []
+    for _ in range(20):
+        flat.step()
+        speeds.append(flat.state().velocity_body_m_s[0])
+    assert np.mean(speeds) == pytest.approx(0.2, rel=0.10)
+    state = flat.state()
+    heading = math.atan2(state.velocity_world_m_s[1], state.velocity_world_m_s[0])
+    assert abs(wrap_angle(heading - 0.3)) < 0.05  # drives straight along its yaw
+
+
+@pytest.mark.parametrize(("left", "right", "sign"), [(-2.0, 2.0, 1.0), (2.0, -2.0, -1.0)])
+def test_opposite_commands_turn_in_place(flat: CloverWorld, left: float, right: float,
+                                         sign: float) -> None:
+    start = flat.reset(1.0, -1.0, 0.0)
+    flat.command(left, right)
+    turned = 0.0
+    yaw = start.yaw_rad
+    for _ in range(30):
+        flat.step()
+        state = flat.state()
+        turned += wrap_angle(state.yaw_rad - yaw)
+        yaw = state.yaw_rad
+    assert sign * turned > 0.5  # at least 0.5 rad in 3 s, in the commanded direction
+    assert sign * state.angular_velocity_body_rad_s[2] > 0.1
+    moved = math.dist(state.position_m[:2], start.position_m[:2])
+    assert moved < 0.1  # in place
+
+
+def test_random_commands_on_map3_never_go_through_the_terrain() -> None:
+    rng = np.random.default_rng(0)
+    with CloverWorld("3") as world:
+        world.reset(0, 0, 0)
+        lowest = math.inf
+        for step in range(10_000):
+            if step % 20 == 0:
+                world.command(*rng.uniform(-2, 2, 2))
+            world.step()
+            x, y, _ = world.state().position_m
+            if not world.terrain.contains(x, y, margin_m=2.0):
+                world.reset(0, 0, float(rng.uniform(-math.pi, math.pi)))
+                continue
+            lowest = min(lowest, *world.wheel_contact_heights())
+        assert lowest > -0.02  # a wheel never sinks more than 2 cm into the surface
+
+
+def test_same_commands_give_identical_trajectories() -> None:
+    def run() -> list[tuple[float, ...]]:
+        rng = np.random.default_rng(5)
+        with CloverWorld("1") as world:
+            world.reset(0.5, -0.5, 1.0)
+            out = []
+            for _ in range(100):
+                world.command(*rng.uniform(-2, 2, 2))
+                world.step()
+                s = world.state()
+                out.append((*s.position_m, s.yaw_rad, *s.wheel_torques_nm))
+            return out
+
+    assert run() == run()
+
+
+def test_lunar_gravity_is_configurable() -> None:
+    with CloverWorld("flat", SimSettings(gravity_m_s2=LUNAR_GRAVITY_M_S2)) as world:
+        world.reset()
+        world.command(2.0, 2.0)
+        world.step(200)
+        assert world.state().velocity_body_m_s[0] == pytest.approx(0.2, rel=0.1)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("physics_dt_s", 0.0), ("total_mass_kg", 1.0), ("control_period_s", 0.0123),
+     ("max_wheel_speed_rad_s", math.nan), ("track_m", 0.1)],
+)
+def test_settings_are_validated(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        SimSettings(**{field: value})
+
+
+def test_defaults_are_the_papers_rover() -> None:
+    s = SimSettings()
+    assert (s.chassis_length_m, s.chassis_width_m, s.wheel_radius_m) == (0.3, 0.3, 0.1)
+    assert (s.total_mass_kg, s.max_wheel_torque_nm, s.max_wheel_speed_rad_s) == (7.5, 200.0, 2.0)
+    assert (s.physics_dt_s, s.solver_iterations, s.steps_per_control) == (0.005, 100, 20)
+    assert s.top_speed_m_s == pytest.approx(0.2)
+
+
+def test_maps_order_by_roughness_and_random_maps_lie_between() -> None:
+    slopes = [map_params(m).rms_slope for m in ("2", "1", "3")]
+    assert slopes == sorted(slopes)
+    for seed in range(20):
+        p = map_params(f"random:{seed}")
+        assert MAPS["2"].amplitude_m <= p.amplitude_m <= MAPS["3"].amplitude_m
+        assert MAPS["2"].frequency_per_m <= p.frequency_per_m <= MAPS["3"].frequency_per_m
+    assert map_params("random:4") == map_params("random:4")
+    with pytest.raises(ValueError, match="unknown map"):
+        map_params("7")
+
+
+def test_terrain_covers_the_test_cases_and_its_std_is_the_amplitude() -> None:
+    t = load_terrain("1")
+    assert t.contains(20.0, -20.0)
+    assert float(np.std(t.heights_m)) == pytest.approx(MAPS["1"].amplitude_m, rel=1e-6)
+    assert t.height(0.0, 0.0) == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="off map"):
+        t.height(30.0, 0.0)
+
+
+def test_height_query_matches_the_physics_surface() -> None:
+    with CloverWorld("3") as world:
+        client = world._client
+        rng = np.random.default_rng(1)
+        for x, y in rng.uniform(-15, 15, (50, 2)):
+            hit = client.rayTest([x, y, 5.0], [x, y, -5.0])[0]
+            assert hit[0] == world._ground
+            assert hit[3][2] == pytest.approx(world.terrain.height(x, y), abs=1e-4)
+
+
+def test_generation_is_deterministic() -> None:
+    a, b = Terrain(map_params("random:3")), Terrain(map_params("random:3"))
+    assert np.array_equal(a.heights_m, b.heights_m)

@@ -1,0 +1,179 @@
+"""The PPMC env: spaces, each reward term, reach detection, goal advance, time extension, fails."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import trainer
+from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
+
+FORWARD = np.array([1.0, 1.0], dtype=np.float32)
+STOP = np.zeros(2, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def flat_env() -> CloverPpmcEnv:
+    env = CloverPpmcEnv(map="flat")
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("map_name", ["1", "2", "3"])
+def test_check_env_passes_on_every_map(map_name: str) -> None:
+    env = gym.make(trainer.ENV_ID, map=map_name)
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+
+
+@pytest.mark.parametrize("layout", ["paper-29", "ego-20"])
+def test_layouts_set_the_observation_space(layout: str) -> None:
+    env = CloverPpmcEnv(map="flat", layout=layout)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == env.observation_space.shape
+    assert env.observation_space.contains(obs)
+    assert set(info) >= {"position_m", "yaw_rad", "is_success"}
+    env.close()
+
+
+def test_random_waypoints_lie_in_the_perimeter_and_heading_is_random() -> None:
+    env = CloverPpmcEnv(map="flat", perimeter_half_m=3.0, num_waypoints=3)
+    yaws = []
+    for seed in range(10):
+        env.reset(seed=seed)
+        assert len(env.waypoints) == 3
+        assert all(abs(x) <= 3 and abs(y) <= 3 for x, y in env.waypoints)
+        yaws.append(env.world.state().yaw_rad)
+    assert np.ptp(yaws) > 2.0
+    env.close()
+
+
+def test_reward_terms_follow_eq2(flat_env: CloverPpmcEnv) -> None:
+    flat_env.reset(seed=0, options={"waypoints": [(10.0, 0.0), (10.0, 5.0)], "yaw_rad": 0.0})
+    for _ in range(20):
+        _, reward, *_, info = flat_env.step(FORWARD)
+    terms = info["reward_terms"]
+    w = RewardWeights()
+    assert terms["velocity"] == pytest.approx(w.velocity * 0.2, rel=0.1)
+    assert terms["alive"] == pytest.approx(1 / 40)
+    assert terms["reverse"] == 0.0
+    assert -0.01 < terms["torque"] < 0.0
+    assert terms["turn"] == pytest.approx(0.0, abs=0.01)
+    assert reward == pytest.approx(sum(terms.values()))
+
+    for _ in range(20):  # driving backwards: away from the goal and reversing
+        *_, info = flat_env.step(-FORWARD)
+    terms = info["reward_terms"]
+    assert terms["velocity"] < 0
+    assert terms["reverse"] == pytest.approx(-1 / 100)
+
+    for _ in range(10):  # turning in place
+        *_, info = flat_env.step(np.array([-1.0, 1.0], dtype=np.float32))
+    assert info["reward_terms"]["turn"] < -0.005
+
+
+def test_reward_weights_are_configurable() -> None:
+    env = CloverPpmcEnv(map="flat", reward={"velocity": 0.0, "alive": 2.0, "torque": 0.0,
+                                            "turn": 0.0, "reverse": 0.0})
+    env.reset(seed=0)
+    _, reward, *_ = env.step(FORWARD)
+    assert reward == pytest.approx(2.0)
+    env.close()
+    with pytest.raises(ValueError, match="alive"):
+        RewardWeights(alive=-1.0)
+
+
+def test_reach_advances_goal_extends_time_and_succeeds(flat_env: CloverPpmcEnv) -> None:
+    wps = [(1.0, 0.0), (2.0, 0.0)]
+    flat_env.reset(seed=0, options={"waypoints": wps, "yaw_rad": 0.0, "start_xy_m": (0.0, 0.0)})
+    limits = leg_budgets_s(wps, (0.0, 0.0), 100.0, 0.2)
+    assert flat_env.time_limit_s == limits[0] == 100.0
+    reached_at, steps = None, 0
+    while True:
+        _, _, terminated, truncated, info = flat_env.step(FORWARD)
+        steps += 1
+        x = info["position_m"][0]
+        if info["goal_index"] == 1 and reached_at is None:
+            reached_at = x
+            assert flat_env.time_limit_s == sum(limits)
+            assert not terminated
+        if terminated or truncated:
+            break
+    assert reached_at is not None and 0.5 <= reached_at <= 0.6  # entered the 0.5 m box
+    assert terminated and not truncated and info["is_success"] and info["failure"] is None
+    assert 1.5 <= info["position_m"][0] <= 1.6
+
+
+def test_reach_box_is_a_box_not_a_circle(flat_env: CloverPpmcEnv) -> None:
+    # (0.45, 0.45) from the goal is inside the 0.5 m box though 0.64 m away.
+    flat_env.reset(seed=0, options={"waypoints": [(0.45, 0.45 + 0.0)], "yaw_rad": 0.0,
+                                    "start_xy_m": (0.0, 0.0)})
+    *_, terminated, _, info = flat_env.step(STOP)
+    assert terminated and info["is_success"]
+
+
+def test_time_limit_truncates(flat_env: CloverPpmcEnv) -> None:
+    flat_env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
+    flat_env.time_limit_s = 1.0
+    for _ in range(9):
+        *_, terminated, truncated, _ = flat_env.step(STOP)
+        assert not (terminated or truncated)
+    *_, terminated, truncated, info = flat_env.step(STOP)
+    assert truncated and not terminated and not info["is_success"]
+
+
+def test_case2_budget_follows_the_protocol() -> None:
+    budgets = leg_budgets_s([(-10, -10), (10, 10)], (0, 0), 100.0, 0.2)
+    assert budgets[0] == pytest.approx(2 * math.hypot(10, 10) / 0.2)
+    assert budgets[1] == pytest.approx(2 * math.hypot(20, 20) / 0.2)
+
+
+def test_excessive_turning_fails(flat_env: CloverPpmcEnv) -> None:
+    flat_env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
+    for _ in range(2000):
+        *_, terminated, truncated, info = flat_env.step(np.array([-1.0, 1.0], np.float32))
+        if terminated or truncated:
+            break
+    assert terminated and info["failure"] == "excessive_turning"
+
+
+def test_roll_over_fails() -> None:
+    env = CloverPpmcEnv(map="flat", max_tilt_rad=0.3)
+    env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
+    world = env.world
+    c = world._client
+    pos, _ = c.getBasePositionAndOrientation(world._rover)
+    c.resetBasePositionAndOrientation(world._rover, [pos[0], pos[1], 0.4],
+                                      c.getQuaternionFromEuler([1.2, 0.0, 0.0]))
+    *_, terminated, _, info = env.step(STOP)
+    assert terminated and info["failure"] == "roll_over"
+    env.close()
+
+
+def test_leaving_the_map_fails() -> None:
+    env = CloverPpmcEnv(map="flat", map_margin_m=19.5)  # only 1.5 m of map left around the origin
+    env.reset(seed=0, options={"waypoints": [(1.0, 0.0)], "yaw_rad": math.pi})
+    for _ in range(200):
+        *_, terminated, truncated, info = env.step(FORWARD)
+        if terminated or truncated:
+            break
+    assert terminated and info["failure"] == "left_map"
+    assert info["position_m"][0] < -1.5
+    env.close()
+
+
+def test_bad_waypoints_and_settings_are_rejected(flat_env: CloverPpmcEnv) -> None:
+    with pytest.raises(ValueError, match="not on map"):
+        flat_env.reset(options={"waypoints": [(50.0, 0.0)]})
+    with pytest.raises(ValueError, match="not on map"):
+        flat_env.reset(options={"waypoints": [(math.nan, 0.0)]})
+    with pytest.raises(ValueError, match="unknown map"):
+        PpmcSettings(map="9")
+    with pytest.raises(ValueError, match="unknown observation layout"):
+        PpmcSettings(layout="nope")
+    with pytest.raises(ValueError, match="unknown PPMC setting"):
+        PpmcSettings.from_kwargs(speed=3)

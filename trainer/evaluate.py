@@ -1,0 +1,116 @@
+"""The evaluation protocol of DESIGN.md (the paper's Table II made precise), in one process.
+
+A trial drives one test case on one map from the origin: its seed sets the start heading
+(uniform in [-pi, pi)) and a few centimetres of start jitter; the policy acts deterministically.
+Each leg's time budget is max(100 s, 2 x leg length / top speed) (``trainer.env.leg_budgets_s``).
+SPL follows Anderson et al. 2018 with the straight-line path origin -> waypoint 1 -> waypoint 2.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from sim_vehicle.settings import SimSettings
+from trainer.env import CloverPpmcEnv, PpmcSettings
+
+Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
+Waypoint = tuple[float, float]
+
+# The paper's four test cases: intermediate then final waypoint, metres ENU from the origin.
+PAPER_CASES: dict[str, tuple[Waypoint, ...]] = {
+    "1": ((12.0, 7.0), (-12.0, 7.0)),
+    "2": ((-10.0, -10.0), (10.0, 10.0)),
+    "3": ((7.0, -1.0), (-7.0, 9.0)),
+    "4": ((0.0, 8.0), (3.0, 10.0)),
+}
+START_JITTER_M = 0.03
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    case: str
+    map: str
+    seed: int
+    success: bool
+    failure: str | None
+    time_s: float
+    path_length_m: float
+    shortest_m: float
+    waypoints_reached: int
+    path_xyz_m: list[tuple[float, float, float]] = field(repr=False)
+
+    @property
+    def spl(self) -> float:
+        if not self.success:
+            return 0.0
+        return self.shortest_m / max(self.path_length_m, self.shortest_m)
+
+
+def trial_start(seed: int) -> tuple[float, tuple[float, float]]:
+    """Start heading and jittered start position of trial ``seed`` (same for every policy)."""
+    rng = np.random.default_rng([2024, seed])
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    jx, jy = rng.uniform(-START_JITTER_M, START_JITTER_M, 2)
+    return yaw, (float(jx), float(jy))
+
+
+def run_trial(
+    env: CloverPpmcEnv,
+    policy: Policy,
+    case: str,
+    waypoints: Sequence[Waypoint],
+    seed: int,
+) -> TrialResult:
+    yaw, start = trial_start(seed)
+    obs, info = env.reset(
+        seed=seed, options={"waypoints": list(waypoints), "yaw_rad": yaw, "start_xy_m": start}
+    )
+    path = [info["position_m"]]
+    while True:
+        obs, _, terminated, truncated, info = env.step(policy(obs))
+        path.append(info["position_m"])
+        if terminated or truncated:
+            break
+    xy = np.asarray(path)[:, :2]
+    length = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    legs = zip([start, *waypoints[:-1]], waypoints, strict=True)
+    shortest = sum(math.dist(a, b) for a, b in legs)
+    return TrialResult(
+        case=case,
+        map=env.settings.map,
+        seed=seed,
+        success=bool(info["is_success"]),
+        failure=info["failure"] or (None if info["is_success"] else "timeout"),
+        time_s=env.elapsed_s,
+        path_length_m=length,
+        shortest_m=shortest,
+        waypoints_reached=int(info["goal_index"]),
+        path_xyz_m=[tuple(p) for p in path],
+    )
+
+
+def summarize(trials: Sequence[TrialResult]) -> dict[str, Any]:
+    """One results row for the trials of one (case, map)."""
+    ok = [t for t in trials if t.success]
+    return {
+        "case": trials[0].case,
+        "map": trials[0].map,
+        "trials": len(trials),
+        "successes": len(ok),
+        "success_rate": len(ok) / len(trials),
+        "spl": float(np.mean([t.spl for t in trials])),
+        "mean_time_s": float(np.mean([t.time_s for t in ok])) if ok else None,
+        "failures": sorted({t.failure for t in trials if t.failure}),
+    }
+
+
+def evaluation_settings(base: PpmcSettings, map_name: str) -> PpmcSettings:
+    """The protocol's env settings: the policy's layout and reward, the given map, the paper's
+    default physics (whatever the policy was trained with), no start jitter from the env."""
+    return replace(base, map=str(map_name), physics=SimSettings(), start_jitter_m=0.0)

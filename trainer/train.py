@@ -1,0 +1,270 @@
+"""``ppmc-train``: Stable-Baselines3 on ``ppmc/Clover-v0`` from a YAML config (RL Zoo style).
+
+A run folder holds everything needed to audit and resume the run::
+
+    RUN/config.yaml        the resolved config (defaults filled in)
+    RUN/git_rev.txt        the source revision it ran from
+    RUN/checkpoints/       model_<steps>_steps.zip (+ vecnormalize_<steps>_steps.pkl)
+    RUN/best_model.zip     the best model of the periodic evaluations
+    RUN/final_model.zip    the model at the end of training
+    RUN/evaluations.jsonl  one line per periodic evaluation (steps, wall time, success rate)
+    RUN/tb/                TensorBoard logs
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import subprocess
+import time
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from trainer.env import CloverPpmcEnv, PpmcSettings
+from trainer.evaluate import PAPER_CASES, run_trial
+
+ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """A training run; every field can be set in the YAML config."""
+
+    algo: str = "ppo"
+    seed: int = 1
+    total_timesteps: int = 1_000_000
+    n_envs: int = 0  # 0: two envs per CPU core
+    env: PpmcSettings = field(default_factory=PpmcSettings)
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+    net_arch: tuple[int, ...] = (80, 80, 80, 80, 80)
+    activation: str = "tanh"
+    normalize_reward: bool = True
+    checkpoint_every_steps: int = 100_000
+    eval_every_steps: int = 100_000
+    eval_cases: tuple[str, ...] = ("1", "2", "3", "4")
+    eval_trials: int = 1
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
+        for name in ("total_timesteps", "checkpoint_every_steps", "eval_every_steps"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.n_envs < 0:
+            raise ValueError(f"n_envs must be >= 0, got {self.n_envs}")
+        if self.activation not in ("tanh", "relu"):
+            raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
+        unknown = [c for c in self.eval_cases if c not in PAPER_CASES]
+        if unknown:
+            raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
+
+    @property
+    def num_envs(self) -> int:
+        return self.n_envs or 2 * (os.cpu_count() or 1)
+
+    @classmethod
+    def load(cls, path: str | Path) -> TrainConfig:
+        try:
+            raw = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as exc:
+            raise ValueError(f"cannot read config {path}: {exc}") from None
+        if not isinstance(raw, dict):
+            raise ValueError(f"config {path} must be a mapping of settings")
+        unknown = set(raw) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"config {path}: unknown key(s) {', '.join(sorted(unknown))}")
+        raw["env"] = PpmcSettings.from_kwargs(**(raw.get("env") or {}))
+        for key in ("net_arch", "eval_cases"):
+            if key in raw:
+                raw[key] = tuple(str(v) if key == "eval_cases" else int(v) for v in raw[key])
+        try:
+            return cls(**raw)
+        except TypeError as exc:
+            raise ValueError(f"config {path}: {exc}") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["env"] = self.env.to_dict()
+        d["net_arch"] = list(self.net_arch)
+        d["eval_cases"] = list(self.eval_cases)
+        return d
+
+
+def git_revision() -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain"], cwd=here, capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return rev + ("-dirty" if dirty else "")
+
+
+def _algo_class(name: str) -> Any:
+    if name == "acktr":
+        from trainer.acktr import ACKTR
+
+        return ACKTR
+    import stable_baselines3 as sb3
+
+    return getattr(sb3, name.upper())
+
+
+def _schedule(value: Any) -> Any:
+    """RL Zoo style: ``lin_3e-4`` decays linearly from 3e-4 to 0."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def make_vec_env(settings: PpmcSettings, n_envs: int, seed: int) -> Any:
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    def thunk(rank: int) -> Any:
+        def make() -> Any:
+            env = Monitor(CloverPpmcEnv(settings), info_keywords=("is_success",))
+            env.reset(seed=seed + rank)
+            return env
+
+        return make
+
+    fns = [thunk(i) for i in range(n_envs)]
+    if n_envs == 1:
+        return DummyVecEnv(fns)
+    return SubprocVecEnv(fns, start_method="forkserver")
+
+
+def _last_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
+    best: tuple[Path, Path | None, int] | None = None
+    for path in (run / "checkpoints").glob("model_*_steps.zip"):
+        match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
+        if match and (best is None or int(match.group(1)) > best[2]):
+            steps = int(match.group(1))
+            norm = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
+            best = (path, norm if norm.exists() else None, steps)
+    return best
+
+
+def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool = True) -> Path:
+    """Train per ``config`` into run folder ``out``; returns the path of the final model."""
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(1)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    (out / "git_rev.txt").write_text(git_revision() + "\n")
+    n_envs = config.num_envs
+    venv = make_vec_env(config.env, n_envs, config.seed)
+    cls = _algo_class(config.algo)
+    last = _last_checkpoint(out) if resume else None
+    if resume and last is None:
+        raise ValueError(f"--resume: no checkpoint in {out / 'checkpoints'}")
+    if last is not None:
+        model_path, norm_path, _ = last
+        if norm_path is not None:
+            venv = VecNormalize.load(str(norm_path), venv)
+        model = cls.load(model_path, env=venv, tensorboard_log=str(out / "tb"))
+        print(f"resuming from {model_path.name} ({model.num_timesteps} steps)")
+    else:
+        if config.normalize_reward:
+            gamma = float(config.hyperparams.get("gamma", 0.99))
+            venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+        act = torch.nn.Tanh if config.activation == "tanh" else torch.nn.ReLU
+        arch = list(config.net_arch)
+        policy_kwargs: dict[str, Any] = {"activation_fn": act}
+        policy_kwargs["net_arch"] = (
+            {"pi": arch, "vf": arch} if config.algo in ("ppo", "a2c", "acktr") else arch
+        )
+        hyper = {k: _schedule(v) for k, v in config.hyperparams.items()}
+        model = cls(
+            "MlpPolicy", venv, seed=config.seed, verbose=0, policy_kwargs=policy_kwargs,
+            tensorboard_log=str(out / "tb"), **hyper,
+        )
+
+    started = time.monotonic()
+    eval_settings = config.env
+    evaluator = _PeriodicEval(config, out, eval_settings, started, BaseCallback)
+    callbacks = CallbackList([
+        CheckpointCallback(
+            save_freq=max(1, config.checkpoint_every_steps // n_envs),
+            save_path=str(out / "checkpoints"),
+            name_prefix="model",
+            save_vecnormalize=True,
+        ),
+        evaluator,
+    ])
+    remaining = config.total_timesteps - model.num_timesteps
+    if remaining > 0:
+        model.learn(
+            total_timesteps=remaining, callback=callbacks, progress_bar=progress,
+            reset_num_timesteps=last is None, tb_log_name=config.algo,
+        )
+    final = out / "final_model.zip"
+    model.save(final)
+    if isinstance(model.get_env(), VecNormalize):
+        model.get_env().save(str(out / "vecnormalize.pkl"))
+    venv.close()
+    return final
+
+
+def _PeriodicEval(config: TrainConfig, out: Path, settings: PpmcSettings, started: float,
+                  base: Any) -> Any:
+    """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
+
+    Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.
+    """
+
+    class PeriodicEval(base):  # type: ignore[misc, valid-type]
+        def __init__(self) -> None:
+            super().__init__()
+            self.env = CloverPpmcEnv(settings)
+            self.next_at = 0
+            self.best = (-1.0, -math.inf)
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps < self.next_at:
+                return True
+            self.next_at = self.num_timesteps + config.eval_every_steps
+
+            def policy(obs: Any) -> Any:
+                return self.model.predict(obs, deterministic=True)[0]
+
+            trials = [
+                run_trial(self.env, policy, case, PAPER_CASES[case], seed)
+                for case in config.eval_cases
+                for seed in range(config.eval_trials)
+            ]
+            rate = sum(t.success for t in trials) / len(trials)
+            speed = -sum(t.time_s for t in trials) / len(trials)
+            record = {
+                "steps": self.num_timesteps,
+                "wall_s": round(time.monotonic() - started, 1),
+                "success_rate": rate,
+                "mean_time_s": -speed,
+                "failures": [t.failure for t in trials if not t.success],
+            }
+            with (out / "evaluations.jsonl").open("a") as fh:
+                fh.write(json.dumps(record) + "\n")
+            self.logger.record("eval/success_rate", rate)
+            if (rate, speed) > self.best:
+                self.best = (rate, speed)
+                self.model.save(out / "best_model.zip")
+                env = self.model.get_env()
+                if hasattr(env, "save"):
+                    env.save(str(out / "best_vecnormalize.pkl"))
+            return True
+
+    return PeriodicEval()
