@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy protocols runtime
+	$(BIN)/mypy protocols runtime ground_station sim_vehicle trainer
 	$(BIN)/pytest -q
 
 demo: $(STAMP)

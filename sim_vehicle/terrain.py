@@ -146,4 +146,5 @@ def _generate(params: TerrainParams, axis_m: npt.NDArray[np.float64]) -> npt.NDA
     for a, f, ph in zip(angles, freqs, phases, strict=True):
         z += np.sin(2.0 * math.pi * f * (math.cos(a) * xx + math.sin(a) * yy) + ph)
     z *= params.amplitude_m / z.std()
-    return z - z[n // 2, n // 2]  # the origin (the start) at height 0
+    origin: float = z[n // 2, n // 2]
+    return z - origin  # the origin (the start) at height 0

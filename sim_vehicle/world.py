@@ -8,6 +8,7 @@ evaluation and the closed loop drive the same physics through the same four call
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -27,7 +28,7 @@ class CloverWorld:
     def __init__(self, terrain: Terrain | str | int = "1", settings: SimSettings | None = None):
         self.settings = settings or SimSettings()
         self.terrain = terrain if isinstance(terrain, Terrain) else load_terrain(terrain)
-        self._client = BulletClient(connection_mode=p.DIRECT)
+        self._client: Any = BulletClient(connection_mode=p.DIRECT)
         c = self._client
         c.setPhysicsEngineParameter(
             fixedTimeStep=self.settings.physics_dt_s,
@@ -192,7 +193,7 @@ class CloverWorld:
     def close(self) -> None:
         if self._client is not None:
             self._client.disconnect()
-            self._client = None  # type: ignore[assignment]
+            self._client = None
 
     def __enter__(self) -> CloverWorld:
         return self

@@ -1,52 +1,159 @@
-"""``ppmc-demo``: drive CLOVER through one of the paper's test cases and draw the path.
+"""``ppmc-demo`` (``make demo``): the closed loop, as a user would fly it.
 
-The scripted waypoint follower of ``trainer.scripted`` drives the in-process env, so this works
-before any policy is trained; ``make demo`` runs it.
+It starts ``ppmc-sitl`` (the simulated CLOVER on a map plus the onboard runtime with the shipped
+policy, in lockstep), then uses the ``ppmc-gcs`` ground station exactly as a user would: upload
+a paper test case, arm, switch to AUTO and watch to completion. Then it stops the stack, draws the
+ground-truth path the simulator logged over the terrain and prints the outcome.
+
+``--scripted`` instead drives the in-process env with the hand-written follower of
+``trainer.scripted`` (no policy, no MAVLink): the physics on its own.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
 from pathlib import Path
 
-from trainer.env import CloverPpmcEnv
+import numpy as np
+import numpy.typing as npt
+
 from trainer.evaluate import PAPER_CASES, run_trial
 from trainer.plots import plot_paths
-from trainer.scripted import waypoint_action
+
+BIN = Path(sys.executable).parent
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="ppmc-demo",
-        description="Drive the simulated CLOVER through a paper test case with the scripted "
-        "waypoint follower and write a picture of the path over the terrain.",
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _tool(name: str) -> str:
+    return str(BIN / name) if (BIN / name).exists() else (shutil.which(name) or name)
+
+
+def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: float) -> int:
+    if not model.is_file():
+        print(f"error: no policy at {model} (train and export one, see README)", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    port = _free_udp_port()
+    log = out / f"path_case{case}_map{map_name.replace(':', '_')}.csv"
+    sitl = subprocess.Popen(
+        [_tool("ppmc-sitl"), "--map", map_name, "--model", str(model), "--log", str(log),
+         "--gcs", f"udpout:127.0.0.1:{port}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
-    parser.add_argument("--map", default="1", help="1, 2, 3 or random:SEED (default 1)")
-    parser.add_argument("--case", default="1", choices=sorted(PAPER_CASES), help="test case")
-    parser.add_argument("--seed", type=int, default=0, help="trial seed (start heading)")
-    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
-    args = parser.parse_args(argv)
-
+    gcs = [_tool("ppmc-gcs"), "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "30"]
+    points = " ".join(f"{x:g},{y:g}" for x, y in PAPER_CASES[case])
+    steps = [
+        ("upload", [f"--local={points}"]),
+        ("arm", []),
+        ("mode", ["AUTO"]),
+        ("watch", ["--timeout", str(timeout_s)]),
+    ]
+    started = time.monotonic()
+    rc = 0
     try:
-        env = CloverPpmcEnv(map=args.map)
-    except ValueError as exc:
-        parser.error(str(exc))
-    waypoints = PAPER_CASES[args.case]
+        print(f"SITL: map {map_name}, policy {model} (lockstep); mission: case {case} {points}")
+        for name, args in steps:
+            print(f"$ ppmc-gcs {name} {' '.join(args)}", flush=True)
+            rc = subprocess.run([*gcs, name, *args], timeout=timeout_s + 60).returncode
+            if rc != 0:
+                print(f"error: ppmc-gcs {name} failed (exit {rc})", file=sys.stderr)
+                break
+    finally:
+        sitl.send_signal(signal.SIGTERM)
+        try:
+            sitl.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+    wall = time.monotonic() - started
+    path = _read_path(log)
+    if len(path) == 0:
+        print("error: the simulator logged no path", file=sys.stderr)
+        return rc or 1
+    from sim_vehicle.terrain import load_terrain
 
-    def policy(obs: object) -> object:
-        info = env._info()  # the scripted follower steers on pose, like a classic controller
-        goal = waypoints[min(info["goal_index"], len(waypoints) - 1)]
-        return waypoint_action(info["position_m"], info["yaw_rad"], goal)
+    waypoints = PAPER_CASES[case]
+    png = plot_paths(out / f"demo_case{case}_map{map_name.replace(':', '_')}.png",
+                     load_terrain(map_name), [path.tolist()], waypoints, 5.0,
+                     f"Closed loop over MAVLink: case {case}, map {map_name}")
+    length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
+    outcome = "mission complete" if rc == 0 else "mission FAILED"
+    print(f"{outcome}: {length:.1f} m driven, {wall:.0f} s wall time; picture: {png}")
+    return rc
 
-    print(f"driving case {args.case} {waypoints} on map {args.map} ...", flush=True)
-    trial = run_trial(env, policy, args.case, waypoints, args.seed)
+
+def _read_path(log: Path) -> npt.NDArray[np.float64]:
+    """(x, y, z) rows of the simulator's ground-truth log, while the wheels were commanded."""
+    if not log.is_file():
+        return np.zeros((0, 3))
+    with log.open() as fh:
+        rows = list(csv.DictReader(fh))
+    moving = [r for r in rows if float(r["left_rad_s"]) or float(r["right_rad_s"])]
+    if not moving:
+        return np.zeros((0, 3))
+    first = rows.index(moving[0])
+    last = rows.index(moving[-1])
+    return np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])]
+                     for r in rows[max(0, first - 1): last + 2]])
+
+
+def scripted(map_name: str, case: str, seed: int, out: Path) -> int:
+    from trainer.env import CloverPpmcEnv
+    from trainer.scripted import ego20_policy
+
+    env = CloverPpmcEnv(map=map_name, layout="ego-20")
+    waypoints = PAPER_CASES[case]
+    print(f"driving case {case} {waypoints} on map {map_name} (scripted follower) ...",
+          flush=True)
+    trial = run_trial(env, ego20_policy, case, waypoints, seed)
     png = plot_paths(
-        args.out / f"demo_case{args.case}_map{args.map.replace(':', '_')}.png",
+        out / f"scripted_case{case}_map{map_name.replace(':', '_')}.png",
         env.terrain, [trial.path_xyz_m], waypoints, env.settings.perimeter_half_m,
-        f"Scripted follower, case {args.case}, map {args.map}",
+        f"Scripted follower, case {case}, map {map_name}",
     )
     env.close()
     outcome = "reached every waypoint" if trial.success else f"failed ({trial.failure})"
     print(f"{outcome} in {trial.time_s:.1f} s, path {trial.path_length_m:.1f} m "
           f"(SPL {trial.spl:.2f}); picture: {png}")
     return 0 if trial.success else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="ppmc-demo",
+        description="Fly a paper test case through the whole stack (ppmc-sitl + ppmc-gcs over "
+        "MAVLink) and draw the driven path over the terrain.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--model", type=Path, default=Path("models/clover_ppmc.onnx"),
+                        help="exported ONNX policy")
+    parser.add_argument("--map", default="1", help="1, 2, 3 or random:SEED")
+    parser.add_argument("--case", default="1", choices=sorted(PAPER_CASES), help="test case")
+    parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
+    parser.add_argument("--timeout", type=float, default=600.0, help="watch timeout (s)")
+    parser.add_argument("--scripted", action="store_true",
+                        help="in-process env with the scripted follower instead")
+    parser.add_argument("--seed", type=int, default=0, help="--scripted: trial seed")
+    args = parser.parse_args(argv)
+    from sim_vehicle.terrain import map_params
+
+    try:
+        map_params(args.map)
+    except ValueError as exc:
+        parser.error(str(exc))
+    os.environ.setdefault("MAVLINK20", "1")
+    if args.scripted:
+        return scripted(args.map, args.case, args.seed, args.out)
+    return closed_loop(args.model, args.map, args.case, args.out, args.timeout)

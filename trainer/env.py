@@ -35,7 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -146,7 +146,7 @@ def leg_budgets_s(
 class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     """See the module docstring. Keyword arguments are the fields of :class:`PpmcSettings`."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012 (Gymnasium declares it as an attribute)
 
     def __init__(self, settings: PpmcSettings | None = None, **kwargs: Any) -> None:
         if settings is not None and kwargs:

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.colors import LightSource
+from matplotlib.patches import Rectangle
 
 from sim_vehicle.terrain import Terrain
 
@@ -35,10 +36,10 @@ def draw_mission(ax: Axes, waypoints: Sequence[Sequence[float]], perimeter_half_
                  box_m: float = 0.5) -> None:
     """The training perimeter (black) and waypoints: green intermediate, red final squares."""
     p = perimeter_half_m
-    ax.add_patch(plt.Rectangle((-p, -p), 2 * p, 2 * p, fill=False, ec="black", lw=1.5))
+    ax.add_patch(Rectangle((-p, -p), 2 * p, 2 * p, fill=False, ec="black", lw=1.5))
     for i, (x, y) in enumerate(waypoints):
         color = "red" if i == len(waypoints) - 1 else "green"
-        ax.add_patch(plt.Rectangle((x - box_m, y - box_m), 2 * box_m, 2 * box_m, color=color,
+        ax.add_patch(Rectangle((x - box_m, y - box_m), 2 * box_m, 2 * box_m, color=color,
                                    alpha=0.8))
     ax.plot([0], [0], "k^", ms=7)
 

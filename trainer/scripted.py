@@ -24,7 +24,15 @@ def waypoint_action(
 ) -> npt.NDArray[np.float32]:
     """Action (left, right) in [-1, 1] that drives toward ``goal_xy_m``."""
     dx, dy = goal_xy_m[0] - position_m[0], goal_xy_m[1] - position_m[1]
-    err = wrap_angle(math.atan2(dy, dx) - yaw_rad)
+    return heading_error_action(wrap_angle(math.atan2(dy, dx) - yaw_rad), turn_in_place_rad)
+
+
+def ego20_policy(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    """The same follower as a policy of ``ego-20`` observations (heading error at 12, 13)."""
+    return heading_error_action(math.atan2(float(obs[13]), float(obs[12])))
+
+
+def heading_error_action(err: float, turn_in_place_rad: float = 0.6) -> npt.NDArray[np.float32]:
     if abs(err) > turn_in_place_rad:
         side = math.copysign(1.0, err)
         return np.array([-side, side], dtype=np.float32)

@@ -227,11 +227,11 @@ def _PeriodicEval(config: TrainConfig, out: Path, settings: PpmcSettings, starte
     Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.
     """
 
-    class PeriodicEval(base):  # type: ignore[misc, valid-type]
+    class PeriodicEval(base):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__()
             self.env = CloverPpmcEnv(settings)
-            self.next_at = 0
+            self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
 
         def _on_step(self) -> bool:

@@ -36,8 +36,9 @@ def test_full_forward_settles_at_top_speed_on_flat_ground(flat: CloverWorld) -> 
 
 
 @pytest.mark.parametrize(("left", "right", "sign"), [(-2.0, 2.0, 1.0), (2.0, -2.0, -1.0)])
-def test_opposite_commands_turn_in_place(flat: CloverWorld, left: float, right: float,
-                                         sign: float) -> None:
+def test_opposite_commands_turn_in_place(
+    flat: CloverWorld, left: float, right: float, sign: float
+) -> None:
     start = flat.reset(1.0, -1.0, 0.0)
     flat.command(left, right)
     turned = 0.0
@@ -96,8 +97,13 @@ def test_lunar_gravity_is_configurable() -> None:
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("physics_dt_s", 0.0), ("total_mass_kg", 1.0), ("control_period_s", 0.0123),
-     ("max_wheel_speed_rad_s", math.nan), ("track_m", 0.1)],
+    [
+        ("physics_dt_s", 0.0),
+        ("total_mass_kg", 1.0),
+        ("control_period_s", 0.0123),
+        ("max_wheel_speed_rad_s", math.nan),
+        ("track_m", 0.1),
+    ],
 )
 def test_settings_are_validated(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):

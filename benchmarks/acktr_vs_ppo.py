@@ -1,0 +1,223 @@
+"""ACKTR (the paper's learner) against PPO on ``ppmc/Clover-v0``: success rate per env step and
+per second of wall time, over several seeds.
+
+Both algorithms train on the same env settings, network (5 x 80 tanh, separate actor and critic)
+and reward normalization, taken from a ``trainer.train`` YAML config (default: the shipped
+``configs/clover_ppo.yaml``). PPO uses that config's hyperparameters; ACKTR uses the paper's
+Table I defaults of :class:`trainer.acktr.ACKTR` (lr 0.25 linear decay, 40 steps per env,
+kl_clip 0.001, ent_coef 0.01) with the config's gamma.
+
+The success rate is that of the training episodes (Monitor ``info_keywords=('is_success',)``,
+stochastic policy), as a running mean over the last ``--window`` episodes of a run. Written to
+``--out``:
+
+    episodes.csv   one row per finished training episode (algo, seed, steps, wall_s, success)
+    summary.md     per run and per algorithm: steps, wall time, throughput, final success rate
+    success.png    success rate against env steps (left) and wall time (right), mean of seeds
+
+Usage (the full comparison takes hours on 2 cores; check the plumbing with a tiny budget)::
+
+    .venv/bin/python benchmarks/acktr_vs_ppo.py --steps 1000000 --out runs/acktr_vs_ppo
+    .venv/bin/python benchmarks/acktr_vs_ppo.py --steps 2000 --seeds 1 --n-envs 2 --out /tmp/avp
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import torch as th
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecNormalize
+
+import trainer  # noqa: F401  (registers ppmc/Clover-v0)
+from trainer.acktr import ACKTR
+from trainer.train import TrainConfig, make_vec_env
+
+ALGOS: dict[str, Any] = {"acktr": ACKTR, "ppo": PPO}
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One finished training episode."""
+
+    algo: str
+    seed: int
+    steps: int
+    wall_s: float
+    success: bool
+
+
+Results = dict[tuple[str, int], tuple[list[Episode], float, int]]
+"""(algo, seed) -> (its episodes, wall time of learn in s, env steps)."""
+
+
+class EpisodeRecorder(BaseCallback):
+    """Collects (env steps, wall time, is_success) of every episode the Monitors report."""
+
+    def __init__(self, algo: str, seed: int) -> None:
+        super().__init__()
+        self.algo, self.seed = algo, seed
+        self.started = time.monotonic()
+        self.episodes: list[Episode] = []
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            if "episode" in info:
+                success = bool(info["episode"].get("is_success", info.get("is_success", False)))
+                self.episodes.append(Episode(self.algo, self.seed, self.num_timesteps,
+                                             time.monotonic() - self.started, success))
+        return True
+
+
+def schedule(value: Any) -> Any:
+    """RL Zoo style ``lin_3e-4`` (as in the YAML configs) -> a linear decay to 0."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def run(algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int
+        ) -> tuple[list[Episode], float, int]:
+    """Train one (algo, seed); returns its episodes, the wall time of ``learn`` and its steps."""
+    venv: Any = make_vec_env(config.env, n_envs, seed)
+    if config.normalize_reward:
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True,
+                            gamma=float(config.hyperparams.get("gamma", 0.99)))
+    arch = list(config.net_arch)
+    act = th.nn.Tanh if config.activation == "tanh" else th.nn.ReLU
+    policy_kwargs = {"activation_fn": act, "net_arch": {"pi": arch, "vf": arch}}
+    if algo == "ppo":
+        hyper = {k: schedule(v) for k, v in config.hyperparams.items()}
+    else:
+        hyper = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
+    model = ALGOS[algo]("MlpPolicy", venv, seed=seed, verbose=0, policy_kwargs=policy_kwargs,
+                        **hyper)
+    recorder = EpisodeRecorder(algo, seed)
+    started = time.monotonic()
+    model.learn(total_timesteps=steps, callback=recorder)
+    wall = time.monotonic() - started
+    venv.close()
+    return recorder.episodes, wall, model.num_timesteps
+
+
+def running_success(episodes: list[Episode], window: int) -> tuple[np.ndarray, ...]:
+    """Steps, wall times and running success rate (last ``window`` episodes) per episode."""
+    success = np.array([e.success for e in episodes], dtype=float)
+    csum = np.concatenate([[0.0], np.cumsum(success)])
+    idx = np.arange(1, len(success) + 1)
+    lo = np.maximum(0, idx - window)
+    rate = (csum[idx] - csum[lo]) / (idx - lo)
+    return (np.array([e.steps for e in episodes]), np.array([e.wall_s for e in episodes]), rate)
+
+
+def write_summary(path: Path, results: Results, window: int) -> None:
+    lines = [
+        "# ACKTR vs PPO on ppmc/Clover-v0", "",
+        f"Success rate: training episodes (stochastic policy), the last {window} of a run.", "",
+        "| algo | seed | env steps | wall (s) | steps/s | episodes | final success | overall |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    per_algo: dict[str, list[tuple[float, float, float]]] = {}
+    for (algo, seed), (episodes, wall, steps) in results.items():
+        final = float(np.mean([e.success for e in episodes[-window:]])) if episodes else np.nan
+        overall = float(np.mean([e.success for e in episodes])) if episodes else np.nan
+        per_algo.setdefault(algo, []).append((final, wall, steps / wall))
+        lines.append(f"| {algo} | {seed} | {steps} | {wall:.0f} | {steps / wall:.0f} | "
+                     f"{len(episodes)} | {final:.2f} | {overall:.2f} |")
+    lines += ["", "| algo | seeds | final success (mean ± std) | wall (s, mean) | steps/s |",
+              "|---|---|---|---|---|"]
+    for algo, rows in per_algo.items():
+        table = np.array(rows)  # columns: final success, wall time, steps/s
+        done = table[np.isfinite(table[:, 0]), 0]  # runs that finished at least one episode
+        mean, std = (done.mean(), done.std()) if done.size else (np.nan, np.nan)
+        lines.append(f"| {algo} | {len(rows)} | {mean:.2f} ± {std:.2f} | "
+                     f"{table[:, 1].mean():.0f} | {table[:, 2].mean():.0f} |")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def plot(path: Path, results: Results, window: int) -> None:
+    """Mean over seeds (thick) and each seed (thin), against env steps and wall time."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    colors = {"acktr": "tab:red", "ppo": "tab:blue"}
+    for algo in sorted({a for a, _ in results}):
+        runs = [results[k] for k in results if k[0] == algo]
+        max_wall = max(wall for _, wall, _ in runs)
+        max_steps = max(steps for _, _, steps in runs)
+        for ax, column, grid in ((axes[0], 0, np.linspace(0, max_steps, 200)),
+                                 (axes[1], 1, np.linspace(0, max_wall, 200))):
+            curves = []
+            for episodes, _, _ in runs:
+                if not episodes:
+                    continue
+                curve = running_success(episodes, window)
+                x, rate = curve[column], curve[2]
+                ax.plot(x, rate, color=colors.get(algo), lw=0.6, alpha=0.35)
+                curves.append(np.interp(grid, x, rate, left=np.nan, right=rate[-1]))
+            if curves:
+                with warnings.catch_warnings():  # grid points before any run's first episode
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    mean = np.nanmean(curves, axis=0)
+                ax.plot(grid, mean, color=colors.get(algo), lw=2,
+                        label=f"{algo} ({len(runs)} seeds)")
+    axes[0].set(xlabel="env steps", ylabel=f"success rate (last {window} episodes)")
+    axes[1].set(xlabel="wall time (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(left=0)
+    if any(ax.get_legend_handles_labels()[0] for ax in axes):
+        axes[0].legend(loc="upper left")
+    fig.suptitle("ppmc/Clover-v0: ACKTR vs PPO")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, required=True, help="env steps per run")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--algos", nargs="+", choices=sorted(ALGOS), default=["acktr", "ppo"])
+    parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
+    parser.add_argument("--n-envs", type=int, default=0, help="0: the config's n_envs")
+    parser.add_argument("--window", type=int, default=100, help="episodes in the running mean")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+
+    th.set_num_threads(1)
+    config = TrainConfig.load(args.config)
+    n_envs = args.n_envs or config.num_envs
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: Results = {}
+    with (args.out / "episodes.csv").open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["algo", "seed", "steps", "wall_s", "success"])
+        for seed in args.seeds:
+            for algo in args.algos:
+                episodes, wall, steps = run(algo, seed, config, args.steps, n_envs)
+                results[(algo, seed)] = (episodes, wall, steps)
+                writer.writerows([e.algo, e.seed, e.steps, f"{e.wall_s:.2f}", int(e.success)]
+                                 for e in episodes)
+                fh.flush()
+                print(f"{algo} seed {seed}: {steps} steps in {wall:.0f} s, "
+                      f"{len(episodes)} episodes, {sum(e.success for e in episodes)} successful")
+    write_summary(args.out / "summary.md", results, args.window)
+    plot(args.out / "success.png", results, args.window)
+    print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,617 @@
+"""The MAVLink vehicle endpoint: what ground stations talk to, as sans-IO logic.
+
+``RoverVehicle`` owns identity (HEARTBEAT, AUTOPILOT_VERSION), arming, modes, parameters,
+commands, the mission protocol (``protocols.mission.VehicleMissionServer``), the executor and
+telemetry. It takes decoded messages, vehicle states and ``now`` and returns the messages to
+send; the process (``runtime.cli``) owns sockets and the clock. What each part does, and why, is
+set by what unmodified ground stations need (``reference/mavlink-vehicle.md``).
+
+Modes (ArduPilot Rover numbers, which MAVProxy and QGC pick for MAV_TYPE_GROUND_ROVER):
+
+* MANUAL (0): no autonomy; with no RC input here, the wheels are held at zero.
+* HOLD (4): stopped. Entered on mission completion and on failsafes.
+* AUTO (10): drive the mission with the policy while armed. Entering AUTO needs a mission;
+  a PAUSED mission resumes, a COMPLETE one starts over.
+
+The mission is ACTIVE (and the policy drives) exactly while the vehicle is armed and in AUTO;
+disarming or leaving AUTO pauses it. The policy's episode clock starts when it first becomes
+active. A mission uploaded while driving takes over at once, from its first item.
+
+Clocks: everything here runs on the injected ``now``. In lockstep that is the simulator's time,
+which runs faster than the wall clock: the GCS failsafe (FS_GCS_ENABLE, off by default as in
+ArduPilot) measures heartbeat gaps in that time, so enable it only with ``--realtime``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from protocols.contract import VehicleState
+from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, deg_to_e7, enu_to_ned, enu_yaw_to_ned_heading
+from protocols.mavlink import (
+    VEHICLE_CAPABILITIES,
+    VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+    MavState,
+    RoverMode,
+    command_ack,
+    decode_do_set_mode,
+    heartbeat,
+    mavlink2,
+)
+from protocols.mission import MissionServerSettings, VehicleMissionServer
+from runtime.executor import (
+    Completed,
+    ExecutorSettings,
+    MissionExecutor,
+    MissionState,
+    Reached,
+    RoverMissionValidator,
+    mission_waypoints,
+)
+
+# MAV_CMD numbers handled here.
+CMD_DO_SET_MODE = 176
+CMD_DO_SET_MISSION_CURRENT = 224
+CMD_MISSION_START = 300
+CMD_COMPONENT_ARM_DISARM = 400
+CMD_GET_HOME_POSITION = 410
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+MSG_ID_SET_MODE = 11  # ArduPilot acks SET_MODE with COMMAND_ACK.command = 11
+
+ARM_FORCE_MAGIC = (21196.0, 2989.0)  # MAVLink's force value, and MAVProxy's "arm throttle force"
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+# MAV_SEVERITY
+SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
+
+MAV_TYPE_GCS = 6
+MAV_PARAM_TYPE_REAL32 = 9
+
+# Message ids of the telemetry streams.
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_SYS_STATUS = 1
+MSG_MISSION_CURRENT = 42
+MSG_NAV_CONTROLLER_OUTPUT = 62
+MSG_VFR_HUD = 74
+MSG_AUTOPILOT_VERSION = 148
+MSG_HOME_POSITION = 242
+MSG_HEARTBEAT = 0
+
+DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
+    (MSG_SYS_STATUS, 1.0),
+    (MSG_GLOBAL_POSITION_INT, 0.25),
+    (MSG_LOCAL_POSITION_NED, 0.25),
+    (MSG_ATTITUDE, 0.25),
+    (MSG_NAV_CONTROLLER_OUTPUT, 0.5),
+    (MSG_MISSION_CURRENT, 1.0),
+    (MSG_VFR_HUD, 1.0),
+)
+
+_IMPLEMENTED_MODES = frozenset({RoverMode.MANUAL, RoverMode.HOLD, RoverMode.AUTO})
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One vehicle parameter: a REAL32 with a default and an inclusive valid range."""
+
+    name: str
+    default: float
+    low: float
+    high: float
+    description: str
+
+    def __post_init__(self) -> None:
+        if not 1 <= len(self.name) <= 16:
+            raise ValueError(f"parameter names are 1..16 characters, got {self.name!r}")
+        if not self.low <= self.default <= self.high:
+            raise ValueError(
+                f"{self.name}: default {self.default} outside [{self.low}, {self.high}]"
+            )
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("WP_BOX_M", 0.5, 0.05, 10.0, "half-width of the waypoint reach box (m)"),
+    Parameter("FS_GCS_ENABLE", 0.0, 0.0, 1.0, "1: HOLD when the GCS heartbeat stops"),
+    Parameter("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, "GCS heartbeat gap that trips the failsafe (s)"),
+    Parameter(
+        "FS_LINK_TIMEOUT", 1.5, 0.2, 30.0, "vehicle-state gap that trips the link failsafe (s)"
+    ),
+)
+
+
+@dataclass(frozen=True)
+class VehicleSettings:
+    """The vehicle endpoint's identity and timing."""
+
+    home: GeoOrigin = DEFAULT_ORIGIN
+    """Where the local ENU origin (the rover's start) lies on Earth, for lat/lon missions."""
+    system_id: int = VEHICLE_SYSTEM_ID
+    component_id: int = VEHICLE_COMPONENT_ID
+    heartbeat_interval_s: float = 1.0
+    stream_intervals_s: tuple[tuple[int, float], ...] = DEFAULT_STREAM_INTERVALS_S
+    parameters: tuple[Parameter, ...] = PARAMETERS
+
+    def __post_init__(self) -> None:
+        for name in ("system_id", "component_id"):
+            value = getattr(self, name)
+            if not 1 <= value <= 255:
+                raise ValueError(f"{name} must be in [1, 255], got {value}")
+        if not (math.isfinite(self.heartbeat_interval_s) and self.heartbeat_interval_s > 0):
+            raise ValueError(f"heartbeat_interval_s must be > 0, got {self.heartbeat_interval_s}")
+        for msg_id, interval in self.stream_intervals_s:
+            if not (math.isfinite(interval) and interval > 0):
+                raise ValueError(f"stream interval of message {msg_id} must be > 0, got {interval}")
+        if "WP_BOX_M" not in {p.name for p in self.parameters}:
+            raise ValueError("parameters must include WP_BOX_M")
+
+
+@dataclass(frozen=True)
+class Guidance:
+    """What the policy needs besides the state: the goal window and the episode time."""
+
+    goal_xy_m: tuple[float, float]
+    next_goal_xy_m: tuple[float, float]
+    elapsed_s: float
+
+
+@dataclass
+class _Stream:
+    interval_s: float | None
+    next_s: float = 0.0
+
+
+@dataclass
+class _Failsafes:
+    gcs: bool = False
+    link: bool = False
+    last_gcs_heartbeat_s: float | None = None
+    names: list[str] = field(default_factory=list)
+
+
+def _statustext(severity: int, text: str) -> Any:
+    return mavlink2.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
+
+
+class RoverVehicle:
+    """See the module docstring. ``handle`` / ``update`` / ``poll`` return messages to send."""
+
+    def __init__(self, settings: VehicleSettings | None = None) -> None:
+        self.settings = s = settings or VehicleSettings()
+        self.mission_server = VehicleMissionServer(
+            MissionServerSettings(system_id=s.system_id, component_id=s.component_id),
+            validator=RoverMissionValidator(),
+        )
+        self.params: dict[str, float] = {p.name: p.default for p in s.parameters}
+        self._param_specs = {p.name: p for p in s.parameters}
+        self._param_index = {p.name: i for i, p in enumerate(s.parameters)}
+        box = self.params["WP_BOX_M"]
+        self.executor = MissionExecutor(ExecutorSettings((box, box)))
+        self.mode = RoverMode.HOLD
+        self.armed = False
+        self.state: VehicleState | None = None
+        self._fs = _Failsafes()
+        self._next_heartbeat_s = 0.0
+        defaults = dict(s.stream_intervals_s)
+        streamable = (
+            MSG_SYS_STATUS, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, MSG_ATTITUDE,
+            MSG_NAV_CONTROLLER_OUTPUT, MSG_MISSION_CURRENT, MSG_VFR_HUD, MSG_HOME_POSITION,
+        )  # fmt: skip
+        self._default_intervals: dict[int, float | None] = {m: defaults.get(m) for m in streamable}
+        self._streams = {m: _Stream(i) for m, i in self._default_intervals.items()}
+        self._commands: dict[int, Callable[[Any, tuple[float, ...], float], list[Any]]] = {
+            CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            CMD_DO_SET_MODE: self._cmd_set_mode,
+            CMD_MISSION_START: self._cmd_mission_start,
+            CMD_DO_SET_MISSION_CURRENT: self._cmd_set_current,
+            CMD_GET_HOME_POSITION: self._cmd_home,
+            CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+            CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+        }
+
+    # --- public -----------------------------------------------------------------------------
+
+    @property
+    def system_status(self) -> MavState:
+        if self._fs.gcs or self._fs.link:
+            return MavState.CRITICAL
+        return MavState.ACTIVE if self.armed else MavState.STANDBY
+
+    @property
+    def mission_state(self) -> MissionState:
+        return self.executor.state
+
+    def heartbeat(self) -> Any:
+        return heartbeat(self.mode, self.armed, self.system_status)
+
+    def guidance(self, now: float) -> Guidance | None:
+        """The goal window while the policy should drive, None while the wheels must stop."""
+        if not (self.armed and self.mode is RoverMode.AUTO):
+            return None
+        if self.executor.state is not MissionState.ACTIVE:
+            return None
+        goal, next_goal = self.executor.goals()
+        return Guidance(goal, next_goal, self.executor.elapsed_s(now))
+
+    def handle(self, msg: Any, now: float) -> list[Any]:
+        """One message from a ground station."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.type == MAV_TYPE_GCS and msg.get_srcSystem() != self.settings.system_id:
+                return self._gcs_heartbeat(now)
+            return []
+        out = self.mission_server.handle(msg, now)
+        out += self._mission_events(now)
+        if out or (kind.startswith("MISSION_") and kind != "MISSION_SET_CURRENT"):
+            return out
+        if not self._addressed(msg):
+            return []
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            return self._command(msg, now)
+        if kind == "SET_MODE":
+            return self._set_mode_message(msg, now)
+        if kind == "MISSION_SET_CURRENT":
+            return self._set_current(int(msg.seq), now)
+        if kind == "PARAM_REQUEST_LIST":
+            return [self._param_value(name) for name in self.params]
+        if kind == "PARAM_REQUEST_READ":
+            return self._param_read(msg)
+        if kind == "PARAM_SET":
+            return self._param_set(msg)
+        return []
+
+    def update(self, state: VehicleState, now: float) -> list[Any]:
+        """A new vehicle state: reach checks, progress messages, link failsafe recovery."""
+        self.state = state
+        out: list[Any] = []
+        if self._fs.link:
+            self._fs.link = False
+            out.append(_statustext(SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
+        for event in self.executor.update(state):
+            if isinstance(event, Reached):
+                out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
+                out.append(_statustext(SEVERITY_INFO, f"Reached waypoint #{event.seq}"))
+            elif isinstance(event, Completed):
+                out.append(_statustext(SEVERITY_INFO, "Mission complete"))
+                self.mode = RoverMode.HOLD
+                out.append(self.heartbeat())
+        if out:
+            out.append(self._mission_current())
+        return out
+
+    def link_lost(self, now: float) -> list[Any]:
+        """The vehicle link stopped answering (FS_LINK_TIMEOUT): stop and HOLD."""
+        if self._fs.link:
+            return []
+        self._fs.link = True
+        return [
+            _statustext(SEVERITY_CRITICAL, "Failsafe: vehicle link lost, HOLD"),
+            *self._enter_hold(),
+        ]
+
+    @property
+    def link_timeout_s(self) -> float:
+        return self.params["FS_LINK_TIMEOUT"]
+
+    def poll(self, now: float) -> list[Any]:
+        """Timers: heartbeat, telemetry streams, mission retries, the GCS failsafe."""
+        out = self.mission_server.poll(now)
+        out += self._check_gcs_failsafe(now)
+        if now >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now + self.settings.heartbeat_interval_s
+            out.append(self.heartbeat())
+        for msg_id, stream in self._streams.items():
+            if stream.interval_s is None or now < stream.next_s:
+                continue
+            stream.next_s = now + stream.interval_s
+            msg = self._telemetry(msg_id, now)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    # --- modes and arming -------------------------------------------------------------------
+
+    def _enter_hold(self) -> list[Any]:
+        if self.mode is RoverMode.HOLD:
+            return []
+        self.mode = RoverMode.HOLD
+        self.executor.pause()
+        return [self.heartbeat(), self._mission_current()]
+
+    def _set_mode(self, mode: RoverMode | None, now: float) -> tuple[int, list[Any]]:
+        if mode is None or mode not in _IMPLEMENTED_MODES:
+            return UNSUPPORTED, []
+        if mode is RoverMode.AUTO and not self.executor.waypoints:
+            return FAILED, [_statustext(SEVERITY_WARNING, "AUTO refused: no mission")]
+        if mode is not RoverMode.AUTO:
+            self.executor.pause()
+        elif self.executor.state is MissionState.COMPLETE:
+            self.executor.restart()
+        self.mode = mode
+        self._activate(now)
+        return ACCEPTED, [self.heartbeat(), self._mission_current()]
+
+    def _activate(self, now: float) -> None:
+        """Start or resume the mission whenever armed and in AUTO, pause otherwise."""
+        if self.armed and self.mode is RoverMode.AUTO:
+            self.executor.start(now)
+        else:
+            self.executor.pause()
+
+    def _cmd_arm(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        if p[0] == 0.0:
+            self.armed = False
+            self._activate(now)
+            return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Disarmed")]
+        if p[0] != 1.0:
+            return [command_ack(msg, DENIED)]
+        if self.state is None and p[1] not in ARM_FORCE_MAGIC:
+            return [
+                command_ack(msg, TEMPORARILY_REJECTED),
+                _statustext(SEVERITY_WARNING, "PreArm: no vehicle state yet"),
+            ]
+        self.armed = True
+        self._activate(now)
+        return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Armed"), self.heartbeat()]
+
+    def _cmd_set_mode(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        result, out = self._set_mode(decode_do_set_mode(p[0], p[1], p[2]), now)
+        return [command_ack(msg, result), *out]
+
+    def _set_mode_message(self, msg: Any, now: float) -> list[Any]:
+        mode: RoverMode | None = None
+        if msg.base_mode & 1:
+            try:
+                mode = RoverMode(msg.custom_mode)
+            except ValueError:
+                mode = None
+        result, out = self._set_mode(mode, now)
+        ack = mavlink2.MAVLink_command_ack_message(
+            MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        return [ack, *out]
+
+    # --- mission ----------------------------------------------------------------------------
+
+    def _mission_events(self, now: float) -> list[Any]:
+        out: list[Any] = []
+        for event in self.mission_server.pop_events():
+            waypoints = mission_waypoints(event.items, self.settings.home)
+            self.executor.load(waypoints)
+            if waypoints:
+                out.append(_statustext(SEVERITY_INFO, f"New mission: {len(waypoints)} waypoints"))
+                self._activate(now)
+            else:
+                out.append(_statustext(SEVERITY_INFO, "Mission cleared"))
+                if self.mode is RoverMode.AUTO:
+                    out += self._enter_hold()
+            out.append(self._mission_current())
+        return out
+
+    def _cmd_mission_start(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        first = int(p[0]) if math.isfinite(p[0]) else 0
+        if not self.executor.waypoints:
+            return [command_ack(msg, FAILED), _statustext(SEVERITY_WARNING, "No mission")]
+        if not self.executor.restart(first):
+            return [command_ack(msg, DENIED)]
+        self.mode = RoverMode.AUTO
+        self._activate(now)
+        return [command_ack(msg, ACCEPTED), self.heartbeat(), self._mission_current()]
+
+    def _cmd_set_current(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        if not math.isfinite(p[0]):
+            return [command_ack(msg, DENIED)]
+        out = self._set_current(int(p[0]), now)
+        if not out:
+            return [command_ack(msg, FAILED)]
+        return [command_ack(msg, ACCEPTED), *out]
+
+    def _set_current(self, seq: int, now: float) -> list[Any]:
+        if seq < 0 or seq >= len(self.mission_server.mission):
+            return []
+        if not self.executor.set_current(seq):
+            return []
+        self._activate(now)
+        return [self._mission_current()]
+
+    # --- parameters -------------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> Any:
+        return mavlink2.MAVLink_param_value_message(
+            name.encode("ascii"),
+            self.params[name],
+            MAV_PARAM_TYPE_REAL32,
+            len(self.params),
+            self._param_index[name],
+        )
+
+    def _param_read(self, msg: Any) -> list[Any]:
+        if msg.param_index >= 0:
+            names = list(self.params)
+            if msg.param_index >= len(names):
+                return []
+            return [self._param_value(names[msg.param_index])]
+        name = _param_name(msg.param_id)
+        return [self._param_value(name)] if name in self.params else []
+
+    def _param_set(self, msg: Any) -> list[Any]:
+        name = _param_name(msg.param_id)
+        spec = self._param_specs.get(name)
+        if spec is None:
+            return [_statustext(SEVERITY_WARNING, f"Unknown parameter {name}")]
+        value = float(msg.param_value)
+        if not (math.isfinite(value) and spec.low <= value <= spec.high):
+            # Answered with the unchanged value, as ArduPilot does, so the GCS sees the refusal.
+            return [
+                _statustext(SEVERITY_WARNING, f"{name} must be in [{spec.low:g}, {spec.high:g}]"),
+                self._param_value(name),
+            ]
+        self.params[name] = value
+        if name == "WP_BOX_M":
+            self.executor.settings = ExecutorSettings((value, value))
+        return [self._param_value(name)]
+
+    # --- commands ---------------------------------------------------------------------------
+
+    def _addressed(self, msg: Any) -> bool:
+        target_system = getattr(msg, "target_system", 0)
+        target_component = getattr(msg, "target_component", 0)
+        return target_system in (0, self.settings.system_id) and target_component in (
+            0,
+            self.settings.component_id,
+        )
+
+    def _command(self, msg: Any, now: float) -> list[Any]:
+        if msg.get_type() == "COMMAND_INT":
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
+        else:
+            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                      msg.param7)  # fmt: skip
+        handler = self._commands.get(msg.command)
+        if handler is None:
+            return [command_ack(msg, UNSUPPORTED)]
+        return handler(msg, tuple(float(v) for v in params), now)
+
+    def _cmd_home(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        return [command_ack(msg, ACCEPTED), self._home_position(now)]
+
+    def _cmd_message_interval(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        msg_id, interval_us = int(p[0]), p[1]
+        if msg_id not in self._streams or not math.isfinite(interval_us):
+            return [command_ack(msg, FAILED)]
+        stream = self._streams[msg_id]
+        if interval_us < 0:
+            stream.interval_s = None
+        elif interval_us == 0:
+            stream.interval_s = self._default_intervals[msg_id]
+        else:
+            stream.interval_s = interval_us / 1e6
+        stream.next_s = now
+        return [command_ack(msg, ACCEPTED)]
+
+    def _cmd_request_message(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        reply: Any = None
+        if msg_id == MSG_AUTOPILOT_VERSION:
+            reply = self._autopilot_version()
+        elif msg_id == MSG_HEARTBEAT:
+            reply = self.heartbeat()
+        elif msg_id in self._streams:
+            reply = self._telemetry(msg_id, now)
+        if reply is None:
+            return [command_ack(msg, FAILED)]
+        return [command_ack(msg, ACCEPTED), reply]
+
+    def _cmd_capabilities(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
+        return [command_ack(msg, ACCEPTED), self._autopilot_version()]
+
+    # --- failsafes --------------------------------------------------------------------------
+
+    def _gcs_heartbeat(self, now: float) -> list[Any]:
+        self._fs.last_gcs_heartbeat_s = now
+        if self._fs.gcs:
+            self._fs.gcs = False
+            return [_statustext(SEVERITY_NOTICE, "Failsafe cleared: GCS heartbeat")]
+        return []
+
+    def _check_gcs_failsafe(self, now: float) -> list[Any]:
+        last = self._fs.last_gcs_heartbeat_s
+        if self._fs.gcs or last is None or self.params["FS_GCS_ENABLE"] < 0.5:
+            return []
+        if now - last <= self.params["FS_GCS_TIMEOUT"]:
+            return []
+        self._fs.gcs = True
+        return [_statustext(SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
+                *self._enter_hold()]  # fmt: skip
+
+    # --- telemetry --------------------------------------------------------------------------
+
+    def _mission_current(self) -> Any:
+        current = self.executor.current
+        return mavlink2.MAVLink_mission_current_message(
+            current.seq if current is not None else 0,
+            len(self.mission_server.mission),
+            int(self.executor.state),
+            1 if self.mode is RoverMode.AUTO else 0,
+        )
+
+    def _autopilot_version(self) -> Any:
+        zero8 = [0] * 8
+        return mavlink2.MAVLink_autopilot_version_message(
+            VEHICLE_CAPABILITIES, 1, 0, 0, 0, zero8, zero8, zero8, 0, 0, 0, [0] * 18
+        )
+
+    def _home_position(self, now: float) -> Any:
+        home = self.settings.home
+        return mavlink2.MAVLink_home_position_message(
+            deg_to_e7(home.lat_deg), deg_to_e7(home.lon_deg), round(home.alt_m * 1000),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, round(now * 1e6),
+        )  # fmt: skip
+
+    def _telemetry(self, msg_id: int, now: float) -> Any:
+        if msg_id == MSG_MISSION_CURRENT:
+            return self._mission_current()
+        if msg_id == MSG_HOME_POSITION:
+            return self._home_position(now)
+        if msg_id == MSG_SYS_STATUS:
+            return mavlink2.MAVLink_sys_status_message(
+                0, 0, 0, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        state = self.state
+        if state is None:
+            return None
+        boot_ms = round(now * 1000) & 0xFFFFFFFF
+        north, east, down = enu_to_ned(*state.position_m)
+        vn, ve, vd = enu_to_ned(*state.velocity_world_m_s)
+        heading = enu_yaw_to_ned_heading(state.yaw_rad)
+        if msg_id == MSG_LOCAL_POSITION_NED:
+            return mavlink2.MAVLink_local_position_ned_message(
+                boot_ms, north, east, down, vn, ve, vd
+            )
+        if msg_id == MSG_GLOBAL_POSITION_INT:
+            lat, lon, alt = self.settings.home.from_enu(*state.position_m)
+            return mavlink2.MAVLink_global_position_int_message(
+                boot_ms, deg_to_e7(lat), deg_to_e7(lon), round(alt * 1000),
+                round(state.position_m[2] * 1000), _cm(vn), _cm(ve), _cm(vd),
+                round(math.degrees(heading) % 360 * 100) % 36000,
+            )  # fmt: skip
+        if msg_id == MSG_ATTITUDE:
+            wx, wy, wz = state.angular_velocity_body_rad_s
+            return mavlink2.MAVLink_attitude_message(
+                boot_ms, state.roll_rad, -state.pitch_rad, heading, wx, -wy, -wz
+            )
+        if msg_id == MSG_VFR_HUD:
+            speed = math.hypot(vn, ve)
+            return mavlink2.MAVLink_vfr_hud_message(
+                speed, speed, round(math.degrees(heading)) % 360, 0, -down, -vd
+            )
+        if msg_id == MSG_NAV_CONTROLLER_OUTPUT:
+            current = self.executor.current
+            bearing, dist = 0, 0.0
+            if current is not None:
+                dx, dy = current.x_m - state.position_m[0], current.y_m - state.position_m[1]
+                bearing = round(math.degrees(enu_yaw_to_ned_heading(math.atan2(dy, dx))))
+                dist = math.hypot(dx, dy)
+            return mavlink2.MAVLink_nav_controller_output_message(
+                0.0, 0.0, bearing, bearing, min(65535, round(dist)), 0.0, 0.0, 0.0
+            )
+        return None
+
+
+def _cm(v_m_s: float) -> int:
+    return max(-32768, min(32767, round(v_m_s * 100)))
+
+
+def _param_name(raw: Any) -> str:
+    text = raw.decode("ascii", "replace") if isinstance(raw, bytes) else str(raw)
+    return text.split("\x00", 1)[0]

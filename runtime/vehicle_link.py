@@ -1,0 +1,202 @@
+"""The runtime's one small interface to the vehicle's motors and sensors, and its SITL form.
+
+On the real rover this link is the motor and sensor drivers; in simulation it is ArduPilot's
+JSON-SITL protocol to ``ppmc-sim`` (DESIGN.md). Everything above it sees only
+``protocols.contract.VehicleState`` in local ENU, so the policy is fed the same numbers on
+either. The link is also the runtime's clock in lockstep: the state's ``time_s`` is the
+simulator's timestamp.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import select
+import socket
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from protocols.contract import VehicleState
+from protocols.geo import ned_heading_to_enu_yaw, ned_to_enu
+from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+
+STATE_EXTRA_KEY = "ppmc_state"
+"""Reply key under which ppmc-sim sends the exact ENU VehicleState (see ``sim_vehicle.cli``)."""
+
+
+class VehicleLink(Protocol):
+    """Send wheel commands, receive the state they led to."""
+
+    def exchange(self, left_rad_s: float, right_rad_s: float) -> VehicleState | None:
+        """Apply the commands for one control period; the new state, or None if none came."""
+        ...
+
+    def close(self) -> None: ...
+
+
+def _rotation_frd_to_ned(roll: float, pitch: float, yaw: float) -> list[list[float]]:
+    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+
+
+def _vec(value: Any, length: int, name: str) -> tuple[float, ...]:
+    if not isinstance(value, list) or len(value) != length:
+        raise ValueError(f"{name} must be a list of {length} numbers, got {value!r}")
+    out = tuple(float(v) for v in value)
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return out
+
+
+def _state_from_extra(extra: Any) -> VehicleState:
+    if not isinstance(extra, dict):
+        raise ValueError(f"{STATE_EXTRA_KEY} must be an object, got {extra!r}")
+    try:
+        return VehicleState(
+            time_s=float(extra["time_s"]),
+            position_m=_vec(extra["position_m"], 3, "position_m"),  # type: ignore[arg-type]
+            velocity_world_m_s=_vec(extra["velocity_world_m_s"], 3, "velocity_world_m_s"),  # type: ignore[arg-type]
+            velocity_body_m_s=_vec(extra["velocity_body_m_s"], 3, "velocity_body_m_s"),  # type: ignore[arg-type]
+            angular_velocity_body_rad_s=_vec(  # type: ignore[arg-type]
+                extra["angular_velocity_body_rad_s"], 3, "angular_velocity_body_rad_s"
+            ),
+            roll_rad=float(extra["roll_rad"]),
+            pitch_rad=float(extra["pitch_rad"]),
+            yaw_rad=float(extra["yaw_rad"]),
+            wheel_speeds_rad_s=_vec(extra["wheel_speeds_rad_s"], 4, "wheel_speeds_rad_s"),  # type: ignore[arg-type]
+            wheel_torques_nm=_vec(extra["wheel_torques_nm"], 4, "wheel_torques_nm"),  # type: ignore[arg-type]
+        )
+    except (KeyError, TypeError) as error:
+        raise ValueError(f"{STATE_EXTRA_KEY} is malformed: {error!r}") from None
+
+
+def state_from_ned(reply: StateReply) -> VehicleState:
+    """The ENU VehicleState from ArduPilot's NED / body-FRD fields alone (any JSON backend).
+
+    Exact up to the last bits of yaw and the body velocity, which are recomputed; wheel speeds
+    and torques default to zero when the backend does not send them.
+    """
+    roll_ned, pitch_ned, yaw_ned = reply.euler_rad
+    rot = _rotation_frd_to_ned(roll_ned, pitch_ned, yaw_ned)
+    v = reply.velocity_ned_m_s
+    v_frd = [sum(rot[r][c] * v[r] for r in range(3)) for c in range(3)]  # R^T v
+    gx, gy, gz = reply.gyro_rad_s
+    return VehicleState(
+        time_s=reply.timestamp_s,
+        position_m=ned_to_enu(*reply.position_ned_m),
+        velocity_world_m_s=ned_to_enu(*reply.velocity_ned_m_s),
+        velocity_body_m_s=(v_frd[0], -v_frd[1], -v_frd[2]),
+        angular_velocity_body_rad_s=(gx, -gy, -gz),
+        roll_rad=roll_ned,
+        pitch_rad=-pitch_ned,
+        yaw_rad=ned_heading_to_enu_yaw(yaw_ned),
+        wheel_speeds_rad_s=reply.wheel_speeds_rad_s or (0.0, 0.0, 0.0, 0.0),
+        wheel_torques_nm=reply.wheel_torques_nm or (0.0, 0.0, 0.0, 0.0),
+    )
+
+
+def state_from_reply(reply: StateReply) -> VehicleState:
+    """The exact state from ppmc-sim's ENU extra when present, else rebuilt from NED."""
+    extra = reply.extra.get(STATE_EXTRA_KEY)
+    return state_from_ned(reply) if extra is None else _state_from_extra(extra)
+
+
+@dataclass(frozen=True)
+class SitlLinkSettings:
+    """The JSON-SITL link to a physics backend."""
+
+    host: str = "127.0.0.1"
+    port: int = 9002
+    frame_rate_hz: int = 10
+    """Physics step per servo packet; the runtime's control period (0.1 s -> 10 Hz)."""
+    max_wheel_speed_rad_s: float = 2.0
+    """Wheel speed that full PWM (2000 us) stands for, the policy contract's action scale."""
+    resend_s: float = 0.25
+    """Resend the same frame (same frame_count) after this long without a reply."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.port <= 65535:
+            raise ValueError(f"port must be in [1, 65535], got {self.port}")
+        if not 1 <= self.frame_rate_hz <= 65535:
+            raise ValueError(f"frame_rate_hz must be in [1, 65535], got {self.frame_rate_hz}")
+        for name in ("max_wheel_speed_rad_s", "resend_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be > 0, got {value!r}")
+
+
+class SitlLink:
+    """Lockstep client of a JSON-SITL backend: one servo frame out, one state reply back.
+
+    Replies carry no frame number, so a late duplicate (the answer to a resend) is told apart by
+    its timestamp: a reply with the same timestamp as the last accepted one is dropped. Bad
+    replies are counted and dropped.
+    """
+
+    def __init__(self, settings: SitlLinkSettings | None = None) -> None:
+        self.settings = settings or SitlLinkSettings()
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("0.0.0.0", 0))
+        self._address = (self.settings.host, self.settings.port)
+        self._frame_count = 0
+        self._last_timestamp_s: float | None = None
+        self.bad_replies = 0
+        self.resends = 0
+
+    def _normalized(self, wheel_rad_s: float) -> float:
+        if not math.isfinite(wheel_rad_s):
+            return 0.0
+        return wheel_rad_s / self.settings.max_wheel_speed_rad_s
+
+    def exchange(
+        self, left_rad_s: float, right_rad_s: float, timeout_s: float = 1.0
+    ) -> VehicleState | None:
+        self._frame_count = (self._frame_count + 1) & 0xFFFFFFFF
+        packet = ServoPacket.from_commands(
+            self._normalized(left_rad_s),
+            self._normalized(right_rad_s),
+            self.settings.frame_rate_hz,
+            self._frame_count,
+        ).encode()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._send(packet)
+            resend_at = min(deadline, time.monotonic() + self.settings.resend_s)
+            while (remaining := resend_at - time.monotonic()) > 0:
+                ready, _, _ = select.select([self._sock], [], [], remaining)
+                if not ready:
+                    break
+                state = self._receive()
+                if state is not None:
+                    return state
+            if time.monotonic() >= deadline:
+                return None
+            self.resends += 1
+
+    def _send(self, packet: bytes) -> None:
+        with contextlib.suppress(OSError):  # backend not up yet: the resend timer tries again
+            self._sock.sendto(packet, self._address)
+
+    def _receive(self) -> VehicleState | None:
+        try:
+            data = self._sock.recv(65536)
+        except OSError:  # ECONNREFUSED from an earlier send to a closed port
+            return None
+        try:
+            state = state_from_reply(StateReply.decode(data))
+        except (SitlProtocolError, ValueError):
+            self.bad_replies += 1
+            return None
+        if state.time_s == self._last_timestamp_s:
+            return None  # the answer to a resend of the frame already answered
+        self._last_timestamp_s = state.time_s
+        return state
+
+    def close(self) -> None:
+        self._sock.close()

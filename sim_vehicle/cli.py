@@ -1,0 +1,299 @@
+"""``ppmc-sim``: the simulated CLOVER as an ArduPilot JSON-SITL physics backend over UDP.
+
+Usage::
+
+    ppmc-sim --map 1 [--port 9002] [--host 127.0.0.1] [--realtime] [--log path.csv]
+             [--start-x M] [--start-y M] [--start-yaw RAD]
+
+Lockstep on the servo packet (``protocols.sitl_json``): every NEW ``frame_count`` sets the wheel
+commands from PWM channel 1 (left pair) and 3 (right pair), steps the world by 1/frame_rate
+seconds and answers the sender with the state. A repeated ``frame_count`` is a resend (the reply
+was lost): it is answered again without stepping. A ``frame_count`` lower than the last one means
+the autopilot restarted: the rover goes back to its start pose and time restarts at 0.
+
+The step is a whole number of physics steps (5 ms by default): a frame rate that does not divide
+the physics rate is rounded to the nearest whole number of steps (at least one) and reported once
+on stderr. That is safe because the autopilot advances its clock by the change in ``timestamp``,
+which always tells the truth.
+
+Besides ArduPilot's mandatory fields, each reply carries ``wheel_speeds_rad_s`` and
+``wheel_torques_nm`` and ``ppmc_state``: the exact ``protocols.contract.VehicleState`` in ENU,
+so the runtime feeds its policy bit-for-bit what the in-process env would (NED <-> ENU round
+trips lose the last bits of the yaw and the body velocity). ArduPilot ignores the extra keys.
+
+The ground-truth log (``--log``) is CSV with one row per stepped frame, the state after the step:
+``time_s,x_m,y_m,z_m,yaw_rad,left_rad_s,right_rad_s`` (ENU; the wheel commands applied during the
+step), plus one row at time 0 after every reset. Bad packets are counted and ignored.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from protocols.contract import VehicleState
+from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
+from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from sim_vehicle.settings import SimSettings
+from sim_vehicle.terrain import map_params
+
+STATE_EXTRA_KEY = "ppmc_state"
+"""Extra reply key holding the exact VehicleState (ENU, the contract's field names)."""
+
+
+@dataclass(frozen=True)
+class SimServerSettings:
+    """What ``ppmc-sim`` serves and how."""
+
+    map_name: str = "1"
+    host: str = "127.0.0.1"
+    port: int = 9002
+    """0 picks a free port; the bound port is printed on stdout either way."""
+    realtime: bool = False
+    """Pace physics time by the wall clock (replies wait until their time has come)."""
+    log_path: Path | None = None
+    start_x_m: float = 0.0
+    start_y_m: float = 0.0
+    start_yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        map_params(self.map_name)  # ValueError for an unknown map
+        if not 0 <= self.port <= 65535:
+            raise ValueError(f"port must be in [0, 65535], got {self.port}")
+        for name in ("start_x_m", "start_y_m", "start_yaw_rad"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+
+
+def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Body (FLU) -> world (ENU) rotation of Bullet's Euler angles: Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
+        math.cos(yaw), math.sin(yaw),
+    )  # fmt: skip
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def state_to_dict(state: VehicleState) -> dict[str, Any]:
+    """The VehicleState as plain JSON values (floats round-trip exactly through json)."""
+    return {
+        "time_s": state.time_s,
+        "position_m": list(state.position_m),
+        "velocity_world_m_s": list(state.velocity_world_m_s),
+        "velocity_body_m_s": list(state.velocity_body_m_s),
+        "angular_velocity_body_rad_s": list(state.angular_velocity_body_rad_s),
+        "roll_rad": state.roll_rad,
+        "pitch_rad": state.pitch_rad,
+        "yaw_rad": state.yaw_rad,
+        "wheel_speeds_rad_s": list(state.wheel_speeds_rad_s),
+        "wheel_torques_nm": list(state.wheel_torques_nm),
+    }
+
+
+def state_reply(
+    state: VehicleState, previous: VehicleState | None, gravity_m_s2: float
+) -> StateReply:
+    """The JSON-SITL reply for ``state``: NED / body FRD as ArduPilot expects, plus extras.
+
+    The accelerometer reads specific force (acceleration minus gravity) in the body frame; the
+    acceleration is the velocity change since ``previous`` (zero on the first frame).
+    """
+    ax = ay = az = 0.0
+    if previous is not None and state.time_s > previous.time_s:
+        dt = state.time_s - previous.time_s
+        ax, ay, az = (
+            (v - u) / dt
+            for v, u in zip(state.velocity_world_m_s, previous.velocity_world_m_s, strict=True)
+        )
+    rot = _rotation(state.roll_rad, state.pitch_rad, state.yaw_rad)
+    f_flu = rot.T @ np.array([ax, ay, az + gravity_m_s2])
+    wx, wy, wz = state.angular_velocity_body_rad_s
+    return StateReply(
+        timestamp_s=state.time_s,
+        gyro_rad_s=(wx, -wy, -wz),
+        accel_body_m_s2=(float(f_flu[0]), -float(f_flu[1]), -float(f_flu[2])),
+        position_ned_m=enu_to_ned(*state.position_m),
+        velocity_ned_m_s=enu_to_ned(*state.velocity_world_m_s),
+        attitude_rad=(state.roll_rad, -state.pitch_rad, enu_yaw_to_ned_heading(state.yaw_rad)),
+        wheel_speeds_rad_s=state.wheel_speeds_rad_s,
+        wheel_torques_nm=state.wheel_torques_nm,
+        extra={STATE_EXTRA_KEY: state_to_dict(state)},
+    )
+
+
+class _Stop(Exception):
+    """Raised from the signal handler so a blocking recvfrom ends at once."""
+
+
+class SimServer:
+    """The lockstep loop around a CloverWorld; replies go to whoever sent the frame."""
+
+    def __init__(self, settings: SimServerSettings, physics: SimSettings | None = None) -> None:
+        from sim_vehicle.world import CloverWorld  # pybullet is slow to import: after arg checks
+
+        self.settings = settings
+        self.physics = physics or SimSettings()
+        self.world = CloverWorld(settings.map_name, self.physics)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((settings.host, settings.port))
+        self.port: int = self.sock.getsockname()[1]
+        self.frames = self.resends = self.resets = self.bad_packets = 0
+        self._last_count: int | None = None
+        self._last_reply = b""
+        self._warned_rates: set[int] = set()
+        self._log: IO[str] | None = None
+        if settings.log_path is not None:
+            self._log = settings.log_path.open("w", encoding="utf-8", buffering=1)  # tail -f
+            self._log.write("time_s,x_m,y_m,z_m,yaw_rad,left_rad_s,right_rad_s\n")
+        self._reset()
+
+    def _reset(self) -> None:
+        s = self.settings
+        self._state = self.world.reset(s.start_x_m, s.start_y_m, s.start_yaw_rad)
+        self._previous: VehicleState | None = None
+        self._wall0 = time.monotonic()
+        self._log_row(self._state, (0.0, 0.0))
+
+    def _log_row(self, state: VehicleState, command: tuple[float, float]) -> None:
+        if self._log is not None:
+            x, y, z = state.position_m
+            self._log.write(
+                f"{state.time_s:.3f},{x!r},{y!r},{z!r},{state.yaw_rad!r},"
+                f"{command[0]!r},{command[1]!r}\n"
+            )
+
+    def steps_for(self, frame_rate_hz: int) -> int:
+        """Physics steps per frame: the nearest whole number, at least one."""
+        physics_hz = 1.0 / self.physics.physics_dt_s
+        steps = max(1, round(physics_hz / frame_rate_hz))
+        exact = abs(steps * frame_rate_hz - physics_hz) <= 1e-6
+        if not exact and frame_rate_hz not in self._warned_rates:
+            self._warned_rates.add(frame_rate_hz)
+            print(
+                f"ppmc-sim: frame rate {frame_rate_hz} Hz does not divide the physics rate "
+                f"{physics_hz:g} Hz; stepping {steps * self.physics.physics_dt_s:g} s per frame",
+                file=sys.stderr,
+            )
+        return steps
+
+    def handle(self, data: bytes) -> bytes | None:
+        """One datagram in, the reply out (None for a bad packet)."""
+        try:
+            packet = ServoPacket.decode(data)
+        except (SitlProtocolError, ValueError):
+            self.bad_packets += 1
+            return None
+        if packet.frame_rate_hz == 0:
+            self.bad_packets += 1
+            return None
+        if self._last_count is not None and packet.frame_count == self._last_count:
+            self.resends += 1
+            return self._last_reply
+        if self._last_count is not None and packet.frame_count < self._last_count:
+            self.resets += 1
+            self._reset()
+        self._last_count = packet.frame_count
+        max_speed = self.physics.max_wheel_speed_rad_s
+        command = (packet.left_command * max_speed, packet.right_command * max_speed)
+        self.world.command(*command)
+        self.world.step(self.steps_for(packet.frame_rate_hz))
+        self._previous, self._state = self._state, self.world.state()
+        self.frames += 1
+        self._log_row(self._state, command)
+        self._last_reply = state_reply(
+            self._state, self._previous, self.physics.gravity_m_s2
+        ).encode()
+        if self.settings.realtime:
+            delay = self._wall0 + self._state.time_s - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        return self._last_reply
+
+    def serve(self) -> None:
+        while True:
+            data, sender = self.sock.recvfrom(65536)
+            reply = self.handle(data)
+            if reply is not None:
+                try:
+                    self.sock.sendto(reply, sender)
+                except OSError:
+                    self.bad_packets += 1  # e.g. an unreachable sender; it will resend
+
+    def close(self) -> None:
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        self.sock.close()
+        self.world.close()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ppmc-sim", description="CLOVER on a rough map, as an ArduPilot JSON-SITL backend."
+    )
+    parser.add_argument("--map", required=True, help="terrain: 1, 2, 3, flat or random:SEED")
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    parser.add_argument("--port", type=int, default=9002, help="UDP port (0: any free port)")
+    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock")
+    parser.add_argument("--log", type=Path, help="ground-truth path CSV to write")
+    parser.add_argument("--start-x", type=float, default=0.0, help="start x east (m)")
+    parser.add_argument("--start-y", type=float, default=0.0, help="start y north (m)")
+    parser.add_argument("--start-yaw", type=float, default=0.0, help="start yaw (rad, ENU)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        settings = SimServerSettings(
+            map_name=args.map,
+            host=args.host,
+            port=args.port,
+            realtime=args.realtime,
+            log_path=args.log,
+            start_x_m=args.start_x,
+            start_y_m=args.start_y,
+            start_yaw_rad=args.start_yaw,
+        )
+        server = SimServer(settings)
+    except (ValueError, OSError) as error:
+        print(f"ppmc-sim: {error}", file=sys.stderr)
+        return 2
+
+    def stop(signum: int, frame: object) -> None:
+        raise _Stop
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    print(f"ppmc-sim: listening on udp {settings.host}:{server.port}", flush=True)
+    try:
+        server.serve()
+    except _Stop:
+        pass
+    finally:
+        server.close()
+    print(
+        f"ppmc-sim: {server.frames} frames, {server.resends} resends, {server.resets} resets, "
+        f"{server.bad_packets} bad packets",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,207 @@
+"""The real `ppmc-gcs` CLI against a real simulated rover (ppmc-sim + ppmc-runtime), over UDP.
+
+Every call is a separate `ppmc-gcs` process, as a user or a script would run it. Missions are
+a few metres long so the whole file stays well under a minute or two on a 2-core CI machine.
+Tests that drive use the runtime's --realtime pacing: in lockstep the rover finishes a short
+mission before the next `ppmc-gcs` process has even started, and the point here is to watch
+(and replace) a mission while it is being driven.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from ground_station.link import EXIT_FAILED, EXIT_TIMEOUT, EXIT_USAGE
+from ground_station.missions import local_mission
+from protocols.geo import DEFAULT_ORIGIN
+from protocols.mission import MissionItem
+from protocols.wpl import format_wpl, read_wpl
+from tests.ground_station.helpers import SimulatedRover, free_udp_port, gcs_command, run_gcs
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+MISSIONS = Path(__file__).resolve().parents[2] / "configs" / "missions"
+REACHED = re.compile(r"reached waypoint (\d+)/(\d+) \(seq \d+\) at (-?[\d.]+) m E, (-?[\d.]+) m N")
+BOX_M = 0.75
+"""The runtime's reach box is +-0.5 m; positions are from the last GLOBAL_POSITION_INT (4 Hz)."""
+
+
+class Rover:
+    def __init__(self, sim: SimulatedRover, port: int, workdir: Path) -> None:
+        self.sim, self.port, self.workdir = sim, port, workdir
+        self.killed = False
+
+    def gcs(self, *args: str, expect: int = 0, timeout_s: float = 60.0) -> str:
+        done = run_gcs(self.port, *args, timeout_s=timeout_s, cwd=self.workdir)
+        if done.returncode != expect:
+            raise AssertionError(
+                f"ppmc-gcs {' '.join(args)} exited {done.returncode}, expected {expect}\n"
+                f"stdout:\n{done.stdout}\nstderr:\n{done.stderr}\n{self.sim.logs()}"
+            )
+        return done.stdout + done.stderr
+
+    def stored_mission(self) -> list[MissionItem]:
+        path = self.workdir / "stored.waypoints"
+        self.gcs("download", str(path))
+        return read_wpl(path)
+
+
+def _rover(model: Path, tmp_path: Path, realtime: bool) -> Iterator[Rover]:
+    port = free_udp_port()
+    with SimulatedRover(model, port, tmp_path, realtime=realtime) as sim:
+        rover = Rover(sim, port, tmp_path)
+        yield rover
+        if not rover.killed:
+            sim.check_alive()  # a crash during the test is a failure even if the CLI coped
+
+
+@pytest.fixture
+def rover(p_controller_onnx: Path, tmp_path: Path) -> Iterator[Rover]:
+    yield from _rover(p_controller_onnx, tmp_path, realtime=False)
+
+
+@pytest.fixture
+def realtime_rover(p_controller_onnx: Path, tmp_path: Path) -> Iterator[Rover]:
+    yield from _rover(p_controller_onnx, tmp_path, realtime=True)
+
+
+def same_mission(a: list[MissionItem], b: list[MissionItem]) -> bool:
+    return [(i.frame, i.command, i.current, i.x, i.y, i.z) for i in a] == [
+        (i.frame, i.command, i.current, i.x, i.y, i.z) for i in b
+    ]
+
+
+def reaches(output: str) -> list[tuple[int, int, float, float]]:
+    return [(int(n), int(t), float(e), float(m)) for n, t, e, m in REACHED.findall(output)]
+
+
+def near(east: float, north: float, target: tuple[float, float]) -> bool:
+    return abs(east - target[0]) <= BOX_M and abs(north - target[1]) <= BOX_M
+
+
+def test_upload_download_clear_round_trip(rover: Rover, tmp_path: Path) -> None:
+    case4 = MISSIONS / "case4.waypoints"
+    tlog = tmp_path / "upload.tlog"
+    out = rover.gcs("--tlog", str(tlog), "upload", str(case4))
+    assert "upload: 2/2 items" in out and "uploaded 2 items" in out
+
+    assert same_mission(rover.stored_mission(), read_wpl(case4))
+    table = rover.gcs("download").splitlines()
+    rows = [line.split() for line in table if line.split()[:1] in (["0"], ["1"])]
+    assert [r[3] for r in rows] == ["NAV_WAYPOINT", "NAV_WAYPOINT"]
+    local = [float(v) for r in rows for v in r[7:9]]
+    assert local == pytest.approx([0.0, 8.0, 3.0, 10.0], abs=0.02)
+
+    # The tlog holds both directions in MAVProxy's format, readable by pymavlink.
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    seen: Counter[tuple[int, str]] = Counter()
+    while (msg := log.recv_match()) is not None:
+        seen[(msg.get_srcSystem(), msg.get_type())] += 1
+    assert seen[(255, "MISSION_COUNT")] >= 1 and seen[(255, "MISSION_ITEM_INT")] >= 2
+    assert seen[(1, "HEARTBEAT")] >= 1 and seen[(1, "MISSION_ACK")] == 1
+
+    assert "mission cleared" in rover.gcs("clear")
+    assert rover.stored_mission() == []
+    assert "(no mission stored on the vehicle)" in rover.gcs("download")
+
+
+def test_bad_uploads_leave_the_stored_mission(rover: Rover, tmp_path: Path) -> None:
+    rover.gcs("upload", "--local", "1,0 1,1")
+    before = rover.stored_mission()
+    assert len(before) == 2
+
+    malformed = tmp_path / "malformed.waypoints"
+    malformed.write_text(format_wpl(local_mission([(5.0, 5.0)], DEFAULT_ORIGIN)) + "1\t0\t3\n")
+    out = rover.gcs("upload", str(malformed), expect=EXIT_USAGE)
+    assert f"{malformed} line 3: expected 12 fields" in out
+
+    # LOCAL_NED (frame 1) is valid MAVLink the rover cannot fly: the vehicle says why.
+    local_frame = tmp_path / "local.waypoints"
+    local_frame.write_text("QGC WPL 110\n0\t1\t1\t16\t0\t0\t0\t0\t3.0\t4.0\t0\t1\n")
+    out = rover.gcs("upload", str(local_frame), expect=EXIT_FAILED)
+    assert "upload rejected by the vehicle: MAV_MISSION_UNSUPPORTED_FRAME" in out
+
+    assert same_mission(rover.stored_mission(), before)
+
+
+def test_rejected_commands_print_the_mav_result(rover: Rover) -> None:
+    out = rover.gcs("start", expect=EXIT_FAILED)  # no mission stored yet
+    assert "mission start rejected by the vehicle: MAV_RESULT_FAILED" in out
+    out = rover.gcs("mode", "GUIDED", expect=EXIT_FAILED)  # a Rover mode it does not implement
+    assert "mode GUIDED rejected by the vehicle: MAV_RESULT_UNSUPPORTED" in out
+    out = rover.gcs("watch", "--timeout", "20", expect=EXIT_FAILED)
+    assert "the vehicle has no mission" in out
+
+
+def test_full_mission_with_mode_auto_and_watch(realtime_rover: Rover) -> None:
+    """Straight ahead (the rover starts facing east): turning in place is slow in real time."""
+    rover = realtime_rover
+    points = [(2.0, 0.0), (3.5, 0.0)]
+    rover.gcs("upload", "--local", " ".join(f"{e},{n}" for e, n in points))
+    assert "mode AUTO" in rover.gcs("mode", "AUTO")  # disarmed: the mission waits for arming
+    assert "armed" in rover.gcs("arm")
+    out = rover.gcs("watch", "--timeout", "90", timeout_s=120)
+    assert "mission complete" in out
+    reached = reaches(out)
+    assert [r[:2] for r in reached] == [(1, 2), (2, 2)], out
+    for (_, _, east, north), target in zip(reached, points, strict=True):
+        assert near(east, north, target), out
+    assert "waypoint 2/2 (seq 1) active" in out and "m to go" in out
+
+
+def test_mission_replaced_mid_drive_is_followed(realtime_rover: Rover) -> None:
+    rover = realtime_rover
+    rover.gcs("upload", "--local", "6,0")
+    rover.gcs("arm")
+    assert "mission started" in rover.gcs("start")
+    out = rover.gcs("watch", "--timeout", "2", expect=EXIT_TIMEOUT)
+    assert "watch timed out after 2 s, heading for waypoint 1/1" in out
+
+    new = [(2.0, 0.0), (2.5, 0.0), (3.0, 0.0)]  # ends 3 m short of the first mission's point
+    rover.gcs("upload", "--local", " ".join(f"{e},{n}" for e, n in new))
+    out = rover.gcs("watch", "--timeout", "90", timeout_s=120)
+    assert "mission complete" in out
+    reached = reaches(out)
+    assert reached and reached[-1][:2] == (3, 3), out
+    for number, total, east, north in reached:
+        assert total == 3 and near(east, north, new[number - 1]), out
+    final = re.search(r"mission complete at (-?[\d.]+) m E, (-?[\d.]+) m N", out)
+    assert final is not None, out
+    assert near(float(final[1]), float(final[2]), new[-1]), out  # stopped there, not at 6 m
+
+
+def test_watch_fails_on_a_vehicle_failsafe(realtime_rover: Rover) -> None:
+    """Cutting the simulator mid-drive trips the runtime's link failsafe (STATUSTEXT CRITICAL)."""
+    rover = realtime_rover
+    rover.gcs("upload", "--local", "6,0")
+    rover.gcs("arm")
+    rover.gcs("start")
+    watch = subprocess.Popen(
+        [*gcs_command(), "--connect", f"udpin:127.0.0.1:{rover.port}", "watch", "--timeout", "60"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    assert watch.stdout is not None
+    lines = []
+    for line in watch.stdout:
+        lines.append(line)
+        if "active" in line:
+            break
+    rover.sim.kill("sim")
+    rover.killed = True
+    started = time.monotonic()
+    out = "".join(lines) + watch.stdout.read()
+    code = watch.wait(timeout=30)
+    assert code == EXIT_FAILED, out
+    assert "vehicle reports: Failsafe: vehicle link lost" in out
+    assert time.monotonic() - started < 15  # FS_LINK_TIMEOUT is 1.5 s

@@ -1,0 +1,127 @@
+"""The closed loop over real UDP: ppmc-sim + ppmc-runtime + a plain pymavlink ground station.
+
+Lockstep makes the whole stack deterministic, so besides "every waypoint is reached" the
+trajectory through the stack is compared with the in-process env running the same ONNX policy.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+
+from protocols.sitl_json import command_to_pwm, pwm_to_command
+from tests.stack import as_flown, stack
+
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_DO_SET_MODE = 176
+MISSION_STATE_COMPLETE = 5
+ACCEPTED = 0
+
+
+def _read_log(path: Path) -> list[dict[str, float]]:
+    with path.open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def _fly(gcs, waypoints, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
+    assert gcs.upload(waypoints) == ACCEPTED
+    assert gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED  # ArduPilot-style AUTO
+    return gcs.wait(
+        "MISSION_CURRENT", lambda m: m.mission_state == MISSION_STATE_COMPLETE, timeout_s
+    )
+
+
+def test_mission_reaches_every_waypoint(p_controller_onnx: Path, tmp_path: Path) -> None:
+    waypoints = [(2.0, 1.0), (0.5, 2.5), (-0.5, 1.5)]
+    log = tmp_path / "path.csv"
+    with stack(p_controller_onnx, ("--map", "1", "--log", str(log))) as (gcs, results):
+        complete = _fly(gcs, waypoints)
+        reached = [m.seq for m in gcs.seen if m.get_type() == "MISSION_ITEM_REACHED"]
+        heartbeat = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+    assert reached == [0, 1, 2]
+    assert complete.seq == 2 and complete.total == 3
+    assert heartbeat.custom_mode == 4  # HOLD after completion
+    rows = _read_log(log)
+    # The ground truth passes through every waypoint's 0.5 m box, in order.
+    row = 0
+    for gx, gy in waypoints:
+        while not (abs(rows[row]["x_m"] - gx) <= 0.5 and abs(rows[row]["y_m"] - gy) <= 0.5):
+            row += 1
+            assert row < len(rows), f"the logged path never reaches {(gx, gy)}"
+    assert results["runtime"][0] == 0 and results["sim"][0] == 0
+
+
+def _env_trajectory(
+    model: Path,
+    waypoints: list[tuple[float, float]],
+    start: tuple[float, float, float],
+    idle_steps: int,
+    through_pwm: bool,
+) -> np.ndarray:
+    """(x, y) after each policy step of the in-process env, optionally replaying what the wire
+    does: ``idle_steps`` neutral steps before the mission, actions quantized to 1 us PWM and
+    waypoints quantized to degE7."""
+    from trainer.env import CloverPpmcEnv
+
+    if through_pwm:
+        waypoints = [as_flown(x, y) for x, y in waypoints]
+    session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
+    env = CloverPpmcEnv(map="1")
+    try:
+        obs, _ = env.reset(
+            options={"waypoints": waypoints, "yaw_rad": start[2], "start_xy_m": start[:2]}
+        )
+        for _ in range(idle_steps):
+            obs, *_ = env.step(np.zeros(2, dtype=np.float32))
+        path = []
+        for _ in range(3000):
+            action = session.run(None, {"obs": obs[None]})[0][0]
+            if through_pwm:
+                action = np.array([pwm_to_command(command_to_pwm(float(a))) for a in action])
+            obs, _, terminated, truncated, info = env.step(action)
+            path.append(info["position_m"][:2])
+            if terminated or truncated:
+                assert info["is_success"], info
+                break
+        return np.array(path)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("start", [(0.0, 0.0, 0.0), (0.5, -0.5, 0.8)])
+def test_lockstep_trajectory_matches_the_env(
+    p_controller_onnx: Path, tmp_path: Path, start: tuple[float, float, float]
+) -> None:
+    waypoints = [(2.0, 1.0), (0.5, 2.5)]
+    log = tmp_path / "path.csv"
+    sim_args = (
+        "--map", "1", "--log", str(log),
+        "--start-x", str(start[0]), "--start-y", str(start[1]), "--start-yaw", str(start[2]),
+    )  # fmt: skip
+    with stack(p_controller_onnx, sim_args) as (gcs, _):
+        _fly(gcs, [(x, y) for x, y in waypoints])
+    rows = _read_log(log)
+    driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
+    first = driving[0]
+    stack_path = np.array([(r["x_m"], r["y_m"]) for r in rows[first:]])
+
+    # The wire's own effects replayed in the env: the stack must then match it exactly.
+    replay = _env_trajectory(p_controller_onnx, waypoints, start, first - 1, through_pwm=True)
+    assert len(driving) == len(replay)
+    replay_error = np.abs(stack_path[: len(replay)] - replay).max()
+    # The plain env episode: no idle time before the mission, unquantized actions.
+    plain = _env_trajectory(p_controller_onnx, waypoints, start, 0, through_pwm=False)
+    n = min(len(plain), len(stack_path))
+    plain_error = np.abs(stack_path[:n] - plain[:n]).max()
+    # Not asserted: the wire's inputs (a few idle steps of settling, 1 us PWM, ~1 cm degE7
+    # waypoints) are real differences, and this test policy's switch to turning in place
+    # amplifies them (a few mm to ~12 cm measured). The stack itself must add nothing.
+    print(f"parity: replay {replay_error:.3g} m, plain env {plain_error:.3g} m, idle {first - 1}")
+    assert replay_error < 1e-6
+    assert math.dist(stack_path[len(replay) - 1], waypoints[-1]) < 0.75

@@ -1,0 +1,183 @@
+"""Process-level helpers: real ppmc-sim / ppmc-runtime processes and a plain pymavlink GCS.
+
+The GCS here uses pymavlink directly (MISSION_COUNT / MISSION_ITEM_INT / COMMAND_LONG), not the
+project's own ``protocols.mission`` client, so the tests check the vehicle against the wire
+protocol rather than against our reading of it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+from protocols.geo import DEFAULT_ORIGIN
+
+REPO = Path(__file__).resolve().parents[1]
+GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def start_sim(*args: str) -> tuple[subprocess.Popen[str], int]:
+    """Start ``ppmc-sim --port 0 ARGS`` and return it with the port it bound."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_vehicle.cli", "--port", "0", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=REPO,
+    )
+    assert proc.stdout is not None
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if "listening on udp" in line:
+            return proc, int(line.rsplit(":", 1)[1])
+    proc.kill()
+    raise RuntimeError(f"ppmc-sim did not start: {proc.communicate()[1][-2000:]}")
+
+
+def start_runtime(model: Path, sim_port: int, gcs_port: int, *args: str) -> subprocess.Popen[str]:
+    command = [sys.executable, "-m", "runtime.cli", "--model", str(model)]
+    command += ["--vehicle", f"127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+    return subprocess.Popen(
+        [*command, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=REPO,
+    )
+
+
+def stop(proc: subprocess.Popen[str], timeout_s: float = 10.0) -> tuple[int, str, str]:
+    """SIGTERM, wait; returns (exit code, stdout, stderr). Kills if it does not stop."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+        raise AssertionError(f"process did not stop on SIGTERM: {err[-2000:]}") from None
+    return proc.returncode, out, err
+
+
+def to_e7(x_m: float, y_m: float) -> tuple[int, int]:
+    """degE7 (lat, lon) of a local ENU point around the runtime's default home."""
+    lat, lon, _ = DEFAULT_ORIGIN.from_enu(x_m, y_m)
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def as_flown(x_m: float, y_m: float) -> tuple[float, float]:
+    """Where the vehicle puts a waypoint uploaded as degE7: ~1 cm of quantization."""
+    lat_e7, lon_e7 = to_e7(x_m, y_m)
+    x, y, _ = DEFAULT_ORIGIN.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, DEFAULT_ORIGIN.alt_m)
+    return x, y
+
+
+class Gcs:
+    """A minimal ground station on a udpin socket; ``seen`` keeps every message received."""
+
+    def __init__(self) -> None:
+        self.conn: Any = mavutil.mavlink_connection(
+            "udpin:127.0.0.1:0",
+            source_system=GCS_SYSTEM_ID,
+            source_component=GCS_COMPONENT_ID,
+            dialect="common",
+        )
+        self.port: int = self.conn.port.getsockname()[1]
+        self.seen: list[Any] = []
+        self._last_heartbeat = 0.0
+
+    @property
+    def mav(self) -> Any:
+        return self.conn.mav
+
+    def pump(self, timeout_s: float = 0.05) -> list[Any]:
+        """Receive for up to ``timeout_s``; sends our own 1 Hz heartbeat while at it."""
+        now = time.monotonic()
+        if now - self._last_heartbeat >= 1.0 and self.conn.last_address is not None:
+            self._last_heartbeat = now
+            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
+        got = []
+        while msg is not None:
+            if msg.get_type() != "BAD_DATA":
+                got.append(msg)
+            msg = self.conn.recv_match(blocking=False)
+        self.seen += got
+        return got
+
+    def wait(
+        self, kind: str, condition: Callable[[Any], bool] = lambda m: True, timeout_s: float = 20
+    ) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.pump():
+                if msg.get_type() == kind and condition(msg):
+                    return msg
+        raise AssertionError(f"no {kind} within {timeout_s} s")
+
+    def command(self, command: int, *params: float, timeout_s: float = 10) -> int:
+        """COMMAND_LONG to the vehicle; returns the COMMAND_ACK result."""
+        p = [*params, 0, 0, 0, 0, 0, 0, 0][:7]
+        self.mav.command_long_send(1, 1, command, 0, *p)
+        ack = self.wait("COMMAND_ACK", lambda m: m.command == command, timeout_s)
+        assert (ack.target_system, ack.target_component) == (GCS_SYSTEM_ID, GCS_COMPONENT_ID)
+        return int(ack.result)
+
+    def upload(self, waypoints_xy_m: list[tuple[float, float]], timeout_s: float = 20) -> int:
+        """Upload NAV_WAYPOINTs (local ENU around the default home); returns the ack type."""
+        items = [to_e7(x, y) for x, y in waypoints_xy_m]
+        self.mav.mission_count_send(1, 1, len(items), 0)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.pump():
+                if msg.get_type() == "MISSION_REQUEST_INT":
+                    lat, lon = items[msg.seq]
+                    self.mav.mission_item_int_send(
+                        1, 1, msg.seq, 3, 16, int(msg.seq == 0), 1, 0, 0, 0, 0, lat, lon, 0, 0
+                    )
+                elif msg.get_type() == "MISSION_ACK":
+                    return int(msg.type)
+        raise AssertionError("upload did not finish")
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+@contextmanager
+def stack(
+    model: Path, sim_args: tuple[str, ...] = (), runtime_args: tuple[str, ...] = ()
+) -> Iterator[tuple[Gcs, dict[str, Any]]]:
+    """ppmc-sim + ppmc-runtime + a GCS that has seen the first heartbeat. On exit both processes
+    get SIGTERM; their (code, stdout, stderr) land in the dict under "sim" and "runtime"."""
+    gcs = Gcs()
+    sim, port = start_sim(*sim_args)
+    runtime = start_runtime(model, port, gcs.port, *runtime_args)
+    results: dict[str, Any] = {"sim_port": port}
+    try:
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        yield gcs, results
+    finally:
+        results["runtime"] = stop(runtime)
+        results["sim"] = stop(sim)
+        gcs.close()

@@ -1,0 +1,145 @@
+"""MAVProxy, unmodified from PyPI, as the ground station of the real runtime + simulator.
+
+MAVProxy is the reference ArduPilot GCS; if it can load a mission, arm, switch to AUTO and
+see the mission through, the vehicle speaks MAVLink the way real ground stations expect
+(seq-0 rule, mission_type echo, Rover mode numbers, COMMAND_ACK addressing).
+
+MAVProxy reads console commands from stdin only in interactive mode (``--non-interactive``
+stops reading stdin), so it runs interactive with stdin piped, in a temporary directory
+(it writes ``mav.tlog`` there). It forwards everything the vehicle sends to ``--out``, where
+this test listens with pymavlink: the checks are on what the vehicle itself reported.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import ground_station  # noqa: F401  (MAVLink 2 before pymavlink.mavutil loads)
+from ground_station.missions import local_mission
+from protocols.geo import DEFAULT_ORIGIN
+from protocols.mavlink import RoverMode
+from protocols.wpl import write_wpl
+from tests.ground_station.helpers import BIN, SimulatedRover, free_udp_port
+
+from pymavlink import mavutil  # isort: skip
+
+MISSION_STATE_COMPLETE = 5
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+
+def mavproxy() -> Path:
+    path = BIN / "mavproxy.py"
+    if not path.exists():
+        pytest.fail(f"MAVProxy is a dev dependency and should be installed at {path}")
+    return path
+
+
+class Listener:
+    """pymavlink on MAVProxy's --out port; remembers every vehicle message it has seen."""
+
+    def __init__(self, port: int) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+        self.seen: list[Any] = []
+
+    def wait(
+        self,
+        what: str,
+        test: Callable[[Any], bool],
+        timeout_s: float,
+        why: str,
+        context: Callable[[], str],
+    ) -> Any:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None or msg.get_type() == "BAD_DATA" or msg.get_srcSystem() != 1:
+                continue
+            self.seen.append(msg)
+            if msg.get_type() == what and test(msg):
+                return msg
+        raise AssertionError(f"no {what} {why} within {timeout_s:g} s\n{context()}")
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> None:
+    points = [(1.5, 0.0), (3.0, 0.0)]
+    mission = tmp_path / "short.waypoints"
+    write_wpl(mission, local_mission(points, DEFAULT_ORIGIN))
+    vehicle_port, out_port = free_udp_port(), free_udp_port()
+    listener = Listener(out_port)
+    mp_log = tmp_path / "mavproxy.out"
+    with (
+        SimulatedRover(p_controller_onnx, vehicle_port, tmp_path) as rover,
+        open(mp_log, "w") as log,
+    ):
+        proc = subprocess.Popen(
+            [
+                str(mavproxy()),
+                f"--master=udpin:127.0.0.1:{vehicle_port}",
+                f"--out=udp:127.0.0.1:{out_port}",
+            ],
+            stdin=subprocess.PIPE,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=tmp_path,
+        )
+        assert proc.stdin is not None
+
+        def command(line: str) -> None:
+            assert proc.stdin is not None
+            proc.stdin.write(line + "\n")
+            proc.stdin.flush()
+
+        def context() -> str:
+            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
+
+        try:
+            listener.wait("HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", context)
+            command(f"wp load {mission}")
+            listener.wait(
+                "MISSION_CURRENT",
+                lambda m: m.total == 2,
+                30,
+                "with total 2 after wp load",
+                context,
+            )
+            command("arm throttle")
+            listener.wait(
+                "HEARTBEAT",
+                lambda m: bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                30,
+                "showing the vehicle armed",
+                context,
+            )
+            command("mode auto")
+            listener.wait(
+                "MISSION_CURRENT",
+                lambda m: m.mission_state == MISSION_STATE_COMPLETE,
+                120,
+                "with mission_state COMPLETE",
+                context,
+            )
+        finally:
+            proc.stdin.close()  # EOF on the console ends MAVProxy
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                proc.wait(timeout=10)
+            listener.close()
+        rover.check_alive()
+
+    modes = {m.custom_mode for m in listener.seen if m.get_type() == "HEARTBEAT"}
+    assert RoverMode.AUTO in modes, "MAVProxy's `mode auto` must arrive as Rover mode 10"
+    reached = [m.seq for m in listener.seen if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert sorted(set(reached)) == [0, 1], reached  # row 0 of the file is a waypoint, not home
+    assert (tmp_path / "mav.tlog").stat().st_size > 0

@@ -1,0 +1,134 @@
+"""train -> export -> evaluate through the real CLIs on a tiny budget, ONNX parity, the schema."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import yaml
+
+from trainer.export import parity, parity_observations
+
+BIN = Path(sys.executable).parent
+TINY = {
+    "algo": "ppo",
+    "seed": 3,
+    "total_timesteps": 1024,
+    "n_envs": 2,
+    "checkpoint_every_steps": 512,
+    "eval_every_steps": 1024,
+    "eval_cases": ["4"],
+    "env": {"map": "1", "physics": {"solver_iterations": 20}},
+    "hyperparams": {"n_steps": 256, "batch_size": 128, "n_epochs": 2},
+}
+
+
+def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(BIN / args[0]), *args[1:]], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("pipeline")
+    config = root / "tiny.yaml"
+    config.write_text(yaml.safe_dump(TINY))
+    out = root / "run"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
+    for name in ("config.yaml", "git_rev.txt", "final_model.zip", "best_model.zip",
+                 "evaluations.jsonl", "checkpoints/model_512_steps.zip"):
+        assert (tiny_run / name).is_file(), name
+    resolved = yaml.safe_load((tiny_run / "config.yaml").read_text())
+    assert resolved["env"]["reward"]["velocity"] == 12.5  # defaults filled in
+    assert resolved["net_arch"] == [80] * 5
+    evals = [json.loads(line) for line in (tiny_run / "evaluations.jsonl").read_text().splitlines()]
+    assert evals and {"steps", "wall_s", "success_rate"} <= set(evals[0])
+
+
+def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
+    config = tmp_path / "more.yaml"
+    config.write_text(yaml.safe_dump({**TINY, "total_timesteps": 1536}))
+    done = run("ppmc-train", "--config", str(config), "--out", str(tiny_run), "--resume",
+               "--no-progress")
+    assert done.returncode == 0, done.stderr
+    assert "resuming from model_1024_steps.zip" in done.stdout
+    assert (tiny_run / "checkpoints" / "model_1536_steps.zip").is_file()
+
+
+def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
+    onnx_path = tmp_path / "tiny.onnx"
+    done = run("ppmc-export", str(tiny_run), "--out", str(onnx_path), "--parity-samples", "500")
+    assert done.returncode == 0, done.stderr
+    model = onnx.load(str(onnx_path))
+    onnx.checker.check_model(model)
+    assert model.opset_import[0].version >= 17
+    meta = {p.key: p.value for p in model.metadata_props}
+    assert meta["ppmc.layout"] == "ego-20" and meta["ppmc.control_period_s"] == "0.1"
+    assert meta["ppmc.training_run"] == tiny_run.name and meta["ppmc.robot"] == "CLOVER"
+
+    cases = tmp_path / "cases.json"
+    cases.write_text(json.dumps({"short": [[1.0, 0.5], [0.0, 1.5]]}))
+    out = tmp_path / "eval"
+    done = run("ppmc-eval", str(onnx_path), "--maps", "2", "random:1", "--trials", "2",
+               "--cases", str(cases), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert [(r["case"], r["map"]) for r in doc["rows"]] == [("short", "2"), ("short", "random:1")]
+    for row in doc["rows"]:
+        assert {"case", "map", "trials", "successes", "spl", "mean_time_s"} <= set(row)
+        assert row["trials"] == 2 and 0 <= row["successes"] <= 2 and 0 <= row["spl"] <= 1
+    assert doc["protocol"]["trials_per_case_and_map"] == 2
+    assert doc["protocol"]["env"]["physics"]["solver_iterations"] == 100  # paper physics
+    for fig in ("fig5_all_trials_map2.png", "fig6_paths_per_case_and_map.png",
+                "fig3_3d_caseshort.png"):
+        assert (out / fig).stat().st_size > 10_000
+    assert "| short | (1,0.5) -> (0,1.5) |" in (out / "table.md").read_text()
+
+
+def test_onnx_matches_torch_over_10k_observations(tiny_run: Path, tmp_path: Path) -> None:
+    from trainer.export import export_onnx
+
+    onnx_path, _ = export_onnx(tiny_run, tmp_path / "p.onnx")
+    obs = parity_observations(tiny_run, 5_000, 5_000, seed=1)
+    assert obs.shape[0] == 10_000
+    assert np.abs(obs).max() < 1.0
+    assert parity(tiny_run, onnx_path, obs) <= 1e-5
+
+
+def test_scripted_follower_has_a_known_outcome(tmp_path: Path) -> None:
+    out = tmp_path / "scripted"
+    done = run("ppmc-eval", "scripted", "--maps", "2", "--trials", "3", "--out", str(out),
+               "--cases", str(_write(tmp_path / "c.json", {"4": [[0, 8], [3, 10]]})),
+               "--no-progress")
+    assert done.returncode == 0, done.stderr
+    (row,) = json.loads((out / "results.json").read_text())["rows"]
+    assert row["successes"] == 3
+    assert row["spl"] > 0.85  # near-straight lines after turning on the spot (0.92 measured)
+    assert 60 < row["mean_time_s"] < 100  # 11.6 m at up to 0.2 m/s plus turning on the spot
+
+
+def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
+    done = run("ppmc-eval", str(tmp_path / "missing.onnx"), "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and "does not exist" in done.stderr
+    done = run("ppmc-eval", "scripted", "--maps", "9", "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and "unknown map" in done.stderr
+    bad = _write(tmp_path / "bad.yaml", {"algo": "dqn"})
+    done = run("ppmc-train", "--config", str(bad), "--out", str(tmp_path / "r"))
+    assert done.returncode == 2 and "algo must be one of" in done.stderr
+    done = run("ppmc-export", str(tmp_path), "--out", str(tmp_path / "x.onnx"))
+    assert done.returncode == 2 and "no best_model.zip" in done.stderr
+
+
+def _write(path: Path, content: object) -> Path:
+    path.write_text(json.dumps(content) if path.suffix == ".json" else yaml.safe_dump(content))
+    return path
