@@ -1,0 +1,76 @@
+"""Training throughput against the raw physics limit of all cores, measured in one run.
+
+    python benchmarks/training_throughput.py [--config configs/clover_ppo.yaml] [--steps 40000]
+
+1. The physics limit: one process per core steps the config's world (its physics settings, the
+   same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
+   machine could do if training cost nothing but physics.
+2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
+   for ``--steps`` env steps; env steps/s = steps / wall time of ``learn`` (SB3's fps).
+Prints both and the ratio (target >= 0.75).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+
+def _raw_worker(args: tuple[str, dict[str, float], float]) -> float:
+    from sim_vehicle.settings import SimSettings
+    from sim_vehicle.world import CloverWorld
+
+    map_name, physics, seconds = args
+    world = CloverWorld(map_name, SimSettings(**physics))
+    rng = np.random.default_rng(os.getpid())
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        world.command(*rng.uniform(-2, 2, 2))
+        world.step()
+        steps += 1
+        if steps % 1000 == 0:
+            world.reset(0.0, 0.0, float(rng.uniform(-3, 3)))
+    return steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
+    parser.add_argument("--steps", type=int, default=40_000)
+    parser.add_argument("--seconds", type=float, default=15.0)
+    args = parser.parse_args()
+
+    from trainer.train import TrainConfig, train
+
+    config = TrainConfig.load(args.config)
+    cores = os.cpu_count() or 1
+    physics = {k: v for k, v in vars(config.env.physics).items()}
+    with get_context("forkserver").Pool(cores) as pool:
+        rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
+    limit = sum(rates)
+
+    config = replace(config, total_timesteps=args.steps, eval_every_steps=10**12,
+                     checkpoint_every_steps=10**12)
+    with tempfile.TemporaryDirectory() as tmp:
+        start = time.perf_counter()
+        train(config, Path(tmp) / "run", progress=False)
+        wall = time.perf_counter() - start
+    rate = args.steps / wall
+    print(f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
+          f"solver iterations {config.env.physics.solver_iterations}")
+    print(f"physics limit, {cores} processes  {limit:8.1f} control steps/s "
+          f"({', '.join(f'{r:.0f}' for r in rates)} per core)")
+    print(f"training                   {rate:8.1f} env steps/s ({args.steps} steps in {wall:.0f} s,"
+          " including env start-up and PPO updates)")
+    print(f"training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
+
+
+if __name__ == "__main__":
+    main()
