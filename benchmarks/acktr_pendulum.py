@@ -71,12 +71,21 @@ def main(argv: list[str] | None = None) -> int:
     th.set_num_threads(1)
     venv = VecNormalize(
         make_vec_env("Pendulum-v1", n_envs=args.n_envs, seed=args.seed),
-        norm_obs=False, norm_reward=True, gamma=args.gamma,
+        norm_obs=False,
+        norm_reward=True,
+        gamma=args.gamma,
     )
     model = ACKTR(
-        "MlpPolicy", venv, learning_rate=args.lr, n_steps=args.n_steps, gamma=args.gamma,
-        gae_lambda=args.gae_lambda, ent_coef=args.ent_coef, kl_clip=args.kl_clip,
-        normalize_advantage=True, seed=args.seed,
+        "MlpPolicy",
+        venv,
+        learning_rate=args.lr,
+        n_steps=args.n_steps,
+        gamma=args.gamma,
+        gae_lambda=args.gae_lambda,
+        ent_coef=args.ent_coef,
+        kl_clip=args.kl_clip,
+        normalize_advantage=True,
+        seed=args.seed,
         policy_kwargs={"activation_fn": th.nn.Tanh, "net_arch": {"pi": [64, 64], "vf": [64, 64]}},
     )
     started = time.monotonic()
@@ -84,8 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.monotonic() - started
     score = evaluate(model)
     verdict = "PASS" if score >= args.threshold else "FAIL"
-    print(f"ACKTR Pendulum-v1: {args.steps} steps in {wall:.0f} s; deterministic mean return "
-          f"over 10 episodes {score:.1f} (threshold {args.threshold:.0f}) {verdict}")
+    print(
+        f"ACKTR Pendulum-v1: {args.steps} steps in {wall:.0f} s; deterministic mean return "
+        f"over 10 episodes {score:.1f} (threshold {args.threshold:.0f}) {verdict}"
+    )
     return 0 if score >= args.threshold else 1
 
 

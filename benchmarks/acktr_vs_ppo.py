@@ -76,8 +76,15 @@ class EpisodeRecorder(BaseCallback):
         for info in self.locals["infos"]:
             if "episode" in info:
                 success = bool(info["episode"].get("is_success", info.get("is_success", False)))
-                self.episodes.append(Episode(self.algo, self.seed, self.num_timesteps,
-                                             time.monotonic() - self.started, success))
+                self.episodes.append(
+                    Episode(
+                        self.algo,
+                        self.seed,
+                        self.num_timesteps,
+                        time.monotonic() - self.started,
+                        success,
+                    )
+                )
         return True
 
 
@@ -89,13 +96,18 @@ def schedule(value: Any) -> Any:
     return value
 
 
-def run(algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int
-        ) -> tuple[list[Episode], float, int]:
+def run(
+    algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int
+) -> tuple[list[Episode], float, int]:
     """Train one (algo, seed); returns its episodes, the wall time of ``learn`` and its steps."""
     venv: Any = make_vec_env(config.env, n_envs, seed)
     if config.normalize_reward:
-        venv = VecNormalize(venv, norm_obs=False, norm_reward=True,
-                            gamma=float(config.hyperparams.get("gamma", 0.99)))
+        venv = VecNormalize(
+            venv,
+            norm_obs=False,
+            norm_reward=True,
+            gamma=float(config.hyperparams.get("gamma", 0.99)),
+        )
     arch = list(config.net_arch)
     act = th.nn.Tanh if config.activation == "tanh" else th.nn.ReLU
     policy_kwargs = {"activation_fn": act, "net_arch": {"pi": arch, "vf": arch}}
@@ -103,8 +115,9 @@ def run(algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int
         hyper = {k: schedule(v) for k, v in config.hyperparams.items()}
     else:
         hyper = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
-    model = ALGOS[algo]("MlpPolicy", venv, seed=seed, verbose=0, policy_kwargs=policy_kwargs,
-                        **hyper)
+    model = ALGOS[algo](
+        "MlpPolicy", venv, seed=seed, verbose=0, policy_kwargs=policy_kwargs, **hyper
+    )
     recorder = EpisodeRecorder(algo, seed)
     started = time.monotonic()
     model.learn(total_timesteps=steps, callback=recorder)
@@ -125,8 +138,10 @@ def running_success(episodes: list[Episode], window: int) -> tuple[np.ndarray, .
 
 def write_summary(path: Path, results: Results, window: int) -> None:
     lines = [
-        "# ACKTR vs PPO on ppmc/Clover-v0", "",
-        f"Success rate: training episodes (stochastic policy), the last {window} of a run.", "",
+        "# ACKTR vs PPO on ppmc/Clover-v0",
+        "",
+        f"Success rate: training episodes (stochastic policy), the last {window} of a run.",
+        "",
         "| algo | seed | env steps | wall (s) | steps/s | episodes | final success | overall |",
         "|---|---|---|---|---|---|---|---|",
     ]
@@ -135,16 +150,23 @@ def write_summary(path: Path, results: Results, window: int) -> None:
         final = float(np.mean([e.success for e in episodes[-window:]])) if episodes else np.nan
         overall = float(np.mean([e.success for e in episodes])) if episodes else np.nan
         per_algo.setdefault(algo, []).append((final, wall, steps / wall))
-        lines.append(f"| {algo} | {seed} | {steps} | {wall:.0f} | {steps / wall:.0f} | "
-                     f"{len(episodes)} | {final:.2f} | {overall:.2f} |")
-    lines += ["", "| algo | seeds | final success (mean ± std) | wall (s, mean) | steps/s |",
-              "|---|---|---|---|---|"]
+        lines.append(
+            f"| {algo} | {seed} | {steps} | {wall:.0f} | {steps / wall:.0f} | "
+            f"{len(episodes)} | {final:.2f} | {overall:.2f} |"
+        )
+    lines += [
+        "",
+        "| algo | seeds | final success (mean ± std) | wall (s, mean) | steps/s |",
+        "|---|---|---|---|---|",
+    ]
     for algo, rows in per_algo.items():
         table = np.array(rows)  # columns: final success, wall time, steps/s
         done = table[np.isfinite(table[:, 0]), 0]  # runs that finished at least one episode
         mean, std = (done.mean(), done.std()) if done.size else (np.nan, np.nan)
-        lines.append(f"| {algo} | {len(rows)} | {mean:.2f} ± {std:.2f} | "
-                     f"{table[:, 1].mean():.0f} | {table[:, 2].mean():.0f} |")
+        lines.append(
+            f"| {algo} | {len(rows)} | {mean:.2f} ± {std:.2f} | "
+            f"{table[:, 1].mean():.0f} | {table[:, 2].mean():.0f} |"
+        )
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -156,8 +178,10 @@ def plot(path: Path, results: Results, window: int) -> None:
         runs = [results[k] for k in results if k[0] == algo]
         max_wall = max(wall for _, wall, _ in runs)
         max_steps = max(steps for _, _, steps in runs)
-        for ax, column, grid in ((axes[0], 0, np.linspace(0, max_steps, 200)),
-                                 (axes[1], 1, np.linspace(0, max_wall, 200))):
+        for ax, column, grid in (
+            (axes[0], 0, np.linspace(0, max_steps, 200)),
+            (axes[1], 1, np.linspace(0, max_wall, 200)),
+        ):
             curves = []
             for episodes, _, _ in runs:
                 if not episodes:
@@ -170,8 +194,9 @@ def plot(path: Path, results: Results, window: int) -> None:
                 with warnings.catch_warnings():  # grid points before any run's first episode
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(curves, axis=0)
-                ax.plot(grid, mean, color=colors.get(algo), lw=2,
-                        label=f"{algo} ({len(runs)} seeds)")
+                ax.plot(
+                    grid, mean, color=colors.get(algo), lw=2, label=f"{algo} ({len(runs)} seeds)"
+                )
     axes[0].set(xlabel="env steps", ylabel=f"success rate (last {window} episodes)")
     axes[1].set(xlabel="wall time (s)")
     for ax in axes:
@@ -209,11 +234,14 @@ def main(argv: list[str] | None = None) -> None:
             for algo in args.algos:
                 episodes, wall, steps = run(algo, seed, config, args.steps, n_envs)
                 results[(algo, seed)] = (episodes, wall, steps)
-                writer.writerows([e.algo, e.seed, e.steps, f"{e.wall_s:.2f}", int(e.success)]
-                                 for e in episodes)
+                writer.writerows(
+                    [e.algo, e.seed, e.steps, f"{e.wall_s:.2f}", int(e.success)] for e in episodes
+                )
                 fh.flush()
-                print(f"{algo} seed {seed}: {steps} steps in {wall:.0f} s, "
-                      f"{len(episodes)} episodes, {sum(e.success for e in episodes)} successful")
+                print(
+                    f"{algo} seed {seed}: {steps} steps in {wall:.0f} s, "
+                    f"{len(episodes)} episodes, {sum(e.success for e in episodes)} successful"
+                )
     write_summary(args.out / "summary.md", results, args.window)
     plot(args.out / "success.png", results, args.window)
     print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")

@@ -56,19 +56,26 @@ def main() -> None:
         rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
     limit = sum(rates)
 
-    config = replace(config, total_timesteps=args.steps, eval_every_steps=10**12,
-                     checkpoint_every_steps=10**12)
+    config = replace(
+        config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
+    )
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
         train(config, Path(tmp) / "run", progress=False)
         wall = time.perf_counter() - start
     rate = args.steps / wall
-    print(f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
-          f"solver iterations {config.env.physics.solver_iterations}")
-    print(f"physics limit, {cores} processes  {limit:8.1f} control steps/s "
-          f"({', '.join(f'{r:.0f}' for r in rates)} per core)")
-    print(f"training                   {rate:8.1f} env steps/s ({args.steps} steps in {wall:.0f} s,"
-          " including env start-up and PPO updates)")
+    print(
+        f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
+        f"solver iterations {config.env.physics.solver_iterations}"
+    )
+    print(
+        f"physics limit, {cores} processes  {limit:8.1f} control steps/s "
+        f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
+    )
+    print(
+        f"training                   {rate:8.1f} env steps/s ({args.steps} steps in {wall:.0f} s,"
+        " including env start-up and PPO updates)"
+    )
     print(f"training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
 
 

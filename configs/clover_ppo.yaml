@@ -1,4 +1,5 @@
 # The shipped CLOVER policy: PPO on Map 1 with goals relative to the rover (layout ego-20).
+# Stage 1 (see configs/clover_ppo_finetune.yaml for stage 2).
 # `ppmc-train --config configs/clover_ppo.yaml --out runs/clover_ppo`
 algo: ppo
 seed: 1

@@ -31,7 +31,7 @@ from ground_station.settings import DEFAULT_CONNECT, GcsSettings
 from ground_station.ui import Reporter, make_reporter
 from ground_station.watch import MissionReplaced, MissionWatcher
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
-from protocols.mavlink import RoverMode, mavlink2
+from protocols.mavlink import RoverMode, SigningKeyError, mavlink2, read_signing_key
 from protocols.mission import (
     GroundMissionClient,
     MissionClientSettings,
@@ -151,6 +151,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ID",
         help="this ground station's MAVLink system id (default 255)",
     )
+    g.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="sign with the MAVLink 2 key in FILE (64 hex digits, or a passphrase as for "
+        "MAVProxy's `signing setup`; must not be readable by group/others) and accept only "
+        "validly signed messages (default: unsigned)",
+    )
     _add_home(parser, DEFAULT_ORIGIN)
     parser.add_argument(
         "--plain",
@@ -183,7 +191,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="--local only: acceptance radius (param2); 0 = the vehicle's default",
     )
     up.add_argument(
-        "--hold", type=float, default=0.0, metavar="S", help="--local only: hold time (param1)"
+        "--hold",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="--local only: hold time (param1; default 0)",
     )
     up.add_argument(
         "--skip-home",
@@ -481,7 +493,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        key = None if args.signing_key is None else read_signing_key(args.signing_key)
+    except SigningKeyError as error:
+        print(f"ppmc-gcs: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
         settings = GcsSettings(
+            signing_key=key,
             connect=args.connect,
             heartbeat_timeout_s=args.heartbeat_timeout_s,
             reply_timeout_s=args.reply_timeout_s,

@@ -18,7 +18,7 @@ from typing import Any, BinaryIO
 from pymavlink import mavutil  # MAVLink 2: ground_station/__init__.py set MAVLINK20
 
 from ground_station.settings import GcsSettings
-from protocols.mavlink import mavlink2
+from protocols.mavlink import allow_unsigned, mavlink2
 from protocols.mission import GroundMissionClient, TransferResult
 
 MAV_TYPE_GCS = 6
@@ -126,6 +126,12 @@ class VehicleLink:
             ) from None
         except ValueError as error:
             raise GcsError(f"cannot open {s.connect}: {error}", EXIT_USAGE) from None
+        if s.signing_key is not None:
+            # Timestamps from the wall clock: each run starts above the last one's, which the
+            # vehicle requires per (link, system, component).
+            self._conn.setup_signing(
+                s.signing_key, sign_outgoing=True, allow_unsigned_callback=allow_unsigned
+            )
         if s.tlog is not None:
             try:
                 self._tlog = TlogWriter(open(s.tlog, "wb"))  # noqa: SIM115 (closed in close())
@@ -156,11 +162,21 @@ class VehicleLink:
                 continue  # our own heartbeat echoed back by a router
             self.vehicle = Vehicle(msg.get_srcSystem(), msg.get_srcComponent(), msg)
             return self.vehicle
+        hint = "(is ppmc-runtime running with --gcs pointing here?)"
+        rejected = self.rejected_by_signing
+        if rejected:
+            hint = f"({rejected} messages failed the signature check: is the key the vehicle's?)"
         raise GcsError(
-            f"no vehicle heard on {s.connect} within {s.heartbeat_timeout_s:g} s "
-            "(is ppmc-runtime running with --gcs pointing here?)",
+            f"no vehicle heard on {s.connect} within {s.heartbeat_timeout_s:g} s {hint}",
             EXIT_TIMEOUT,
         )
+
+    @property
+    def rejected_by_signing(self) -> int:
+        """Messages dropped because they were unsigned or failed the signature check."""
+        if self._conn is None or self.settings.signing_key is None:
+            return 0
+        return int(self._conn.mav.signing.reject_count)
 
     # --- traffic ---------------------------------------------------------------------------
 

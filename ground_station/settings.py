@@ -8,7 +8,7 @@ vehicle, and so that the link and the commands can trust every value they are gi
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
@@ -44,6 +44,9 @@ class GcsSettings:
     home: GeoOrigin = DEFAULT_ORIGIN
     """The lat/lon of the vehicle's local origin; converts ``--local`` metres and the local
     coordinates shown by ``download`` and ``watch``. Must match the runtime's home."""
+    signing_key: bytes | None = field(default=None, repr=False)
+    """MAVLink 2 signing key (32 bytes): sign everything sent, accept only validly signed
+    messages (and RADIO_STATUS). ``repr=False`` keeps it out of every log and traceback."""
 
     def __post_init__(self) -> None:
         if not self.connect or not (
@@ -60,6 +63,8 @@ class GcsSettings:
         _check_int("retries", self.retries, 0, 100)
         _check_int("system_id", self.system_id, 1, 255)
         _check_int("component_id", self.component_id, 0, 255)
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ValueError("signing_key must be 32 bytes")
 
 
 def _check_int(name: str, value: int, low: int, high: int) -> None:

@@ -11,9 +11,14 @@ Message objects are plain pymavlink ``MAVLink_*_message`` instances; packing the
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
+import re
+import stat
+import time
 from enum import IntEnum
+from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -24,17 +29,23 @@ __all__ = [
     "MAV_AUTOPILOT_GENERIC",
     "MAV_COMP_ID_AUTOPILOT1",
     "MAV_TYPE_GROUND_ROVER",
+    "UNSIGNED_ALLOWED",
     "VEHICLE_CAPABILITIES",
     "VEHICLE_COMPONENT_ID",
     "VEHICLE_SYSTEM_ID",
     "MavState",
     "RoverMode",
+    "SigningKeyError",
     "addressed_to",
+    "allow_unsigned",
     "command_ack",
     "decode_do_set_mode",
     "heartbeat",
     "mavlink2",
     "mission_result_name",
+    "parse_signing_key",
+    "read_signing_key",
+    "signing_timestamp",
 ]
 
 MAV_TYPE_GROUND_ROVER = 10
@@ -151,3 +162,71 @@ def decode_do_set_mode(param1: float, param2: float, param3: float) -> RoverMode
         return RoverMode(main_mode)
     except ValueError:
         return None
+
+
+# --- MAVLink 2 signing: the key file both ends read ------------------------------------------
+
+SIGNING_EPOCH_UNIX_S = 1420070400
+"""Signing timestamps count 10 us units since 2015-01-01 00:00 UTC."""
+UNSIGNED_ALLOWED = frozenset({109, 166})
+"""RADIO_STATUS and RADIO: telemetry radios inject them unsigned (they do not know the key),
+and they carry link quality only. ArduPilot accepts these two unsigned and nothing else."""
+_HEX_KEY = re.compile(r"[0-9a-fA-F]{64}")
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that must not be used, with the reason (never the key)."""
+
+
+def signing_timestamp(unix_s: float | None = None) -> int:
+    """The signing timestamp for a wall-clock time (default: now)."""
+    now = time.time() if unix_s is None else unix_s
+    return max(0, int((now - SIGNING_EPOCH_UNIX_S) * 100_000))
+
+
+def allow_unsigned(mav: Any, msg_id: int) -> bool:
+    """pymavlink's ``allow_unsigned_callback`` for signed links: radio messages only."""
+    return msg_id in UNSIGNED_ALLOWED
+
+
+def parse_signing_key(data: bytes) -> bytes:
+    """The 32-byte key a key file stands for.
+
+    A file holds either the key as 64 hex digits, or a passphrase on one line, whose key is
+    sha256(passphrase): the rule of MAVProxy's ``signing setup PASSPHRASE``, so one passphrase
+    works for MAVProxy and for ``ppmc-gcs --signing-key``. A trailing newline is ignored.
+    """
+    text = data.decode("utf-8", "strict").rstrip("\r\n")
+    if not text:
+        raise SigningKeyError("is empty: write 64 hex digits or a passphrase")
+    if "\n" in text:
+        raise SigningKeyError("must hold one line: 64 hex digits or a passphrase")
+    key = (
+        bytes.fromhex(text)
+        if _HEX_KEY.fullmatch(text)
+        else hashlib.sha256(data.rstrip(b"\r\n")).digest()
+    )
+    if key == bytes(32):
+        raise SigningKeyError("is the all-zero key, which means signing off: drop --signing-key")
+    return key
+
+
+def read_signing_key(path: Path) -> bytes:
+    """Load a key file, refusing one that others can read (the key is the whole secret)."""
+    try:
+        info = path.stat()
+    except OSError as error:
+        raise SigningKeyError(f"signing key {path}: {error.strerror}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise SigningKeyError(f"signing key {path} is not a regular file")
+    if info.st_mode & 0o077:
+        raise SigningKeyError(
+            f"signing key {path} is accessible by group/others "
+            f"(mode {stat.S_IMODE(info.st_mode):o}): chmod 600 {path}"
+        )
+    try:
+        return parse_signing_key(path.read_bytes())
+    except UnicodeDecodeError:
+        raise SigningKeyError(f"signing key {path} is not text") from None
+    except SigningKeyError as error:
+        raise SigningKeyError(f"signing key {path} {error}") from None

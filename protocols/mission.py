@@ -349,6 +349,7 @@ class VehicleMissionServer:
     RECEIVING  ITEM seq == expected                   store; REQUEST_INT next, or validate:
                                                       swap in + ACK ACCEPTED / ACK error
     RECEIVING  ITEM seq > expected                    drop; REQUEST_INT expected again
+    RECEIVING  ITEM seq == expected - 1 (a resend)    REQUEST_INT expected again
     RECEIVING  poll, request_timeout_s elapsed        REQUEST_INT again; after max_retries
                                                       ACK OPERATION_CANCELLED, IDLE
     RECEIVING  ACK OPERATION_CANCELLED from peer      IDLE (mission unchanged)
@@ -484,8 +485,17 @@ class VehicleMissionServer:
             if up is None and last is not None and last[:2] == (peer, msg.mission_type):
                 return [_ack(peer, last[2], last[1])]
             return []
-        if msg.mission_type != up.mission_type or msg.seq < len(up.items):
-            return []  # another transfer's item, or a duplicate of one already stored
+        if msg.mission_type != up.mission_type:
+            return []  # another transfer's item
+        if msg.seq < len(up.items):
+            if msg.seq == len(up.items) - 1:
+                # The GCS resent the item it last sent: our request for the next one was lost.
+                # Asking again now, rather than on our own (slower) timer, is what lets a GCS
+                # with a short timeout finish on a lossy link.
+                up.last_request_s = now
+                return [self._request(up)]
+            return []  # a duplicate of an older item: the request it answered was served
+
         if msg.seq > len(up.items):
             up.last_request_s = now
             return [self._request(up)]

@@ -3,7 +3,7 @@
 Usage::
 
     ppmc-runtime --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--vehicle 127.0.0.1:9002]
-                 [--home LAT,LON[,ALT]] [--realtime]
+                 [--home LAT,LON[,ALT]] [--realtime] [--state-dir DIR] [--signing-key FILE]
 
 ``--gcs`` is a pymavlink connection string: ``udpout:HOST:PORT`` sends to a ground station
 listening there (MAVProxy ``--master=udpin:0.0.0.0:14550``, QGC's default) and takes its
@@ -23,12 +23,21 @@ frame per control period of wall time, so an idle stack costs no CPU and telemet
 its nominal wall-clock rates for the GCS. With ``--realtime`` every frame is paced by the wall
 clock and ``now`` is wall time since start. While the vehicle link is silent ``now`` advances
 with the wall clock, so heartbeats keep flowing, and after FS_LINK_TIMEOUT the vehicle HOLDs.
+One exchange waits at most FS_LINK_TIMEOUT / 2 for a state, so the failsafe fires within
+1.5 x FS_LINK_TIMEOUT of the last state. The GCS-heartbeat failsafe gets the wall clock
+separately (``RoverVehicle.handle/poll(wall_s=...)``): ground stations beat in real time.
+
+State. The accepted mission, the parameters and the signing timestamp live in ``--state-dir``
+(``runtime.persist``: atomic writes), are loaded at start and saved before the MISSION_ACK or
+PARAM_VALUE that reports them goes out, so an acknowledged change survives a SIGKILL.
+Signing: ``runtime.signing``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import signal
 import sys
 import time
@@ -38,11 +47,19 @@ from typing import Any
 
 import numpy as np
 
-from protocols.contract import observe
+from protocols.contract import ActionMapping, observe
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
-from protocols.mavlink import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID  # sets MAVLINK20 first
+from protocols.mavlink import (  # sets MAVLINK20 first
+    VEHICLE_COMPONENT_ID,
+    VEHICLE_SYSTEM_ID,
+    mavlink2,
+    read_signing_key,
+)
+from protocols.mission import MissionResult
+from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
-from runtime.vehicle import RoverVehicle, VehicleSettings
+from runtime.signing import LinkSigning
+from runtime.vehicle import SEVERITY_INFO, SEVERITY_WARNING, RoverVehicle, VehicleSettings
 from runtime.vehicle_link import SitlLink, SitlLinkSettings, VehicleLink
 
 from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAVLink 2)
@@ -56,6 +73,11 @@ class RuntimeSettings:
     vehicle_port: int = 9002
     home: GeoOrigin = DEFAULT_ORIGIN
     realtime: bool = False
+    state_dir: Path | None = None
+    """Where the mission, parameters and signing state persist; None: ``default_state_dir``."""
+    signing_key_file: Path | None = None
+    """MAVLink 2 signing key file (``protocols.mavlink.parse_signing_key``); None: signing off
+    until a SETUP_SIGNING sets a key (or one saved in the state directory is used)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicle_port <= 65535:
@@ -104,24 +126,80 @@ class _Stop(Exception):
     pass
 
 
+def wheel_command(action: Any, mapping: ActionMapping) -> tuple[float, float] | None:
+    """The wheel speeds for a policy action, or None when the action is not two finite numbers
+    (the caller then stops the wheels and trips ``RoverVehicle.policy_fault``). A NaN passes
+    ``np.clip`` and every comparison unchanged, so it has to be caught here, explicitly."""
+    values = np.asarray(action, dtype=np.float64).reshape(-1)
+    if values.shape != (2,) or not np.all(np.isfinite(values)):
+        return None
+    left, right = mapping.to_wheel_speeds(values)
+    if not (math.isfinite(left) and math.isfinite(right)):
+        return None
+    return (left, right)
+
+
 class Runtime:
     """The process loop; ``step`` is one control period."""
 
-    def __init__(self, settings: RuntimeSettings, policy: Policy, link: VehicleLink, gcs: Any):
+    def __init__(
+        self,
+        settings: RuntimeSettings,
+        policy: Policy,
+        link: VehicleLink,
+        gcs: Any,
+        store: StateStore,
+        signing: LinkSigning,
+    ):
         self.settings = settings
         self.policy = policy
         self.link = link
         self.gcs = gcs
+        self.store = store
+        self.signing = signing
         self.vehicle = RoverVehicle(VehicleSettings(home=settings.home))
         self.period_s = policy.contract.control_period_s
+        # Paced frames follow a fixed schedule (start + n x period), so oversleeping one frame
+        # does not delay all later ones; after a stall longer than a period it restarts.
+        self._deadline_s: float | None = None
         self.mapping = policy.contract.action
         self.layout = policy.contract.layout
         wall = time.monotonic()
         self.clock = RuntimeClock(settings.realtime, wall)
-        self._last_state_wall_s = wall
         self.command: tuple[float, float] = (0.0, 0.0)
+        self._startup_notes = self._restore()
+        self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
+        self._rejected_reported = 0
+
+    def _restore(self) -> list[Any]:
+        """Parameters first (the fence they set judges the mission), then the mission."""
+        notes = []
+        for warning in self.vehicle.load_params(self.store.load_params()):
+            notes.append(_statustext(SEVERITY_WARNING, f"Saved params: {warning}"))
+        items = self.store.load_mission()
+        if items:
+            result = self.vehicle.mission_server.load(items)
+            if result != MissionResult.ACCEPTED:
+                raise StateFileError(
+                    f"{self.store.mission_path}: saved mission refused ({result.name}); "
+                    "move it away or fix the parameters"
+                )
+            self.vehicle.handle_mission_events(0.0)
+            notes.append(_statustext(SEVERITY_INFO, f"Restored mission: {len(items)} items"))
+        return notes
+
+    def _persist(self) -> None:
+        """Save what changed, before the messages that acknowledge it are sent."""
+        v = self.vehicle
+        mission_id, params_version = v.mission_server.mission_id, v.params_version
+        if mission_id != self._saved[0]:
+            self.store.save_mission(v.mission_server.mission)
+        if params_version != self._saved[1]:
+            self.store.save_params(v.params)
+        self._saved = (mission_id, params_version)
 
     def _send(self, messages: list[Any]) -> None:
+        self._persist()
         for msg in messages:
             if msg.get_type() == "STATUSTEXT":
                 text = msg.text
@@ -136,31 +214,63 @@ class Runtime:
             msg = self.gcs.recv_msg()
             if msg is None:
                 break
-            if msg.get_type() != "BAD_DATA":
+            if msg.get_type() == "BAD_DATA":
+                self.signing.count_rejected(msg)
+            else:
                 out.append(msg)
         return out
 
+    def _handle_gcs(self, now: float, wall: float) -> list[Any]:
+        out: list[Any] = []
+        for msg in self._gcs_messages():
+            if msg.get_type() == "SETUP_SIGNING":
+                out += self._setup_signing(msg)
+            else:
+                out += self.vehicle.handle(msg, now, wall)
+        rejected = self.signing.rejected
+        if rejected >= self._rejected_reported + 1 and (
+            self._rejected_reported == 0 or rejected >= 2 * self._rejected_reported
+        ):  # 1, 2, 4, 8, ...: visible without flooding the log
+            self._rejected_reported = rejected
+            print(
+                f"ppmc-runtime: signing: {rejected} unsigned or badly signed messages rejected",
+                file=sys.stderr,
+                flush=True,
+            )
+        self.signing.tick(wall)
+        return out
+
+    def _setup_signing(self, msg: Any) -> list[Any]:
+        s = self.vehicle.settings
+        try:
+            decision = self.signing.handle_setup(
+                msg, s.system_id, s.component_id, self.vehicle.armed
+            )
+        except OSError as error:
+            return [_statustext(SEVERITY_WARNING, f"Signing: cannot save key: {error.strerror}")]
+        severity = SEVERITY_INFO if decision.accept else SEVERITY_WARNING
+        return [_statustext(severity, decision.reason)]
+
     def step(self) -> None:
         frame_wall_s = time.monotonic()
-        state = self.link.exchange(*self.command)
+        if self._startup_notes:
+            self._send(self._startup_notes)
+            self._startup_notes = []
+        timeout_s = self.vehicle.link_timeout_s / 2
+        state = self.link.exchange(*self.command, timeout_s=timeout_s)
         wall = time.monotonic()
-        out: list[Any] = []
         if state is None:
             now = self.clock.on_silence(wall)
-            for msg in self._gcs_messages():
-                out += self.vehicle.handle(msg, now)
-            if wall - self._last_state_wall_s > self.vehicle.link_timeout_s:
-                out += self.vehicle.link_lost(now)
-            out += self.vehicle.poll(now)
+            out = self._handle_gcs(now, wall)
+            out += self.vehicle.poll(now, wall)
             self._send(out)
             self.command = (0.0, 0.0)
             return
-        self._last_state_wall_s = wall
         now = self.clock.on_state(state.time_s, wall)
-        for msg in self._gcs_messages():
-            out += self.vehicle.handle(msg, now)
-        out += self.vehicle.update(state, now)
-        out += self.vehicle.poll(now)
+        out = self._handle_gcs(now, wall)
+        throttle = max(abs(c) for c in self.command) / self.mapping.max_wheel_speed_rad_s
+        out += self.vehicle.update(state, now, throttle)
+        out += self.vehicle.poll(now, wall)
         self._send(out)
         guidance = self.vehicle.guidance(now)
         self.command = (0.0, 0.0)
@@ -168,14 +278,22 @@ class Runtime:
             obs = observe(
                 self.layout, state, guidance.goal_xy_m, guidance.next_goal_xy_m, guidance.elapsed_s
             )
-            if np.all(np.isfinite(obs)):
-                self.command = self.mapping.to_wheel_speeds(self.policy.act(obs))
+            if not np.all(np.isfinite(obs)):
+                self._send(self.vehicle.policy_fault("input", now))
             else:
-                self._send(self.vehicle.link_lost(now))
+                command = wheel_command(self.policy.act(obs), self.mapping)
+                if command is None:
+                    self._send(self.vehicle.policy_fault("output", now))
+                else:
+                    self.command = command
         if self.settings.realtime or guidance is None:
-            delay = frame_wall_s + self.period_s - time.monotonic()
+            start = frame_wall_s if self._deadline_s is None else self._deadline_s
+            self._deadline_s = max(start + self.period_s, time.monotonic() - self.period_s)
+            delay = self._deadline_s - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
+        else:
+            self._deadline_s = None
 
     def run(self) -> None:
         try:
@@ -184,8 +302,19 @@ class Runtime:
         finally:
             with contextlib.suppress(_Stop):  # leave the motors stopped
                 self.link.exchange(0.0, 0.0)
+            with contextlib.suppress(_Stop, OSError):
+                self.signing.tick(time.monotonic(), force=True)
+            if self.signing.rejected:
+                print(
+                    f"ppmc-runtime: signing: {self.signing.rejected} messages rejected in all",
+                    file=sys.stderr,
+                )
             self.link.close()
             self.gcs.close()
+
+
+def _statustext(severity: int, text: str) -> Any:
+    return mavlink2.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
 
 
 def _parse_home(text: str) -> GeoOrigin:
@@ -208,26 +337,64 @@ def _parse_host_port(text: str) -> tuple[str, int]:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ppmc-runtime", description="Onboard PPMC runtime: ONNX policy behind MAVLink."
+        prog="ppmc-runtime",
+        description="Onboard PPMC runtime: runs an exported ONNX policy as a MAVLink 2 rover "
+        "(missions, arming, modes, failsafes) over a JSON-SITL vehicle link.",
+        epilog="Failsafes, signing and persistence: docs/reliability.md. Exit status: 0 stopped "
+        "by a signal, 2 bad arguments, model, key or state file (one line on stderr).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--model", required=True, type=Path, help="exported PPMC ONNX policy")
     parser.add_argument(
-        "--gcs", default="udpout:127.0.0.1:14550", help="ground-station link (pymavlink URL)"
+        "--model",
+        required=True,
+        type=Path,
+        help="exported PPMC ONNX policy; refused before arming if its contract, version or "
+        "input shape is not one this runtime knows",
     )
     parser.add_argument(
-        "--vehicle", default="127.0.0.1:9002", help="JSON-SITL physics backend HOST:PORT"
+        "--gcs",
+        default="udpout:127.0.0.1:14550",
+        help="ground-station link as a pymavlink URL: udpout:HOST:PORT sends to a GCS "
+        "listening there, udpin:HOST:PORT waits for one",
+    )
+    parser.add_argument(
+        "--vehicle",
+        default="127.0.0.1:9002",
+        help="HOST:PORT of the JSON-SITL physics backend (ppmc-sim) that stands for the motors",
     )
     parser.add_argument(
         "--home",
         default=f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m}",
-        help="LAT,LON[,ALT] of the local origin (the rover's start)",
+        help="LAT,LON[,ALT] of the local origin (the rover's start) that lat/lon missions are "
+        "projected around",
     )
-    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock")
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace every frame by the wall clock instead of running in lockstep with the simulator",
+    )
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="directory for the persisted mission, parameters and signing state "
+        f"(default: {default_state_dir()})",
+    )
+    parser.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="turn MAVLink 2 signing on with the key in FILE (64 hex digits, or a passphrase "
+        "as for MAVProxy's `signing setup`); FILE must not be readable by group or others "
+        "(default: off, or the key a SETUP_SIGNING left in the state directory)",
+    )
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
     try:
         host, port = _parse_host_port(args.vehicle)
         settings = RuntimeSettings(
@@ -237,9 +404,18 @@ def main(argv: list[str] | None = None) -> int:
             vehicle_port=port,
             home=_parse_home(args.home),
             realtime=args.realtime,
+            state_dir=args.state_dir,
+            signing_key_file=args.signing_key,
         )
+        store = StateStore(settings.state_dir or default_state_dir())
+        store.prepare()
+        key = None
+        if settings.signing_key_file is not None:
+            key = read_signing_key(settings.signing_key_file)
+        elif store.key_path.exists():
+            key = read_signing_key(store.key_path)
         policy = Policy(settings.model_path)
-    except (PolicyError, ValueError) as error:
+    except (PolicyError, ValueError) as error:  # SigningKeyError, StateFileError included
         print(f"ppmc-runtime: {error}", file=sys.stderr)
         return 2
     contract = policy.contract
@@ -259,6 +435,8 @@ def main(argv: list[str] | None = None) -> int:
             source_component=VEHICLE_COMPONENT_ID,
             dialect="common",
         )
+        signing = LinkSigning(gcs, store, key, settings.signing_key_file)
+        runtime = Runtime(settings, policy, link, gcs, store, signing)
     except (ValueError, OSError) as error:
         print(f"ppmc-runtime: {error}", file=sys.stderr)
         return 2
@@ -271,11 +449,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"ppmc-runtime: model {settings.model_path.name} ({contract.layout_name} "
         f"v{contract.layout_version}), vehicle {host}:{port} at {frame_rate} Hz, "
-        f"gcs {settings.gcs_url}, {'realtime' if settings.realtime else 'lockstep'}",
+        f"gcs {settings.gcs_url}, {'realtime' if settings.realtime else 'lockstep'}, "
+        f"state {store.directory}, signing {'on' if signing.enabled else 'off'}",
         flush=True,
     )
     with contextlib.suppress(_Stop):
-        Runtime(settings, policy, link, gcs).run()
+        runtime.run()
     return 0
 
 

@@ -84,7 +84,22 @@ def mission_waypoints(items: Sequence[MissionItem], home: GeoOrigin) -> tuple[Wa
 
 @dataclass(frozen=True)
 class RoverMissionValidator:
-    """Accepts only missions the executor can fly: at least one waypoint, global frames."""
+    """Accepts only missions the executor can fly: at least one waypoint, global frames, and
+    (when the fence is on) every waypoint on the map and inside the fence radius.
+
+    A waypoint off the map is refused with the result naming the axis that is out: north
+    (latitude, MISSION_ITEM_INT x) -> INVALID_PARAM5_X, east (longitude, y) ->
+    INVALID_PARAM6_Y; one on the map but beyond ``fence_radius_m`` of home -> DENIED (the item
+    is well-formed, the vehicle's fence forbids it). Refusing at upload is better than tripping
+    the fence failsafe halfway through the mission.
+    """
+
+    home: GeoOrigin | None = None
+    """Where lat/lon waypoints are projected for the map and fence checks; None skips them."""
+    map_half_m: float | None = None
+    """Half-width of the square map centred on home; None: no map check."""
+    fence_radius_m: float | None = None
+    """Largest allowed distance from home; None: no radius check."""
 
     def __call__(self, items: Sequence[MissionItem]) -> MissionResult:
         result = BasicMissionValidator(supported_commands=SUPPORTED_COMMANDS)(items)
@@ -95,6 +110,16 @@ class RoverMissionValidator:
                 return MissionResult.UNSUPPORTED_FRAME
         if not any(item.command in NAV_COMMANDS for item in items):
             return MissionResult.INVALID
+        if self.home is not None:
+            for wp in mission_waypoints(items, self.home):
+                if self.map_half_m is not None and abs(wp.y_m) > self.map_half_m:
+                    return MissionResult.INVALID_PARAM5_X
+                if self.map_half_m is not None and abs(wp.x_m) > self.map_half_m:
+                    return MissionResult.INVALID_PARAM6_Y
+                if self.fence_radius_m is not None and math.hypot(wp.x_m, wp.y_m) > (
+                    self.fence_radius_m
+                ):
+                    return MissionResult.DENIED
         return MissionResult.ACCEPTED
 
 

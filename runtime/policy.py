@@ -86,6 +86,10 @@ class Policy:
         action = self.act(np.zeros(size, dtype=np.float32))
         if action.shape != (2,):
             raise PolicyError(f"{path.name}: action has shape {action.shape}, expected (2,)")
+        if not np.all(np.isfinite(action)):
+            raise PolicyError(
+                f"{path.name}: action {action.tolist()} on a zero observation is not finite"
+            )
 
     def act(self, obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
         """The deterministic action for one observation, clipped to [-1, 1]."""

@@ -17,9 +17,25 @@ The mission is ACTIVE (and the policy drives) exactly while the vehicle is armed
 disarming or leaving AUTO pauses it. The policy's episode clock starts when it first becomes
 active. A mission uploaded while driving takes over at once, from its first item.
 
+Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.md``):
+
+* vehicle link (FS_LINK_TIMEOUT, 0.5 s): no vehicle state for that long -> HOLD (the process
+  sends neutral wheel commands whenever no state arrives);
+* GCS heartbeat (FS_GCS_ENABLE off, FS_GCS_TIMEOUT 5 s) -> HOLD;
+* roll-over (FS_CRASH_ANGLE, 60 deg, training's fail criterion) -> neutral and disarm;
+* stuck (FS_STUCK_TIME 2 s at FS_STUCK_SPEED 0.02 m/s): driving but not moving -> HOLD;
+* geofence (FENCE_ENABLE on, FENCE_MAP_HALF 20 m, FENCE_RADIUS 25 m) -> HOLD, and missions
+  that leave it are refused at upload;
+* a non-finite policy input or output (``policy_fault``) -> neutral and HOLD, always on: no
+  setting makes a NaN wheel command safe.
+
 Clocks: everything here runs on the injected ``now``. In lockstep that is the simulator's time,
-which runs faster than the wall clock: the GCS failsafe (FS_GCS_ENABLE, off by default as in
-ArduPilot) measures heartbeat gaps in that time, so enable it only with ``--realtime``.
+which runs faster than the wall clock; vehicle-side checks (stuck, link) belong on that clock.
+The GCS heartbeat is a wall-clock event (a person's ground station sends it at 1 Hz of real
+time), so ``handle`` and ``poll`` also take ``wall_s``, the process's monotonic wall clock, and
+the GCS failsafe measures its gaps there only: in lockstep it would otherwise trip as soon as
+simulated time ran five seconds ahead of the last heartbeat. Without ``wall_s`` (unit tests,
+real time) ``now`` is used for both.
 """
 
 from __future__ import annotations
@@ -124,9 +140,29 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("FS_GCS_ENABLE", 0.0, 0.0, 1.0, "1: HOLD when the GCS heartbeat stops"),
     Parameter("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, "GCS heartbeat gap that trips the failsafe (s)"),
     Parameter(
-        "FS_LINK_TIMEOUT", 1.5, 0.2, 30.0, "vehicle-state gap that trips the link failsafe (s)"
+        "FS_LINK_TIMEOUT", 0.5, 0.2, 30.0, "vehicle-state gap that trips the link failsafe (s)"
     ),
+    Parameter("FS_CRASH_ANGLE", 60.0, 0.0, 90.0, "tilt that disarms (deg); 0: off"),
+    Parameter(
+        "FS_STUCK_TIME", 2.0, 0.0, 60.0, "driving but not moving this long: HOLD (s); 0: off"
+    ),
+    Parameter(
+        "FS_STUCK_SPEED", 0.02, 0.0, 1.0, "ground speed below which the rover is stuck (m/s)"
+    ),
+    Parameter(
+        "FENCE_ENABLE", 1.0, 0.0, 1.0, "1: HOLD outside the fence, refuse missions beyond it"
+    ),
+    Parameter("FENCE_MAP_HALF", 20.0, 1.0, 10000.0, "half-width of the square map around home (m)"),
+    Parameter("FENCE_RADIUS", 25.0, 1.0, 10000.0, "distance from home that trips the fence (m)"),
 )
+
+STUCK_THROTTLE = 0.2
+"""Fraction of the maximum wheel speed above which the rover counts as driving (ArduPilot's
+crash check uses 5 % throttle; a skid-steer policy creeping at 5 % barely moves on rough ground,
+so a higher bar keeps slow careful driving from reading as stuck)."""
+STUCK_YAW_RATE_RAD_S = 0.08
+"""A rover turning faster than this is turning in place, not stuck (ArduPilot's value)."""
+_FENCE_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_MAP_HALF", "FENCE_RADIUS"})
 
 
 @dataclass(frozen=True)
@@ -174,8 +210,15 @@ class _Stream:
 class _Failsafes:
     gcs: bool = False
     link: bool = False
+    tilt: bool = False
+    fence: bool = False
     last_gcs_heartbeat_s: float | None = None
-    names: list[str] = field(default_factory=list)
+    """Wall-clock time of the last GCS heartbeat (see the module docstring on clocks)."""
+    last_state_s: float = 0.0
+    """``now`` of the last vehicle state (or of start-up, before the first)."""
+    stuck_since_s: float | None = None
+    fired: list[str] = field(default_factory=list)
+    """Names of the failsafes that fired, oldest first (for tests and logs)."""
 
 
 def _statustext(severity: int, text: str) -> Any:
@@ -187,11 +230,13 @@ class RoverVehicle:
 
     def __init__(self, settings: VehicleSettings | None = None) -> None:
         self.settings = s = settings or VehicleSettings()
+        self.params: dict[str, float] = {p.name: p.default for p in s.parameters}
+        self.params_version = 0
+        """Incremented on every accepted parameter change, so the process knows when to save."""
         self.mission_server = VehicleMissionServer(
             MissionServerSettings(system_id=s.system_id, component_id=s.component_id),
-            validator=RoverMissionValidator(),
+            validator=self._validator(),
         )
-        self.params: dict[str, float] = {p.name: p.default for p in s.parameters}
         self._param_specs = {p.name: p for p in s.parameters}
         self._param_index = {p.name: i for i, p in enumerate(s.parameters)}
         box = self.params["WP_BOX_M"]
@@ -223,7 +268,9 @@ class RoverVehicle:
 
     @property
     def system_status(self) -> MavState:
-        if self._fs.gcs or self._fs.link:
+        if self._fs.tilt:
+            return MavState.EMERGENCY
+        if self._fs.gcs or self._fs.link or self._fs.fence:
             return MavState.CRITICAL
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
@@ -243,12 +290,17 @@ class RoverVehicle:
         goal, next_goal = self.executor.goals()
         return Guidance(goal, next_goal, self.executor.elapsed_s(now))
 
-    def handle(self, msg: Any, now: float) -> list[Any]:
-        """One message from a ground station."""
+    @property
+    def failsafes_fired(self) -> list[str]:
+        """Names of the failsafes that fired so far ("link", "gcs", "tilt", "stuck", ...)."""
+        return list(self._fs.fired)
+
+    def handle(self, msg: Any, now: float, wall_s: float | None = None) -> list[Any]:
+        """One message from a ground station; ``wall_s``: see the module docstring on clocks."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type == MAV_TYPE_GCS and msg.get_srcSystem() != self.settings.system_id:
-                return self._gcs_heartbeat(now)
+                return self._gcs_heartbeat(now if wall_s is None else wall_s)
             return []
         out = self.mission_server.handle(msg, now)
         out += self._mission_events(now)
@@ -270,13 +322,22 @@ class RoverVehicle:
             return self._param_set(msg)
         return []
 
-    def update(self, state: VehicleState, now: float) -> list[Any]:
-        """A new vehicle state: reach checks, progress messages, link failsafe recovery."""
+    def update(self, state: VehicleState, now: float, throttle: float = 0.0) -> list[Any]:
+        """A new vehicle state: failsafe checks, reach checks, progress messages.
+
+        ``throttle``: the wheel command that led to this state, as a fraction of the maximum
+        wheel speed (the larger of the two sides); the stuck check needs to know the rover was
+        asked to move.
+        """
         self.state = state
+        self._fs.last_state_s = now
         out: list[Any] = []
         if self._fs.link:
             self._fs.link = False
             out.append(_statustext(SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
+        out += self._check_tilt(state)
+        out += self._check_fence(state)
+        out += self._check_stuck(state, now, throttle)
         for event in self.executor.update(state):
             if isinstance(event, Reached):
                 out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
@@ -294,8 +355,18 @@ class RoverVehicle:
         if self._fs.link:
             return []
         self._fs.link = True
+        self._fs.fired.append("link")
         return [
             _statustext(SEVERITY_CRITICAL, "Failsafe: vehicle link lost, HOLD"),
+            *self._enter_hold(),
+        ]
+
+    def policy_fault(self, what: str, now: float) -> list[Any]:
+        """The policy's input or output was not finite: the wheels stop (the process sends
+        neutral) and the vehicle HOLDs until someone looks. ``what`` names the bad value."""
+        self._fs.fired.append("policy")
+        return [
+            _statustext(SEVERITY_CRITICAL, f"Failsafe: policy {what} not finite, HOLD"),
             *self._enter_hold(),
         ]
 
@@ -303,10 +374,26 @@ class RoverVehicle:
     def link_timeout_s(self) -> float:
         return self.params["FS_LINK_TIMEOUT"]
 
-    def poll(self, now: float) -> list[Any]:
-        """Timers: heartbeat, telemetry streams, mission retries, the GCS failsafe."""
+    def load_params(self, values: dict[str, float]) -> list[str]:
+        """Restore saved parameters; returns one warning per value that was not taken (unknown
+        name, out of range), so a stale file cannot smuggle in a value PARAM_SET would refuse."""
+        warnings = []
+        for name, value in values.items():
+            spec = self._param_specs.get(name)
+            if spec is None:
+                warnings.append(f"unknown parameter {name} ignored")
+            elif not (isinstance(value, int | float) and spec.low <= value <= spec.high):
+                warnings.append(f"{name}={value!r} outside [{spec.low:g}, {spec.high:g}], ignored")
+            else:
+                self._apply_param(name, float(value))
+        return warnings
+
+    def poll(self, now: float, wall_s: float | None = None) -> list[Any]:
+        """Timers: heartbeat, telemetry streams, mission retries, the link and GCS failsafes."""
         out = self.mission_server.poll(now)
-        out += self._check_gcs_failsafe(now)
+        if self.state is not None and now - self._fs.last_state_s > self.params["FS_LINK_TIMEOUT"]:
+            out += self.link_lost(now)
+        out += self._check_gcs_failsafe(now if wall_s is None else wall_s)
         if now >= self._next_heartbeat_s:
             self._next_heartbeat_s = now + self.settings.heartbeat_interval_s
             out.append(self.heartbeat())
@@ -355,14 +442,25 @@ class RoverVehicle:
             return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Disarmed")]
         if p[0] != 1.0:
             return [command_ack(msg, DENIED)]
-        if self.state is None and p[1] not in ARM_FORCE_MAGIC:
-            return [
-                command_ack(msg, TEMPORARILY_REJECTED),
-                _statustext(SEVERITY_WARNING, "PreArm: no vehicle state yet"),
-            ]
+        if p[1] not in ARM_FORCE_MAGIC:
+            refusal = self._prearm_refusal()
+            if refusal is not None:
+                return [
+                    command_ack(msg, TEMPORARILY_REJECTED),
+                    _statustext(SEVERITY_WARNING, f"PreArm: {refusal}"),
+                ]
+        self._fs.tilt = False
         self.armed = True
         self._activate(now)
         return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Armed"), self.heartbeat()]
+
+    def _prearm_refusal(self) -> str | None:
+        if self.state is None:
+            return "no vehicle state yet"
+        limit = self.params["FS_CRASH_ANGLE"]
+        if limit > 0 and math.degrees(_tilt_rad(self.state)) > limit:
+            return f"tilted beyond FS_CRASH_ANGLE {limit:g} deg"
+        return None
 
     def _cmd_set_mode(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         result, out = self._set_mode(decode_do_set_mode(p[0], p[1], p[2]), now)
@@ -382,6 +480,10 @@ class RoverVehicle:
         return [ack, *out]
 
     # --- mission ----------------------------------------------------------------------------
+
+    def handle_mission_events(self, now: float) -> list[Any]:
+        """Take over mission changes made directly on ``mission_server`` (a restored mission)."""
+        return self._mission_events(now)
 
     def _mission_events(self, now: float) -> list[Any]:
         out: list[Any] = []
@@ -456,10 +558,26 @@ class RoverVehicle:
                 _statustext(SEVERITY_WARNING, f"{name} must be in [{spec.low:g}, {spec.high:g}]"),
                 self._param_value(name),
             ]
+        self._apply_param(name, value)
+        return [self._param_value(name)]
+
+    def _apply_param(self, name: str, value: float) -> None:
         self.params[name] = value
+        self.params_version += 1
         if name == "WP_BOX_M":
             self.executor.settings = ExecutorSettings((value, value))
-        return [self._param_value(name)]
+        if name in _FENCE_PARAMS:
+            self.mission_server.validator = self._validator()
+
+    def _validator(self) -> RoverMissionValidator:
+        """Missions are checked against the fence as it is when they arrive."""
+        p = self.params
+        enabled = p["FENCE_ENABLE"] >= 0.5
+        return RoverMissionValidator(
+            home=self.settings.home,
+            map_half_m=p["FENCE_MAP_HALF"] if enabled else None,
+            fence_radius_m=p["FENCE_RADIUS"] if enabled else None,
+        )
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -524,15 +642,73 @@ class RoverVehicle:
             return [_statustext(SEVERITY_NOTICE, "Failsafe cleared: GCS heartbeat")]
         return []
 
-    def _check_gcs_failsafe(self, now: float) -> list[Any]:
+    def _check_gcs_failsafe(self, wall_s: float) -> list[Any]:
         last = self._fs.last_gcs_heartbeat_s
         if self._fs.gcs or last is None or self.params["FS_GCS_ENABLE"] < 0.5:
             return []
-        if now - last <= self.params["FS_GCS_TIMEOUT"]:
+        if wall_s - last <= self.params["FS_GCS_TIMEOUT"]:
             return []
         self._fs.gcs = True
+        self._fs.fired.append("gcs")
         return [_statustext(SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
                 *self._enter_hold()]  # fmt: skip
+
+    def _check_tilt(self, state: VehicleState) -> list[Any]:
+        """Roll-over: a rover on its side cannot be driven out by the policy, and spinning
+        wheels on a tipped chassis only do damage, so the motors stop and it disarms."""
+        limit = self.params["FS_CRASH_ANGLE"]
+        if not self.armed or limit <= 0 or math.degrees(_tilt_rad(state)) <= limit:
+            return []
+        self._fs.tilt = True
+        self._fs.fired.append("tilt")
+        self.armed = False
+        out = [_statustext(SEVERITY_CRITICAL, f"Failsafe: tilt beyond {limit:g} deg, disarmed")]
+        out += self._enter_hold()
+        self.executor.pause()
+        return [*out, self.heartbeat()]
+
+    def _check_fence(self, state: VehicleState) -> list[Any]:
+        p = self.params
+        x, y = state.position_m[0], state.position_m[1]
+        half, radius = p["FENCE_MAP_HALF"], p["FENCE_RADIUS"]
+        outside = p["FENCE_ENABLE"] >= 0.5 and (
+            max(abs(x), abs(y)) > half or math.hypot(x, y) > radius
+        )
+        if not outside:
+            if self._fs.fence:
+                self._fs.fence = False
+                return [_statustext(SEVERITY_NOTICE, "Failsafe cleared: back inside the fence")]
+            return []
+        if self._fs.fence:
+            # Already tripped: stay stopped if someone switches back to AUTO outside the fence.
+            return self._enter_hold() if self.mode is RoverMode.AUTO else []
+        self._fs.fence = True
+        self._fs.fired.append("fence")
+        return [_statustext(SEVERITY_CRITICAL, "Failsafe: outside the geofence, HOLD"),
+                *self._enter_hold()]  # fmt: skip
+
+    def _check_stuck(self, state: VehicleState, now: float, throttle: float) -> list[Any]:
+        """ArduPilot's crash check, rover-sized: asked to drive, barely moving, not turning."""
+        p = self.params
+        vx, vy, _ = state.velocity_world_m_s
+        driving = self.guidance(now) is not None and throttle >= STUCK_THROTTLE
+        stuck = (
+            driving
+            and p["FS_STUCK_TIME"] > 0
+            and math.hypot(vx, vy) < p["FS_STUCK_SPEED"]
+            and abs(state.angular_velocity_body_rad_s[2]) < STUCK_YAW_RATE_RAD_S
+        )
+        if not stuck:
+            self._fs.stuck_since_s = None
+            return []
+        if self._fs.stuck_since_s is None:
+            self._fs.stuck_since_s = now
+            return []
+        if now - self._fs.stuck_since_s < p["FS_STUCK_TIME"]:
+            return []
+        self._fs.stuck_since_s = None
+        self._fs.fired.append("stuck")
+        return [_statustext(SEVERITY_CRITICAL, "Failsafe: stuck, HOLD"), *self._enter_hold()]
 
     # --- telemetry --------------------------------------------------------------------------
 
@@ -606,6 +782,12 @@ class RoverVehicle:
                 0.0, 0.0, bearing, bearing, min(65535, round(dist)), 0.0, 0.0, 0.0
             )
         return None
+
+
+def _tilt_rad(state: VehicleState) -> float:
+    """Angle between the body's up axis and the world's: one number for roll and pitch."""
+    c = math.cos(state.roll_rad) * math.cos(state.pitch_rad)
+    return math.acos(max(-1.0, min(1.0, c)))
 
 
 def _cm(v_m_s: float) -> int:

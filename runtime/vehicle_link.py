@@ -28,8 +28,11 @@ STATE_EXTRA_KEY = "ppmc_state"
 class VehicleLink(Protocol):
     """Send wheel commands, receive the state they led to."""
 
-    def exchange(self, left_rad_s: float, right_rad_s: float) -> VehicleState | None:
-        """Apply the commands for one control period; the new state, or None if none came."""
+    def exchange(
+        self, left_rad_s: float, right_rad_s: float, timeout_s: float = 1.0
+    ) -> VehicleState | None:
+        """Apply the commands for one control period; the new state, or None if none came
+        within ``timeout_s``."""
         ...
 
     def close(self) -> None: ...
@@ -137,6 +140,11 @@ class SitlLink:
     Replies carry no frame number, so a late duplicate (the answer to a resend) is told apart by
     its timestamp: a reply with the same timestamp as the last accepted one is dropped. Bad
     replies are counted and dropped.
+
+    An exchange that got no reply leaves its frame pending: the next exchange sends the same
+    ``frame_count`` again (with the new commands), so a backend that did step on it answers
+    from its cache instead of stepping twice. That is what lets the runtime wait only a
+    fraction of FS_LINK_TIMEOUT per exchange without a slow reply ever doubling a step.
     """
 
     def __init__(self, settings: SitlLinkSettings | None = None) -> None:
@@ -146,6 +154,7 @@ class SitlLink:
         self._address = (self.settings.host, self.settings.port)
         self._frame_count = 0
         self._last_timestamp_s: float | None = None
+        self._pending = False
         self.bad_replies = 0
         self.resends = 0
 
@@ -157,7 +166,9 @@ class SitlLink:
     def exchange(
         self, left_rad_s: float, right_rad_s: float, timeout_s: float = 1.0
     ) -> VehicleState | None:
-        self._frame_count = (self._frame_count + 1) & 0xFFFFFFFF
+        if not self._pending:
+            self._frame_count = (self._frame_count + 1) & 0xFFFFFFFF
+        self._pending = True
         packet = ServoPacket.from_commands(
             self._normalized(left_rad_s),
             self._normalized(right_rad_s),
@@ -174,6 +185,7 @@ class SitlLink:
                     break
                 state = self._receive()
                 if state is not None:
+                    self._pending = False
                     return state
             if time.monotonic() >= deadline:
                 return None

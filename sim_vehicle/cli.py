@@ -244,13 +244,21 @@ class SimServer:
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ppmc-sim", description="CLOVER on a rough map, as an ArduPilot JSON-SITL backend."
+        prog="ppmc-sim",
+        description="CLOVER on a rough map, as an ArduPilot JSON-SITL physics backend: one "
+        "servo packet in, one physics step, one JSON state line out.",
+        epilog="Exit status: 2 bad arguments (one line on stderr), 0 stopped by a signal.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument("--map", required=True, help="terrain: 1, 2, 3, flat or random:SEED")
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on")
     parser.add_argument("--port", type=int, default=9002, help="UDP port (0: any free port)")
-    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock")
-    parser.add_argument("--log", type=Path, help="ground-truth path CSV to write")
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace physics by the wall clock instead of stepping as fast as frames come",
+    )
+    parser.add_argument("--log", type=Path, help="ground-truth path CSV to write (default: none)")
     parser.add_argument("--start-x", type=float, default=0.0, help="start x east (m)")
     parser.add_argument("--start-y", type=float, default=0.0, help="start y north (m)")
     parser.add_argument("--start-yaw", type=float, default=0.0, help="start yaw (rad, ENU)")

@@ -31,6 +31,11 @@ class SimSettings:
     max_wheel_speed_rad_s: float = 2.0
     wheel_friction: float = 1.0
     ground_friction: float = 1.0
+    # Contact compliance of wheel on regolith (about 6 mm sinkage under a quarter of the rover's
+    # weight). A rigid contact leaves a rigid four-wheel chassis on two diagonal wheels on
+    # uneven ground, and Bullet's per-axis friction box then pins a pivoting rover in place.
+    wheel_contact_stiffness_n_m: float = 3000.0
+    wheel_contact_damping_n_s_m: float = 300.0
     physics_dt_s: float = 0.005
     solver_iterations: int = 100
     gravity_m_s2: float = EARTH_GRAVITY_M_S2

@@ -4,6 +4,7 @@ Usage::
 
     ppmc-sitl --map 1 --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--realtime]
               [--log path.csv] [--home LAT,LON] [--start-x M --start-y M --start-yaw RAD]
+              [--state-dir DIR] [--signing-key FILE]
 
 The simulator binds a free port (it prints it) and the runtime is pointed at it, so several
 stacks can run side by side. Ctrl-C or SIGTERM stops both (SIGTERM, then SIGKILL after 10 s);
@@ -14,6 +15,7 @@ launches processes: the runtime is never imported into the simulator package.
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import subprocess
 import sys
@@ -22,17 +24,65 @@ from pathlib import Path
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ppmc-sitl", description="ppmc-sim + ppmc-runtime.")
+    parser = argparse.ArgumentParser(
+        prog="ppmc-sitl",
+        description="Run ppmc-sim and ppmc-runtime together: a simulated rover a ground "
+        "station can connect to.",
+        epilog="Exit status: 2 bad arguments or files (one line on stderr); otherwise the "
+        "exit code of the child that stopped first, 0 on Ctrl-C/SIGTERM.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     parser.add_argument("--map", required=True, help="terrain: 1, 2, 3, flat or random:SEED")
-    parser.add_argument("--model", required=True, type=Path, help="PPMC ONNX policy")
-    parser.add_argument("--gcs", default="udpout:127.0.0.1:14550", help="ground-station link")
-    parser.add_argument("--home", help="LAT,LON[,ALT] of the local origin")
-    parser.add_argument("--realtime", action="store_true", help="pace by the wall clock")
-    parser.add_argument("--log", type=Path, help="ground-truth path CSV")
-    parser.add_argument("--start-x", type=float, default=0.0)
-    parser.add_argument("--start-y", type=float, default=0.0)
-    parser.add_argument("--start-yaw", type=float, default=0.0)
+    parser.add_argument("--model", required=True, type=Path, help="exported PPMC ONNX policy")
+    parser.add_argument(
+        "--gcs",
+        default="udpout:127.0.0.1:14550",
+        help="the runtime's ground-station link (pymavlink URL)",
+    )
+    parser.add_argument(
+        "--home", default=None, help="LAT,LON[,ALT] of the local origin (default: the runtime's)"
+    )
+    parser.add_argument(
+        "--realtime", action="store_true", help="pace both by the wall clock instead of lockstep"
+    )
+    parser.add_argument("--log", type=Path, help="write the simulator's ground-truth path CSV")
+    parser.add_argument("--start-x", type=float, default=0.0, help="start x east (m)")
+    parser.add_argument("--start-y", type=float, default=0.0, help="start y north (m)")
+    parser.add_argument("--start-yaw", type=float, default=0.0, help="start yaw (rad, ENU)")
+    parser.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="the runtime's directory for the persisted mission, parameters and signing "
+        "state (default: the runtime's, ~/.local/state/ppmc)",
+    )
+    parser.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing key file for the runtime (see ppmc-runtime --help; default: off)",
+    )
     return parser
+
+
+def _check(args: argparse.Namespace) -> str | None:
+    """Why the arguments cannot work, before any child starts (its errors would be two
+    processes deep and the other child already running)."""
+    from sim_vehicle.terrain import map_params
+
+    if not args.model.is_file():
+        return f"model file {str(args.model)!r} does not exist"
+    try:
+        map_params(args.map)
+    except ValueError as error:
+        return str(error)
+    if args.signing_key is not None and not args.signing_key.is_file():
+        return f"signing key {args.signing_key} does not exist"
+    for name in ("start_x", "start_y", "start_yaw"):
+        if not math.isfinite(getattr(args, name)):
+            return f"--{name.replace('_', '-')} must be finite"
+    return None
 
 
 def _stop(proc: subprocess.Popen[bytes] | None) -> None:
@@ -52,8 +102,9 @@ class _Stop(Exception):
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if not args.model.is_file():
-        print(f"ppmc-sitl: model file {str(args.model)!r} does not exist", file=sys.stderr)
+    problem = _check(args)
+    if problem is not None:
+        print(f"ppmc-sitl: {problem}", file=sys.stderr)
         return 2
     sim_cmd = [
         sys.executable, "-m", "sim_vehicle.cli", "--map", args.map, "--port", "0",
@@ -93,6 +144,10 @@ def main(argv: list[str] | None = None) -> int:
             runtime_cmd.append("--realtime")
         if args.home:
             runtime_cmd += ["--home", args.home]
+        if args.state_dir is not None:
+            runtime_cmd += ["--state-dir", str(args.state_dir)]
+        if args.signing_key is not None:
+            runtime_cmd += ["--signing-key", str(args.signing_key)]
         runtime = subprocess.Popen(runtime_cmd)
         while True:
             for proc, name in ((sim, "ppmc-sim"), (runtime, "ppmc-runtime")):

@@ -92,6 +92,12 @@ class CloverWorld:
                 spinningFriction=0.0,
                 maxJointVelocity=10 * s.max_wheel_speed_rad_s,
             )
+            c.changeDynamics(  # its own call: Bullet ignores it beside the friction settings
+                body,
+                j,
+                contactStiffness=s.wheel_contact_stiffness_n_m,
+                contactDamping=s.wheel_contact_damping_n_s_m,
+            )
         c.changeDynamics(body, -1, lateralFriction=0.5)
         return int(body)
 

@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -27,7 +28,10 @@ GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+    """The children's environment. Each call gets a fresh empty XDG_STATE_HOME, so a runtime
+    never restores a mission or key that another test left in ~/.local/state/ppmc."""
+    state_home = tempfile.mkdtemp(prefix="ppmc-state-")
+    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1", XDG_STATE_HOME=state_home)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     return env
 

@@ -143,3 +143,68 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
     reached = [m.seq for m in listener.seen if m.get_type() == "MISSION_ITEM_REACHED"]
     assert sorted(set(reached)) == [0, 1], reached  # row 0 of the file is a waypoint, not home
     assert (tmp_path / "mav.tlog").stat().st_size > 0
+
+
+def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_path: Path) -> None:
+    """`signing setup PASSPHRASE` sends SETUP_SIGNING (key = sha256(passphrase)); the runtime,
+    which had no key, takes it (trust on first use), saves it mode 0600 and signs from then on;
+    MAVProxy's signed commands still work."""
+    import hashlib
+
+    key = hashlib.sha256(b"rover-pass").digest()
+    state = tmp_path / "state"
+    vehicle_port, out_port = free_udp_port(), free_udp_port()
+    listener = Listener(out_port)
+    listener.conn.setup_signing(key, sign_outgoing=False)  # passes only validly signed packets
+    mp_log = tmp_path / "mavproxy.out"
+    with (
+        SimulatedRover(
+            p_controller_onnx, vehicle_port, tmp_path, runtime_args=("--state-dir", str(state))
+        ) as rover,
+        open(mp_log, "w") as log,
+    ):
+        proc = subprocess.Popen(
+            [
+                str(mavproxy()),
+                f"--master=udpin:127.0.0.1:{vehicle_port}",
+                f"--out=udp:127.0.0.1:{out_port}",
+            ],
+            stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+        )  # fmt: skip
+        assert proc.stdin is not None
+
+        def command(line: str) -> None:
+            assert proc.stdin is not None
+            proc.stdin.write(line + "\n")
+            proc.stdin.flush()
+
+        def context() -> str:
+            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
+
+        try:
+            time.sleep(3)  # let MAVProxy see the vehicle (its heartbeats are unsigned so far)
+            command("signing setup rover-pass")
+            listener.wait("HEARTBEAT", lambda m: m.get_signed(), 30, "signed", context)
+            command("arm throttle")
+            listener.wait(
+                "HEARTBEAT",
+                lambda m: m.get_signed() and bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                30,
+                "signed and armed (MAVProxy's signed command accepted)",
+                context,
+            )
+        finally:
+            proc.stdin.close()
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.terminate()
+                proc.wait(timeout=10)
+            listener.close()
+        rover.check_alive()
+        logs = rover.logs()
+    saved = state / "signing.key"
+    assert saved.read_text().strip() == key.hex()
+    assert saved.stat().st_mode & 0o777 == 0o600
+    assert key.hex() not in logs and "rover-pass" not in logs
+    assert "Signing key set" in logs

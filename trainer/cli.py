@@ -58,10 +58,18 @@ def export_main(argv: list[str] | None = None) -> int:
         "with onnx.checker and its parity with the torch policy.",
     )
     parser.add_argument("run", type=Path, help="run folder (best model) or SB3 .zip in one")
-    parser.add_argument("--out", type=Path, default=Path("models/clover_ppmc.onnx"),
-                        help="ONNX file to write (default models/clover_ppmc.onnx)")
-    parser.add_argument("--parity-samples", type=int, default=10_000,
-                        help="observations for the parity check (half random, half rollout)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("models/clover_ppmc.onnx"),
+        help="ONNX file to write (default models/clover_ppmc.onnx)",
+    )
+    parser.add_argument(
+        "--parity-samples",
+        type=int,
+        default=10_000,
+        help="observations for the parity check (half random, half rollout)",
+    )
     args = parser.parse_args(argv)
 
     from trainer.export import export_onnx, parity, parity_observations
@@ -73,8 +81,10 @@ def export_main(argv: list[str] | None = None) -> int:
         err = parity(args.run, out, obs)
     except ValueError as exc:
         return _fail(str(exc))
-    print(f"wrote {out} ({out.stat().st_size} bytes), layout {contract.layout_name} "
-          f"v{contract.layout_version}; max |ONNX - torch| over {len(obs)} observations: {err:.2e}")
+    print(
+        f"wrote {out} ({out.stat().st_size} bytes), layout {contract.layout_name} "
+        f"v{contract.layout_version}; max |ONNX - torch| over {len(obs)} observations: {err:.2e}"
+    )
     if err > 1e-5:
         return _fail(f"ONNX and torch disagree by {err:.2e} (> 1e-5)")
     return 0

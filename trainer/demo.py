@@ -49,9 +49,20 @@ def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: flo
     port = _free_udp_port()
     log = out / f"path_case{case}_map{map_name.replace(':', '_')}.csv"
     sitl = subprocess.Popen(
-        [_tool("ppmc-sitl"), "--map", map_name, "--model", str(model), "--log", str(log),
-         "--gcs", f"udpout:127.0.0.1:{port}"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        [
+            _tool("ppmc-sitl"),
+            "--map",
+            map_name,
+            "--model",
+            str(model),
+            "--log",
+            str(log),
+            "--gcs",
+            f"udpout:127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     gcs = [_tool("ppmc-gcs"), "--connect", f"udpin:127.0.0.1:{port}", "--timeout", "30"]
     points = " ".join(f"{x:g},{y:g}" for x, y in PAPER_CASES[case])
@@ -85,9 +96,14 @@ def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: flo
     from sim_vehicle.terrain import load_terrain
 
     waypoints = PAPER_CASES[case]
-    png = plot_paths(out / f"demo_case{case}_map{map_name.replace(':', '_')}.png",
-                     load_terrain(map_name), [path.tolist()], waypoints, 5.0,
-                     f"Closed loop over MAVLink: case {case}, map {map_name}")
+    png = plot_paths(
+        out / f"demo_case{case}_map{map_name.replace(':', '_')}.png",
+        load_terrain(map_name),
+        [path.tolist()],
+        waypoints,
+        5.0,
+        f"Closed loop over MAVLink: case {case}, map {map_name}",
+    )
     length = float(np.sum(np.hypot(*np.diff(path[:, :2], axis=0).T)))
     outcome = "mission complete" if rc == 0 else "mission FAILED"
     print(f"{outcome}: {length:.1f} m driven, {wall:.0f} s wall time; picture: {png}")
@@ -105,8 +121,12 @@ def _read_path(log: Path) -> npt.NDArray[np.float64]:
         return np.zeros((0, 3))
     first = rows.index(moving[0])
     last = rows.index(moving[-1])
-    return np.array([[float(r["x_m"]), float(r["y_m"]), float(r["z_m"])]
-                     for r in rows[max(0, first - 1): last + 2]])
+    return np.array(
+        [
+            [float(r["x_m"]), float(r["y_m"]), float(r["z_m"])]
+            for r in rows[max(0, first - 1) : last + 2]
+        ]
+    )
 
 
 def scripted(map_name: str, case: str, seed: int, out: Path) -> int:
@@ -115,18 +135,22 @@ def scripted(map_name: str, case: str, seed: int, out: Path) -> int:
 
     env = CloverPpmcEnv(map=map_name, layout="ego-20")
     waypoints = PAPER_CASES[case]
-    print(f"driving case {case} {waypoints} on map {map_name} (scripted follower) ...",
-          flush=True)
+    print(f"driving case {case} {waypoints} on map {map_name} (scripted follower) ...", flush=True)
     trial = run_trial(env, ego20_policy, case, waypoints, seed)
     png = plot_paths(
         out / f"scripted_case{case}_map{map_name.replace(':', '_')}.png",
-        env.terrain, [trial.path_xyz_m], waypoints, env.settings.perimeter_half_m,
+        env.terrain,
+        [trial.path_xyz_m],
+        waypoints,
+        env.settings.perimeter_half_m,
         f"Scripted follower, case {case}, map {map_name}",
     )
     env.close()
     outcome = "reached every waypoint" if trial.success else f"failed ({trial.failure})"
-    print(f"{outcome} in {trial.time_s:.1f} s, path {trial.path_length_m:.1f} m "
-          f"(SPL {trial.spl:.2f}); picture: {png}")
+    print(
+        f"{outcome} in {trial.time_s:.1f} s, path {trial.path_length_m:.1f} m "
+        f"(SPL {trial.spl:.2f}); picture: {png}"
+    )
     return 0 if trial.success else 1
 
 
@@ -137,14 +161,16 @@ def main(argv: list[str] | None = None) -> int:
         "MAVLink) and draw the driven path over the terrain.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--model", type=Path, default=Path("models/clover_ppmc.onnx"),
-                        help="exported ONNX policy")
+    parser.add_argument(
+        "--model", type=Path, default=Path("models/clover_ppmc.onnx"), help="exported ONNX policy"
+    )
     parser.add_argument("--map", default="1", help="1, 2, 3 or random:SEED")
     parser.add_argument("--case", default="1", choices=sorted(PAPER_CASES), help="test case")
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
     parser.add_argument("--timeout", type=float, default=600.0, help="watch timeout (s)")
-    parser.add_argument("--scripted", action="store_true",
-                        help="in-process env with the scripted follower instead")
+    parser.add_argument(
+        "--scripted", action="store_true", help="in-process env with the scripted follower instead"
+    )
     parser.add_argument("--seed", type=int, default=0, help="--scripted: trial seed")
     args = parser.parse_args(argv)
     from sim_vehicle.terrain import map_params

@@ -17,10 +17,13 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 | T       | torque use: sum of the four |wheel torque| (N m)         | -1/500         |
 | Tr      | turning: |yaw rate| (rad/s)                             | -1/18          |
 | reach   | 1 on the step a waypoint is reached (not in the paper)  | 0              |
+| fail    | -1 on the step a fail criterion ends the episode (not in the paper) | 0  |
 
 ``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (roll
 or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the last waypoint beyond
-``max_turn_rad``: circling instead of driving) and leaving the map. ``truncated`` when the time
+``max_turn_rad``: circling instead of driving), leaving the map, and being stuck (wheels
+commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
+runtime's stuck failsafe). ``truncated`` when the time
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
 ``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step.
 
@@ -65,6 +68,7 @@ class RewardWeights:
     torque: float = 1.0 / 500.0
     turn: float = 1.0 / 18.0
     reach: float = 0.0
+    fail: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -90,6 +94,7 @@ class PpmcSettings:
     physics: SimSettings = field(default_factory=SimSettings)
     max_tilt_rad: float = math.radians(60.0)
     max_turn_rad: float = 4.0 * math.pi
+    stuck_time_s: float = 2.0
     map_margin_m: float = 1.0
     start_jitter_m: float = 0.0
 
@@ -105,7 +110,7 @@ class PpmcSettings:
         for name in ("time_limit_s", "max_tilt_rad", "max_turn_rad"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("time_extension_s", "map_margin_m", "start_jitter_m"):
+        for name in ("time_extension_s", "map_margin_m", "start_jitter_m", "stuck_time_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -220,6 +225,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.goal_index = 0
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
+        self._stuck_s = 0.0
         self._state = self.world.reset(float(start[0]), float(start[1]), yaw)
         return self._obs(), self._info()
 
@@ -251,6 +257,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             "torque": -w.torque * torque,
             "turn": -w.turn * turn,
             "reach": 0.0,
+            "fail": 0.0,
         }
         self._net_turn_rad += (state.yaw_rad - prev.yaw_rad + math.pi) % (2 * math.pi) - math.pi
 
@@ -261,6 +268,9 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             if self.goal_index < len(self.waypoints):
                 self.time_limit_s += self._extensions[self.goal_index]
 
+        commanded = max(abs(left), abs(right)) >= 0.2 * self.action_mapping.max_wheel_speed_rad_s
+        moving = math.hypot(*state.velocity_world_m_s[:2]) >= 0.02 or turn >= 0.08
+        self._stuck_s = self._stuck_s + self.dt_s if commanded and not moving else 0.0
         failure = None
         if max(abs(state.roll_rad), abs(state.pitch_rad)) > s.max_tilt_rad:
             failure = "roll_over"
@@ -268,6 +278,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             failure = "excessive_turning"
         elif not self.terrain.contains(x, y, margin_m=s.map_margin_m) or not state.is_finite():
             failure = "left_map"
+        elif s.stuck_time_s and self._stuck_s >= s.stuck_time_s - 1e-9:
+            failure = "stuck"
+        if failure is not None:
+            terms["fail"] = -w.fail
         info = self._info()
         success = info["is_success"]
         terminated = success or failure is not None

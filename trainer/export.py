@@ -77,8 +77,13 @@ def load_sb3(trained: TrainedModel) -> Any:
 class _Deterministic(torch.nn.Module):
     """obs -> (normalize) -> deterministic policy action -> clip to [-1, 1]."""
 
-    def __init__(self, policy: Any, obs_mean: npt.NDArray[Any] | None,
-                 obs_std: npt.NDArray[Any] | None, obs_clip: float) -> None:
+    def __init__(
+        self,
+        policy: Any,
+        obs_mean: npt.NDArray[Any] | None,
+        obs_std: npt.NDArray[Any] | None,
+        obs_clip: float,
+    ) -> None:
         super().__init__()
         self.policy = policy
         self.normalize = obs_mean is not None
@@ -132,9 +137,14 @@ def export_onnx(source: str | Path, out: str | Path) -> tuple[Path, PolicyContra
     dummy = torch.zeros((1, contract.layout.size), dtype=torch.float32)
     with torch.no_grad():
         torch.onnx.export(
-            module, (dummy,), str(out), input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT],
+            module,
+            (dummy,),
+            str(out),
+            input_names=[ONNX_INPUT],
+            output_names=[ONNX_OUTPUT],
             dynamic_axes={ONNX_INPUT: {0: "batch"}, ONNX_OUTPUT: {0: "batch"}},
-            opset_version=OPSET, dynamo=False,
+            opset_version=OPSET,
+            dynamo=False,
         )
     proto = onnx.load(str(out))
     meta = contract.to_metadata()
@@ -153,8 +163,9 @@ def export_onnx(source: str | Path, out: str | Path) -> tuple[Path, PolicyContra
     return out, contract
 
 
-def parity(source: str | Path, onnx_path: str | Path,
-           observations: npt.NDArray[np.float32]) -> float:
+def parity(
+    source: str | Path, onnx_path: str | Path, observations: npt.NDArray[np.float32]
+) -> float:
     """max |ONNX - torch| over ``observations`` [n, size], both deterministic and clipped."""
     from runtime.policy import Policy
 
@@ -166,8 +177,9 @@ def parity(source: str | Path, onnx_path: str | Path,
     return float(np.max(np.abs(got - expected)))
 
 
-def parity_observations(source: str | Path, n_random: int, n_rollout: int,
-                        seed: int = 0) -> npt.NDArray[np.float32]:
+def parity_observations(
+    source: str | Path, n_random: int, n_rollout: int, seed: int = 0
+) -> npt.NDArray[np.float32]:
     """Uniform random observations in (-1, 1) plus ones from rollouts of the policy itself."""
     from trainer.env import CloverPpmcEnv
 

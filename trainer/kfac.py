@@ -153,10 +153,12 @@ class KFAC(th.optim.Optimizer):
         grad_iter = iter(grads)
         for layer in layers:
             a = th.cat([self._homogeneous(a, layer) for a, _ in self._records[layer]])
-            g = th.cat([
-                (gs if gs is not None else th.zeros_like(s)).reshape(-1, s.shape[-1])
-                for (_, s), gs in zip(self._records[layer], grad_iter, strict=False)
-            ])
+            g = th.cat(
+                [
+                    (gs if gs is not None else th.zeros_like(s)).reshape(-1, s.shape[-1])
+                    for (_, s), gs in zip(self._records[layer], grad_iter, strict=False)
+                ]
+            )
             batch = a.shape[0]
             g = g * batch
             state = self.state[layer.weight]

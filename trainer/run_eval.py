@@ -136,8 +136,13 @@ def evaluate(spec: EvalSpec, workers: int = 0, progress: bool = True) -> list[Tr
     return results
 
 
-def write_outputs(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
-                  description: str, settings: PpmcSettings) -> dict[str, Any]:
+def write_outputs(
+    spec: EvalSpec,
+    results: Sequence[TrialResult],
+    out: Path,
+    description: str,
+    settings: PpmcSettings,
+) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for case, _ in spec.cases:
@@ -160,8 +165,7 @@ def write_outputs(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
         "spl": float(np.mean([r.spl for r in results])),
     }
     trials = [
-        {k: v for k, v in asdict(r).items() if k != "path_xyz_m"} | {"spl": r.spl}
-        for r in results
+        {k: v for k, v in asdict(r).items() if k != "path_xyz_m"} | {"spl": r.spl} for r in results
     ]
     doc = {"protocol": protocol, "rows": rows, "total": total, "trials": trials}
     (out / "results.json").write_text(json.dumps(doc, indent=1))
@@ -170,8 +174,7 @@ def write_outputs(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
     return doc
 
 
-def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]],
-                   total: dict[str, Any]) -> str:
+def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]], total: dict[str, Any]) -> str:
     """Table II of the paper (success per case and map), then SPL and mean time to finish."""
     by = {(r["case"], r["map"]): r for r in rows}
     head = "| Test Case | Goal Coordinates | " + " | ".join(f"Map {m}" for m in spec.maps) + " |"
@@ -193,13 +196,18 @@ def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]],
             t = f"{r['mean_time_s']:.1f}" if r["mean_time_s"] is not None else "-"
             cells.append(f"{r['spl']:.3f} / {t}")
         lines.append(f"| {case} | {goal} | " + " | ".join(cells) + " |")
-    lines += ["", f"Total: {total['successes']}/{total['trials']} trials successful, "
-              f"mean SPL {total['spl']:.3f}.", ""]
+    lines += [
+        "",
+        f"Total: {total['successes']}/{total['trials']} trials successful, "
+        f"mean SPL {total['spl']:.3f}.",
+        "",
+    ]
     return "\n".join(lines)
 
 
-def _figures(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
-             settings: PpmcSettings) -> None:
+def _figures(
+    spec: EvalSpec, results: Sequence[TrialResult], out: Path, settings: PpmcSettings
+) -> None:
     import matplotlib.pyplot as plt
 
     from sim_vehicle.terrain import load_terrain
@@ -213,8 +221,9 @@ def _figures(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
         _fig5(fig_path, load_terrain(m), mine, spec, perimeter, extent)
 
     cases = [c for c, _ in spec.cases]
-    fig, axes = plt.subplots(len(cases), len(spec.maps), squeeze=False,
-                             figsize=(4.2 * len(spec.maps), 3.8 * len(cases)))
+    fig, axes = plt.subplots(
+        len(cases), len(spec.maps), squeeze=False, figsize=(4.2 * len(spec.maps), 3.8 * len(cases))
+    )
     for i, (case, wps) in enumerate(spec.cases):  # Fig. 6: per case and map
         for j, m in enumerate(spec.maps):
             ax = axes[i][j]
@@ -242,8 +251,16 @@ def _figures(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
         y0, y1 = np.searchsorted(terrain.axis_m, [lo_xy[1], hi_xy[1]])
         ix, iy = np.arange(int(x0), int(x1), 2), np.arange(int(y0), int(y1), 2)
         xx, yy = np.meshgrid(terrain.axis_m[ix], terrain.axis_m[iy])
-        ax.plot_surface(xx, yy, terrain.heights_m[np.ix_(iy, ix)], cmap="terrain", alpha=0.5,
-                        linewidth=0, antialiased=False, zorder=1)
+        ax.plot_surface(
+            xx,
+            yy,
+            terrain.heights_m[np.ix_(iy, ix)],
+            cmap="terrain",
+            alpha=0.5,
+            linewidth=0,
+            antialiased=False,
+            zorder=1,
+        )
         ax.plot(p[:, 0], p[:, 1], p[:, 2] + 0.05, color="red", lw=2.0, zorder=10)
         ax.set(title=f"case {case}, map {m}", xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
         ax.set_box_aspect((hi_xy[0] - lo_xy[0], hi_xy[1] - lo_xy[1], 4.0))
@@ -252,8 +269,14 @@ def _figures(spec: EvalSpec, results: Sequence[TrialResult], out: Path,
     plt.close(fig)
 
 
-def _fig5(fig_path: Path, terrain: Any, mine: Sequence[TrialResult], spec: EvalSpec,
-          perimeter: float, extent: float) -> None:
+def _fig5(
+    fig_path: Path,
+    terrain: Any,
+    mine: Sequence[TrialResult],
+    spec: EvalSpec,
+    perimeter: float,
+    extent: float,
+) -> None:
     """Every trial on one map over its terrain, with each case's waypoints; failures orange."""
     import matplotlib.pyplot as plt
 
@@ -265,11 +288,16 @@ def _fig5(fig_path: Path, terrain: Any, mine: Sequence[TrialResult], spec: EvalS
         draw_mission(ax, wps, perimeter)
     for r in mine:
         xy = np.asarray(r.path_xyz_m)
-        ax.plot(xy[:, 0], xy[:, 1], lw=0.7, color="tab:blue" if r.success else "tab:orange",
-                alpha=0.6)
+        ax.plot(
+            xy[:, 0], xy[:, 1], lw=0.7, color="tab:blue" if r.success else "tab:orange", alpha=0.6
+        )
     ok = sum(r.success for r in mine)
-    ax.set(xlabel="x east (m)", ylabel="y north (m)", aspect="equal",
-           title=f"All trials, map {terrain.name} ({ok}/{len(mine)} successful)")
+    ax.set(
+        xlabel="x east (m)",
+        ylabel="y north (m)",
+        aspect="equal",
+        title=f"All trials, map {terrain.name} ({ok}/{len(mine)} successful)",
+    )
     fig.tight_layout()
     fig.savefig(fig_path, dpi=110)
     plt.close(fig)
@@ -285,19 +313,23 @@ def main(argv: list[str] | None = None) -> int:
         "map, N trials (start heading and jitter from the trial seed), deterministic actions.",
     )
     parser.add_argument("model", help="run folder, SB3 .zip, exported .onnx, or 'scripted'")
-    parser.add_argument("--maps", nargs="+", default=["1", "2", "3"],
-                        help="maps: 1, 2, 3 or random:SEED (default: 1 2 3)")
+    parser.add_argument(
+        "--maps",
+        nargs="+",
+        default=["1", "2", "3"],
+        help="maps: 1, 2, 3 or random:SEED (default: 1 2 3)",
+    )
     parser.add_argument("--trials", type=int, default=30, help="trials per case and map")
-    parser.add_argument("--cases", type=Path,
-                        help="JSON file of cases (default: the paper's four test cases)")
+    parser.add_argument(
+        "--cases", type=Path, help="JSON file of cases (default: the paper's four test cases)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="base seed of the trials")
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
-        spec = EvalSpec(model=args.model, maps=tuple(args.maps), trials=args.trials,
-                        seed=args.seed)
+        spec = EvalSpec(model=args.model, maps=tuple(args.maps), trials=args.trials, seed=args.seed)
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
         _, settings, description = load_policy(spec.model)

@@ -48,6 +48,7 @@ class TrainConfig:
     eval_every_steps: int = 100_000
     eval_cases: tuple[str, ...] = ("1", "2", "3", "4")
     eval_trials: int = 1
+    init_from: str | None = None  # an SB3 zip whose weights start this run (fine-tuning)
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -189,28 +190,43 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             {"pi": arch, "vf": arch} if config.algo in ("ppo", "a2c", "acktr") else arch
         )
         hyper = {k: _schedule(v) for k, v in config.hyperparams.items()}
+        if config.init_from is not None and not Path(config.init_from).is_file():
+            raise ValueError(f"init_from: no model at {config.init_from}")
         model = cls(
-            "MlpPolicy", venv, seed=config.seed, verbose=0, policy_kwargs=policy_kwargs,
-            tensorboard_log=str(out / "tb"), **hyper,
+            "MlpPolicy",
+            venv,
+            seed=config.seed,
+            verbose=0,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=str(out / "tb"),
+            **hyper,
         )
+        if config.init_from is not None:
+            model.set_parameters(config.init_from, exact_match=True, device="cpu")
+            print(f"initialized from {config.init_from}")
 
     started = time.monotonic()
     eval_settings = config.env
     evaluator = _PeriodicEval(config, out, eval_settings, started, BaseCallback)
-    callbacks = CallbackList([
-        CheckpointCallback(
-            save_freq=max(1, config.checkpoint_every_steps // n_envs),
-            save_path=str(out / "checkpoints"),
-            name_prefix="model",
-            save_vecnormalize=True,
-        ),
-        evaluator,
-    ])
+    callbacks = CallbackList(
+        [
+            CheckpointCallback(
+                save_freq=max(1, config.checkpoint_every_steps // n_envs),
+                save_path=str(out / "checkpoints"),
+                name_prefix="model",
+                save_vecnormalize=True,
+            ),
+            evaluator,
+        ]
+    )
     remaining = config.total_timesteps - model.num_timesteps
     if remaining > 0:
         model.learn(
-            total_timesteps=remaining, callback=callbacks, progress_bar=progress,
-            reset_num_timesteps=last is None, tb_log_name=config.algo,
+            total_timesteps=remaining,
+            callback=callbacks,
+            progress_bar=progress,
+            reset_num_timesteps=last is None,
+            tb_log_name=config.algo,
         )
     final = out / "final_model.zip"
     model.save(final)
@@ -220,8 +236,9 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     return final
 
 
-def _PeriodicEval(config: TrainConfig, out: Path, settings: PpmcSettings, started: float,
-                  base: Any) -> Any:
+def _PeriodicEval(
+    config: TrainConfig, out: Path, settings: PpmcSettings, started: float, base: Any
+) -> Any:
     """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
 
     Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.

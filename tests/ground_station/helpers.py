@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-import os
 import socket
 import subprocess
 import sys
 from pathlib import Path
+
+from tests.stack import _env
 
 BIN = Path(sys.executable).parent
 
@@ -35,7 +36,7 @@ def run_gcs(
         text=True,
         timeout=timeout_s,
         cwd=cwd,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env=_env(),
         check=False,
     )
 
@@ -56,8 +57,10 @@ class SimulatedRover:
         *,
         map_name: str = "2",
         realtime: bool = False,
+        runtime_args: tuple[str, ...] = (),
     ) -> None:
         self.model, self.gcs_port, self.workdir = model, gcs_port, workdir
+        self.runtime_args = runtime_args
         self.map_name, self.realtime = map_name, realtime
         self._procs: list[tuple[str, subprocess.Popen[str], Path]] = []
 
@@ -69,7 +72,7 @@ class SimulatedRover:
             stderr=open(log, "w"),  # noqa: SIM115 (the child owns it)
             text=True,
             cwd=self.workdir,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            env=_env(),
         )
         self._procs.append((name, proc, log))
         return proc
@@ -100,6 +103,7 @@ class SimulatedRover:
                 "--vehicle",
                 f"127.0.0.1:{sim_port}",
                 *pace,
+                *self.runtime_args,
             ],
         )
         return self

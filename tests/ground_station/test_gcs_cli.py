@@ -204,4 +204,4 @@ def test_watch_fails_on_a_vehicle_failsafe(realtime_rover: Rover) -> None:
     code = watch.wait(timeout=30)
     assert code == EXIT_FAILED, out
     assert "vehicle reports: Failsafe: vehicle link lost" in out
-    assert time.monotonic() - started < 15  # FS_LINK_TIMEOUT is 1.5 s
+    assert time.monotonic() - started < 15  # FS_LINK_TIMEOUT is 0.5 s

@@ -25,17 +25,26 @@ finite = st.floats(-1e4, 1e4, allow_nan=False)
 vec3 = st.tuples(finite, finite, finite)
 vec4 = st.tuples(finite, finite, finite, finite)
 states = st.builds(
-    VehicleState, time_s=finite, position_m=vec3, velocity_world_m_s=vec3,
-    velocity_body_m_s=vec3, angular_velocity_body_rad_s=vec3, roll_rad=finite,
-    pitch_rad=finite, yaw_rad=finite, wheel_speeds_rad_s=vec4, wheel_torques_nm=vec4,
+    VehicleState,
+    time_s=finite,
+    position_m=vec3,
+    velocity_world_m_s=vec3,
+    velocity_body_m_s=vec3,
+    angular_velocity_body_rad_s=vec3,
+    roll_rad=finite,
+    pitch_rad=finite,
+    yaw_rad=finite,
+    wheel_speeds_rad_s=vec4,
+    wheel_torques_nm=vec4,
 )
 goal = st.tuples(finite, finite)
 
 
 def rover(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> VehicleState:
     zero3 = (0.0, 0.0, 0.0)
-    return VehicleState(0.0, (x, y, 0.1), zero3, zero3, zero3, 0.0, 0.0, yaw,
-                        (0.0,) * 4, (0.0,) * 4)
+    return VehicleState(
+        0.0, (x, y, 0.1), zero3, zero3, zero3, 0.0, 0.0, yaw, (0.0,) * 4, (0.0,) * 4
+    )
 
 
 @given(states, goal, goal, finite)
@@ -76,7 +85,8 @@ def test_heading_error_sign_is_left_positive() -> None:
     assert heading_error(rover(yaw=0.0), (0.0, 1.0)) == pytest.approx(math.pi / 2)
     assert heading_error(rover(yaw=0.0), (0.0, -1.0)) == pytest.approx(-math.pi / 2)
     assert heading_error(rover(yaw=3.0), (-1.0, -0.2)) == pytest.approx(
-        math.atan2(-0.2, -1.0) - 3.0 + 2 * math.pi)
+        math.atan2(-0.2, -1.0) - 3.0 + 2 * math.pi
+    )
 
 
 def test_action_mapping_left_then_right_clipped() -> None:

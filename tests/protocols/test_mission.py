@@ -173,8 +173,10 @@ def test_out_of_order_item_is_dropped_and_expected_seq_requested_again() -> None
     req = only(server.handle(wire(item_msg(items[2])), 0.1), "MISSION_REQUEST_INT")
     assert req.seq == 0  # never an INVALID_SEQUENCE ack
     server.handle(wire(item_msg(items[0])), 0.2)
-    assert server.handle(wire(item_msg(items[0])), 0.3) == []  # duplicate: ignored
+    # A resend of the last item means our request was lost: ask again at once.
+    assert only(server.handle(wire(item_msg(items[0])), 0.3), "MISSION_REQUEST_INT").seq == 1
     assert only(server.handle(wire(item_msg(items[1])), 0.4), "MISSION_REQUEST_INT").seq == 2
+    assert server.handle(wire(item_msg(items[0])), 0.5) == []  # an older duplicate: ignored
 
 
 def test_upload_retries_then_cancels_leaving_mission_unchanged() -> None:
@@ -601,7 +603,7 @@ def test_clean_link_upload_download_clear() -> None:
     assert client.result is not None and client.result.ok and server.mission == ()
 
 
-@pytest.mark.parametrize("seed", range(40))
+@pytest.mark.parametrize("seed", range(100))
 def test_lossy_upload_completes_or_fails_cleanly(seed: int) -> None:
     link = LossyLink(seed, loss=0.3, duplicate=0.1, max_delay_s=0.3)
     client, server = GroundMissionClient(), VehicleMissionServer()
@@ -620,7 +622,7 @@ def test_lossy_upload_completes_or_fails_cleanly(seed: int) -> None:
     assert server.state is not ServerState.RECEIVING
 
 
-@pytest.mark.parametrize("seed", range(40))
+@pytest.mark.parametrize("seed", range(100))
 def test_lossy_download_completes_or_fails_cleanly(seed: int) -> None:
     link = LossyLink(seed, loss=0.3, duplicate=0.1, max_delay_s=0.3)
     client, server = GroundMissionClient(), VehicleMissionServer()

@@ -109,3 +109,10 @@ def test_runtime_imports_nothing_that_a_small_onboard_computer_lacks() -> None:
     top_level = set(json.loads(proc.stdout.strip().splitlines()[-1]))
     assert "onnxruntime" in top_level and "pymavlink" in top_level  # the check can see imports
     assert top_level.isdisjoint(FORBIDDEN), sorted(top_level & set(FORBIDDEN))
+
+
+def test_refuses_a_model_whose_action_is_not_finite(tmp_path: Path) -> None:
+    # NaN weights: NaN * 0 is NaN, so every observation, the zero one included, gives NaN.
+    path = _save(p_controller_model(turn_gain=float("nan")), tmp_path / "nan.onnx")
+    with pytest.raises(PolicyError, match="not finite"):
+        Policy(path)

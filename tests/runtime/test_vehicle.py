@@ -204,19 +204,22 @@ def test_home_position_and_message_intervals() -> None:
 
 
 def test_gcs_failsafe_holds_when_enabled() -> None:
+    """Heartbeat gaps are measured on the wall clock (``wall_s``), while ``now`` (the vehicle's
+    clock, fed by states) runs on independently."""
     v = driving(RoverVehicle())
     gcs_heartbeat = wire(mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
-    v.handle(gcs_heartbeat, 0.0)
-    v.poll(10.0)
+    v.handle(gcs_heartbeat, 0.0, wall_s=0.0)
+    v.update(state(t=0.1), 0.1)
+    v.poll(0.1, wall_s=10.0)
     assert v.mode == 10  # FS_GCS_ENABLE is off by default, as in ArduPilot
-    v.handle(wire(mavlink2.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 1, 9)), 10.0)
-    v.handle(gcs_heartbeat, 10.0)
-    assert v.mode == 10 and not of(v.poll(14.0), "STATUSTEXT")
-    out = v.poll(15.5)
-    assert v.mode == 4 and v.guidance(15.5) is None
+    v.handle(wire(mavlink2.MAVLink_param_set_message(1, 1, b"FS_GCS_ENABLE", 1, 9)), 0.1)
+    v.handle(gcs_heartbeat, 0.1, wall_s=10.0)
+    assert v.mode == 10 and not of(v.poll(0.2, wall_s=14.0), "STATUSTEXT")
+    out = v.poll(0.2, wall_s=15.5)
+    assert v.mode == 4 and v.guidance(0.2) is None
     assert "GCS" in of(out, "STATUSTEXT")[0].text
     assert v.heartbeat().system_status == 5  # CRITICAL
-    v.handle(gcs_heartbeat, 16.0)
+    v.handle(gcs_heartbeat, 0.2, wall_s=16.0)
     assert v.heartbeat().system_status == 4
 
 

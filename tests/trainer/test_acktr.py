@@ -57,7 +57,8 @@ def test_factors_match_definitions() -> None:
     expected = {
         first: (homogeneous(x).T @ homogeneous(x) / 6, th.stack(g1).T @ th.stack(g1) / 6),
         second: (
-            homogeneous(hidden).T @ homogeneous(hidden) / 6, th.stack(g2).T @ th.stack(g2) / 6
+            homogeneous(hidden).T @ homogeneous(hidden) / 6,
+            th.stack(g2).T @ th.stack(g2) / 6,
         ),
     }
     for layer, (a, g) in expected.items():
@@ -90,8 +91,9 @@ def test_factors_are_uniform_means_during_cold_start() -> None:
     th.testing.assert_close(kfac.state[layer.weight]["A"], mean_a)
 
 
-def dense_natural_gradient(a: th.Tensor, g: th.Tensor, grad: th.Tensor, damping: float
-                           ) -> tuple[th.Tensor, th.Tensor]:
+def dense_natural_gradient(
+    a: th.Tensor, g: th.Tensor, grad: th.Tensor, damping: float
+) -> tuple[th.Tensor, th.Tensor]:
     """``(A ⊗ G + damping I)^-1 vec(grad)`` with column-major vec, and the damped Fisher."""
     fisher = th.kron(a.double(), g.double()) + damping * th.eye(a.shape[0] * g.shape[0]).double()
     v = th.linalg.solve(fisher, grad.double().T.reshape(-1))
@@ -205,8 +207,9 @@ def test_save_load_round_trip_and_resume(tmp_path: Path) -> None:
 
 
 def test_discrete_actions() -> None:
-    model = ACKTR("MlpPolicy", gym.make("CartPole-v1"), n_steps=16, seed=0, cold_iter=2,
-                  policy_kwargs=TINY)
+    model = ACKTR(
+        "MlpPolicy", gym.make("CartPole-v1"), n_steps=16, seed=0, cold_iter=2, policy_kwargs=TINY
+    )
     before = params(model)
     model.learn(96)
     assert all(not th.equal(b, p) for b, p in zip(before, params(model), strict=True))
@@ -216,6 +219,7 @@ def test_learning_rate_decays_linearly_from_the_given_float() -> None:
     model = ACKTR("MlpPolicy", "Pendulum-v1", learning_rate=0.2, policy_kwargs=TINY)
     assert model.lr_schedule(1.0) == pytest.approx(0.2)
     assert model.lr_schedule(0.25) == pytest.approx(0.05)
-    constant = ACKTR("MlpPolicy", "Pendulum-v1", learning_rate=0.2, linear_decay=False,
-                     policy_kwargs=TINY)
+    constant = ACKTR(
+        "MlpPolicy", "Pendulum-v1", learning_rate=0.2, linear_decay=False, policy_kwargs=TINY
+    )
     assert constant.lr_schedule(0.25) == pytest.approx(0.2)

@@ -77,8 +77,10 @@ def test_reward_terms_follow_eq2(flat_env: CloverPpmcEnv) -> None:
 
 
 def test_reward_weights_are_configurable() -> None:
-    env = CloverPpmcEnv(map="flat", reward={"velocity": 0.0, "alive": 2.0, "torque": 0.0,
-                                            "turn": 0.0, "reverse": 0.0})
+    env = CloverPpmcEnv(
+        map="flat",
+        reward={"velocity": 0.0, "alive": 2.0, "torque": 0.0, "turn": 0.0, "reverse": 0.0},
+    )
     env.reset(seed=0)
     _, reward, *_ = env.step(FORWARD)
     assert reward == pytest.approx(2.0)
@@ -110,8 +112,10 @@ def test_reach_advances_goal_extends_time_and_succeeds(flat_env: CloverPpmcEnv) 
 
 def test_reach_box_is_a_box_not_a_circle(flat_env: CloverPpmcEnv) -> None:
     # (0.45, 0.45) from the goal is inside the 0.5 m box though 0.64 m away.
-    flat_env.reset(seed=0, options={"waypoints": [(0.45, 0.45 + 0.0)], "yaw_rad": 0.0,
-                                    "start_xy_m": (0.0, 0.0)})
+    flat_env.reset(
+        seed=0,
+        options={"waypoints": [(0.45, 0.45 + 0.0)], "yaw_rad": 0.0, "start_xy_m": (0.0, 0.0)},
+    )
     *_, terminated, _, info = flat_env.step(STOP)
     assert terminated and info["is_success"]
 
@@ -147,8 +151,9 @@ def test_roll_over_fails() -> None:
     world = env.world
     c = world._client
     pos, _ = c.getBasePositionAndOrientation(world._rover)
-    c.resetBasePositionAndOrientation(world._rover, [pos[0], pos[1], 0.4],
-                                      c.getQuaternionFromEuler([1.2, 0.0, 0.0]))
+    c.resetBasePositionAndOrientation(
+        world._rover, [pos[0], pos[1], 0.4], c.getQuaternionFromEuler([1.2, 0.0, 0.0])
+    )
     *_, terminated, _, info = env.step(STOP)
     assert terminated and info["failure"] == "roll_over"
     env.close()
@@ -177,3 +182,27 @@ def test_bad_waypoints_and_settings_are_rejected(flat_env: CloverPpmcEnv) -> Non
         PpmcSettings(layout="nope")
     with pytest.raises(ValueError, match="unknown PPMC setting"):
         PpmcSettings.from_kwargs(speed=3)
+
+
+def test_stuck_fails_with_the_fail_penalty() -> None:
+    env = CloverPpmcEnv(map="flat", reward={"fail": 50.0}, stuck_time_s=1.0)
+    env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
+    world = env.world
+    world._client.changeDynamics(world._rover, -1, mass=0)  # pin the chassis: wheels spin freely
+    steps = 0
+    while True:
+        *_, terminated, truncated, info = env.step(FORWARD)
+        steps += 1
+        if terminated or truncated:
+            break
+    assert terminated and info["failure"] == "stuck"
+    assert steps == 10  # 1.0 s of 0.1 s control steps
+    assert info["reward_terms"]["fail"] == -50.0
+    env.close()
+
+
+def test_slow_driving_is_not_stuck(flat_env: CloverPpmcEnv) -> None:
+    flat_env.reset(seed=0, options={"waypoints": [(5.0, 0.0)], "yaw_rad": 0.0})
+    for _ in range(50):  # 10 % command: below the stuck detector's 20 % threshold
+        *_, terminated, _, info = flat_env.step(np.array([0.1, 0.1], np.float32))
+    assert not terminated and info["failure"] is None

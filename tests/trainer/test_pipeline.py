@@ -29,8 +29,9 @@ TINY = {
 
 
 def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([str(BIN / args[0]), *args[1:]], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [str(BIN / args[0]), *args[1:]], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="module")
@@ -45,8 +46,14 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
-    for name in ("config.yaml", "git_rev.txt", "final_model.zip", "best_model.zip",
-                 "evaluations.jsonl", "checkpoints/model_512_steps.zip"):
+    for name in (
+        "config.yaml",
+        "git_rev.txt",
+        "final_model.zip",
+        "best_model.zip",
+        "evaluations.jsonl",
+        "checkpoints/model_512_steps.zip",
+    ):
         assert (tiny_run / name).is_file(), name
     resolved = yaml.safe_load((tiny_run / "config.yaml").read_text())
     assert resolved["env"]["reward"]["velocity"] == 12.5  # defaults filled in
@@ -58,8 +65,9 @@ def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
 def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
     config = tmp_path / "more.yaml"
     config.write_text(yaml.safe_dump({**TINY, "total_timesteps": 1536}))
-    done = run("ppmc-train", "--config", str(config), "--out", str(tiny_run), "--resume",
-               "--no-progress")
+    done = run(
+        "ppmc-train", "--config", str(config), "--out", str(tiny_run), "--resume", "--no-progress"
+    )
     assert done.returncode == 0, done.stderr
     assert "resuming from model_1024_steps.zip" in done.stdout
     assert (tiny_run / "checkpoints" / "model_1536_steps.zip").is_file()
@@ -79,8 +87,20 @@ def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
     cases = tmp_path / "cases.json"
     cases.write_text(json.dumps({"short": [[1.0, 0.5], [0.0, 1.5]]}))
     out = tmp_path / "eval"
-    done = run("ppmc-eval", str(onnx_path), "--maps", "2", "random:1", "--trials", "2",
-               "--cases", str(cases), "--out", str(out), "--no-progress")
+    done = run(
+        "ppmc-eval",
+        str(onnx_path),
+        "--maps",
+        "2",
+        "random:1",
+        "--trials",
+        "2",
+        "--cases",
+        str(cases),
+        "--out",
+        str(out),
+        "--no-progress",
+    )
     assert done.returncode == 0, done.stderr
     doc = json.loads((out / "results.json").read_text())
     assert [(r["case"], r["map"]) for r in doc["rows"]] == [("short", "2"), ("short", "random:1")]
@@ -89,8 +109,11 @@ def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
         assert row["trials"] == 2 and 0 <= row["successes"] <= 2 and 0 <= row["spl"] <= 1
     assert doc["protocol"]["trials_per_case_and_map"] == 2
     assert doc["protocol"]["env"]["physics"]["solver_iterations"] == 100  # paper physics
-    for fig in ("fig5_all_trials_map2.png", "fig6_paths_per_case_and_map.png",
-                "fig3_3d_caseshort.png"):
+    for fig in (
+        "fig5_all_trials_map2.png",
+        "fig6_paths_per_case_and_map.png",
+        "fig3_3d_caseshort.png",
+    ):
         assert (out / fig).stat().st_size > 10_000
     assert "| short | (1,0.5) -> (0,1.5) |" in (out / "table.md").read_text()
 
@@ -107,9 +130,19 @@ def test_onnx_matches_torch_over_10k_observations(tiny_run: Path, tmp_path: Path
 
 def test_scripted_follower_has_a_known_outcome(tmp_path: Path) -> None:
     out = tmp_path / "scripted"
-    done = run("ppmc-eval", "scripted", "--maps", "2", "--trials", "3", "--out", str(out),
-               "--cases", str(_write(tmp_path / "c.json", {"4": [[0, 8], [3, 10]]})),
-               "--no-progress")
+    done = run(
+        "ppmc-eval",
+        "scripted",
+        "--maps",
+        "2",
+        "--trials",
+        "3",
+        "--out",
+        str(out),
+        "--cases",
+        str(_write(tmp_path / "c.json", {"4": [[0, 8], [3, 10]]})),
+        "--no-progress",
+    )
     assert done.returncode == 0, done.stderr
     (row,) = json.loads((out / "results.json").read_text())["rows"]
     assert row["successes"] == 3

@@ -1,0 +1,222 @@
+"""MAVLink 2 signing: key files, the SETUP_SIGNING policy, and real processes with and without
+the key (ppmc-runtime + ppmc-gcs; MAVProxy's ``signing setup`` is in tests/test_mavproxy.py)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+import ground_station  # noqa: F401  (MAVLink 2 before pymavlink.mavutil loads)
+from protocols.mavlink import (
+    SigningKeyError,
+    allow_unsigned,
+    mavlink2,
+    parse_signing_key,
+    read_signing_key,
+    signing_timestamp,
+)
+from runtime.persist import StateStore
+from runtime.signing import RESTART_MARGIN, LinkSigning, setup_signing_decision
+from tests.ground_station.helpers import free_udp_port, run_gcs
+from tests.stack import Gcs, start_runtime, stop
+
+from pymavlink import mavutil  # isort: skip
+
+KEY = hashlib.sha256(b"correct horse").digest()
+FAST = ("--timeout", "8", "--reply-timeout", "0.3", "--retries", "3", "--plain")
+
+
+def key_file(path: Path, text: str, mode: int = 0o600) -> Path:
+    path.write_text(text)
+    path.chmod(mode)
+    return path
+
+
+def test_key_files_hex_or_passphrase(tmp_path: Path) -> None:
+    assert read_signing_key(key_file(tmp_path / "p", "correct horse\n")) == KEY
+    assert read_signing_key(key_file(tmp_path / "h", KEY.hex())) == KEY
+    assert parse_signing_key(b"correct horse") == KEY  # MAVProxy's passphrase_to_key
+
+
+@pytest.mark.parametrize(
+    ("text", "mode", "why"),
+    [
+        ("correct horse", 0o644, "accessible by group/others"),
+        ("correct horse", 0o640, "accessible by group/others"),
+        ("", 0o600, "is empty"),
+        ("0" * 64, 0o600, "all-zero key"),
+        ("one\ntwo\n", 0o600, "one line"),
+    ],
+)
+def test_bad_key_files_are_refused_without_showing_the_key(
+    tmp_path: Path, text: str, mode: int, why: str
+) -> None:
+    with pytest.raises(SigningKeyError, match=why) as error:
+        read_signing_key(key_file(tmp_path / "k", text, mode))
+    assert "horse" not in str(error.value)
+
+
+def test_missing_key_file(tmp_path: Path) -> None:
+    with pytest.raises(SigningKeyError, match="No such file"):
+        read_signing_key(tmp_path / "nope")
+
+
+def parsed(msg: Any, key: bytes | None = None, timestamp: int | None = None) -> Any:
+    sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    if key is not None:
+        sender.signing.secret_key, sender.signing.sign_outgoing = key, True
+        sender.signing.timestamp = signing_timestamp() if timestamp is None else timestamp
+    receiver = mavlink2.MAVLink(None)
+    if key is not None:  # only a receiver holding the key can tell a message was signed
+        receiver.signing.secret_key = key
+    return receiver.decode(bytearray(msg.pack(sender)))
+
+
+def setup_msg(key: bytes, signed_with: bytes | None = None) -> Any:
+    return parsed(mavlink2.MAVLink_setup_signing_message(1, 1, key, 0), signed_with)
+
+
+def test_setup_signing_policy() -> None:
+    new = bytes(range(32))
+    assert setup_signing_decision(setup_msg(new), 1, 1, armed=False, key_set=False).accept
+    assert setup_signing_decision(setup_msg(new), 1, 1, armed=False, key_set=False).key == new
+    refused = [
+        setup_signing_decision(setup_msg(new), 1, 1, armed=True, key_set=False),
+        setup_signing_decision(setup_msg(new), 1, 1, armed=False, key_set=True),
+        setup_signing_decision(setup_msg(new), 2, 1, armed=False, key_set=False),
+        setup_signing_decision(setup_msg(bytes(32)), 1, 1, armed=False, key_set=False),
+    ]
+    assert [d.accept for d in refused] == [False] * 4
+    off = setup_signing_decision(setup_msg(bytes(32), KEY), 1, 1, armed=False, key_set=True)
+    assert off.accept and off.key is None
+
+
+def test_link_rejects_unsigned_wrong_key_and_replays_but_not_radio_status(tmp_path: Path) -> None:
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+    try:
+        store = StateStore(tmp_path)
+        signing = LinkSigning(conn, store, KEY, None)
+        mav = conn.mav
+        hb = mavlink2.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+
+        def feed(data: bytes) -> str:
+            msgs = mav.parse_buffer(bytearray(data)) or []
+            (msg,) = msgs
+            signing.count_rejected(msg)
+            return str(msg.get_type())
+
+        sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        unsigned = bytes(hb.pack(sender))
+        assert feed(unsigned) == "BAD_DATA"
+        radio = mavlink2.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0)
+        assert feed(bytes(radio.pack(sender))) == "RADIO_STATUS"
+        sender.signing.secret_key, sender.signing.sign_outgoing = bytes(32 * [7]), True
+        sender.signing.timestamp = signing_timestamp()
+        assert feed(bytes(hb.pack(sender))) == "BAD_DATA"  # wrong key
+        sender.signing.secret_key = KEY
+        good = bytes(hb.pack(sender))
+        assert feed(good) == "HEARTBEAT"
+        assert feed(good) == "BAD_DATA"  # the same bytes again: a replay
+        assert signing.rejected == 3
+        assert allow_unsigned(mav, 109) and not allow_unsigned(mav, 0)
+        signing.tick(0.0, force=True)
+        saved = json.loads(store.signing_path.read_text())["timestamp"]
+        assert saved >= signing_timestamp() - 100_000  # within a second of now
+    finally:
+        conn.close()
+
+
+def test_restart_continues_above_the_saved_timestamp(tmp_path: Path) -> None:
+    store = StateStore(tmp_path)
+    future = signing_timestamp() + 100_000 * 86_400  # a clock that was a day ahead
+    store.save_signing_timestamp(future)
+    conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
+    try:
+        LinkSigning(conn, store, KEY, None)
+        assert conn.mav.signing.timestamp == future + RESTART_MARGIN
+    finally:
+        conn.close()
+
+
+def test_runtime_and_gcs_with_signing(p_controller_onnx: Path, tmp_path: Path) -> None:
+    """Same key: commands work. No key, or another key: every request is rejected (and
+    counted), so the GCS times out. A key file others can read: the runtime refuses to start."""
+    key = key_file(tmp_path / "key", "correct horse\n")
+    other = key_file(tmp_path / "other", "battery staple\n")
+    state = tmp_path / "state"
+    port = free_udp_port()
+    proc = start_runtime(
+        p_controller_onnx, free_udp_port(), port, "--state-dir", str(state), "--signing-key",
+        str(key),
+    )  # fmt: skip
+    try:
+        ok = run_gcs(port, *FAST, "--signing-key", str(key), "upload", "--local", "2,0 2,2")
+        assert ok.returncode == 0, ok.stderr
+        unsigned = run_gcs(port, *FAST, "download")
+        assert unsigned.returncode == 3 and "download timed out" in unsigned.stderr
+        wrong = run_gcs(port, *FAST, "--signing-key", str(other), "download")
+        assert wrong.returncode == 3, wrong.stderr
+        again = run_gcs(port, *FAST, "--signing-key", str(key), "download")
+        assert again.returncode == 0 and "2 items" not in again.stderr, again.stderr
+    finally:
+        code, out, err = stop(proc)
+    assert code == 0, err
+    rejected = [line for line in err.splitlines() if "messages rejected in all" in line]
+    assert rejected and int(rejected[0].split()[2]) >= 4, err
+    assert "horse" not in out + err and KEY.hex() not in out + err
+    assert json.loads((state / "signing.json").read_text())["timestamp"] > 0
+    key.chmod(0o644)
+    refused = subprocess.run(
+        [*start_runtime_argv(p_controller_onnx, key, state)], capture_output=True, text=True,
+        timeout=60, env=os.environ | {"MAVLINK20": "1"},
+    )  # fmt: skip
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+    assert "chmod 600" in refused.stderr and "horse" not in refused.stderr
+
+
+def start_runtime_argv(model: Path, key: Path, state: Path) -> list[str]:
+    from tests.ground_station.helpers import BIN
+
+    return [str(BIN / "ppmc-runtime"), "--model", str(model), "--signing-key", str(key),
+            "--state-dir", str(state)]  # fmt: skip
+
+
+def test_a_replayed_command_is_refused_after_a_restart(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """A signed MISSION_CLEAR_ALL is recorded as it goes to the runtime; after a restart the
+    same bytes are refused (the saved timestamp puts them more than a minute in the past),
+    whatever the wall clock says."""
+    key = key_file(tmp_path / "key", KEY.hex())
+    state = tmp_path / "state"
+    store = StateStore(state)
+    gcs = Gcs()
+    gcs.conn.setup_signing(KEY, sign_outgoing=True, allow_unsigned_callback=allow_unsigned)
+    args = ("--state-dir", str(state), "--signing-key", str(key))
+    sim_port = free_udp_port()
+    try:
+        proc = start_runtime(p_controller_onnx, sim_port, gcs.port, *args)
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        assert gcs.upload([(1.0, 0.0)]) == 0
+        clear = bytes(mavlink2.MAVLink_mission_clear_all_message(1, 1, 0).pack(gcs.mav))
+        gcs.conn.write(clear)
+        gcs.wait("MISSION_ACK")
+        assert store.load_mission() == []
+        assert gcs.upload([(2.0, 0.0), (2.0, 2.0)]) == 0
+        stop(proc)
+        proc = start_runtime(p_controller_onnx, sim_port, gcs.port, *args)
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        gcs.conn.write(clear)  # the replay
+        with pytest.raises(AssertionError, match="no MISSION_ACK"):
+            gcs.wait("MISSION_ACK", timeout_s=2)
+        assert len(store.load_mission() or []) == 2
+        code, _, err = stop(proc)
+        assert code == 0 and "1 messages rejected in all" in err, err
+    finally:
+        gcs.close()
