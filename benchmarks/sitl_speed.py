@@ -1,6 +1,6 @@
 """Speed of the whole SITL stack (ppmc-sim + ppmc-runtime + a GCS) against the in-process env.
 
-    python benchmarks/sitl_speed.py [--model /tmp/exp/test.onnx] [--map 1] [--seconds 20]
+    python benchmarks/sitl_speed.py [--model models/clover_ppmc.onnx] [--map 1] [--seconds 20]
                                     [--json figures.json]
 
 Everything is measured in one run, on the same machine, so the ratios mean something even when
@@ -45,7 +45,7 @@ sys.path.insert(0, str(REPO))
 from protocols.sitl_json import ServoPacket  # noqa: E402
 from tests.stack import Gcs, start_runtime, start_sim, stop  # noqa: E402
 
-DEFAULT_MODEL = Path("/tmp/exp/test.onnx")
+DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
 WAYPOINTS = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0)]
 """A mission the trained policy flies to the end on map 1 (about 58 s of simulated time)."""
 

@@ -1,0 +1,35 @@
+"""The shipped policy: a contract the runtime accepts, a model card, and it really drives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import onnx
+
+from runtime.policy import Policy
+from trainer.env import CloverPpmcEnv, PpmcSettings
+from trainer.evaluate import run_trial
+
+MODELS = Path(__file__).resolve().parent.parent / "models"
+
+
+def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
+    path = MODELS / "clover_ppmc.onnx"
+    assert path.stat().st_size < 1_000_000
+    onnx.checker.check_model(onnx.load(str(path)))
+    policy = Policy(path)
+    assert policy.contract.layout_name == "ego-20"
+    assert policy.contract.robot == "CLOVER"
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["ppmc.algo"] == "ppo" and meta["ppmc.training_run"]
+    card = (MODELS / "clover_ppmc.md").read_text()
+    assert "ppmc-train --config configs/" in card and "ppmc-eval" in card
+
+
+def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
+    policy = Policy(MODELS / "clover_ppmc.onnx")
+    env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=policy.contract.layout_name))
+    trial = run_trial(env, policy.act, "short", [(2.0, 1.0), (-1.0, 3.0)], seed=3)
+    env.close()
+    assert trial.success, trial.failure
+    assert trial.spl > 0.7
