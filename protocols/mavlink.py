@@ -16,7 +16,6 @@ import math
 import os
 import re
 import stat
-import time
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -178,10 +177,9 @@ class SigningKeyError(ValueError):
     """A signing key file that must not be used, with the reason (never the key)."""
 
 
-def signing_timestamp(unix_s: float | None = None) -> int:
-    """The signing timestamp for a wall-clock time (default: now)."""
-    now = time.time() if unix_s is None else unix_s
-    return max(0, int((now - SIGNING_EPOCH_UNIX_S) * 100_000))
+def signing_timestamp(unix_s: float) -> int:
+    """The signing timestamp for a wall-clock time (the caller's clock: this module has none)."""
+    return max(0, int((unix_s - SIGNING_EPOCH_UNIX_S) * 100_000))
 
 
 def allow_unsigned(mav: Any, msg_id: int) -> bool:

@@ -26,6 +26,7 @@ than a minute behind the local timestamp.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,7 +90,7 @@ class LinkSigning:
         return self.key is not None
 
     def _enable(self, key: bytes, initial: int) -> None:
-        start = max(signing_timestamp(), self._floor + RESTART_MARGIN, initial)
+        start = max(signing_timestamp(time.time()), self._floor + RESTART_MARGIN, initial)
         self.key = key
         self.conn.setup_signing(
             key,

@@ -41,7 +41,7 @@ def _mavlink_corpus(signed: bool) -> list[bytes]:
     packer = mavlink2.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
     if signed:
         packer.signing.secret_key, packer.signing.sign_outgoing = KEY, True
-        packer.signing.timestamp = signing_timestamp()
+        packer.signing.timestamp = signing_timestamp(time.time())
     lat, lon, _ = DEFAULT_ORIGIN.from_enu(2.0, 1.0)
     m = mavlink2
     msgs = [
@@ -158,7 +158,7 @@ def run(count: int, seed: int = 0) -> FuzzReport:
             if use_key:
                 parser.signing.secret_key = KEY
                 parser.signing.allow_unsigned_callback = allow_unsigned
-                parser.signing.timestamp = signing_timestamp()
+                parser.signing.timestamp = signing_timestamp(time.time())
             corpus = signed if use_key else plain
             next_beat = now
         now += 0.05

@@ -7,6 +7,7 @@ import hashlib
 import json
 import os
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +72,8 @@ def parsed(msg: Any, key: bytes | None = None, timestamp: int | None = None) -> 
     sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
     if key is not None:
         sender.signing.secret_key, sender.signing.sign_outgoing = key, True
-        sender.signing.timestamp = signing_timestamp() if timestamp is None else timestamp
+        now = signing_timestamp(time.time())
+        sender.signing.timestamp = now if timestamp is None else timestamp
     receiver = mavlink2.MAVLink(None)
     if key is not None:  # only a receiver holding the key can tell a message was signed
         receiver.signing.secret_key = key
@@ -117,7 +119,7 @@ def test_link_rejects_unsigned_wrong_key_and_replays_but_not_radio_status(tmp_pa
         radio = mavlink2.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0)
         assert feed(bytes(radio.pack(sender))) == "RADIO_STATUS"
         sender.signing.secret_key, sender.signing.sign_outgoing = bytes(32 * [7]), True
-        sender.signing.timestamp = signing_timestamp()
+        sender.signing.timestamp = signing_timestamp(time.time())
         assert feed(bytes(hb.pack(sender))) == "BAD_DATA"  # wrong key
         sender.signing.secret_key = KEY
         good = bytes(hb.pack(sender))
@@ -127,14 +129,14 @@ def test_link_rejects_unsigned_wrong_key_and_replays_but_not_radio_status(tmp_pa
         assert allow_unsigned(mav, 109) and not allow_unsigned(mav, 0)
         signing.tick(0.0, force=True)
         saved = json.loads(store.signing_path.read_text())["timestamp"]
-        assert saved >= signing_timestamp() - 100_000  # within a second of now
+        assert saved >= signing_timestamp(time.time()) - 100_000  # within a second of now
     finally:
         conn.close()
 
 
 def test_restart_continues_above_the_saved_timestamp(tmp_path: Path) -> None:
     store = StateStore(tmp_path)
-    future = signing_timestamp() + 100_000 * 86_400  # a clock that was a day ahead
+    future = signing_timestamp(time.time()) + 100_000 * 86_400  # a clock that was a day ahead
     store.save_signing_timestamp(future)
     conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="common")
     try:
