@@ -46,8 +46,9 @@ from protocols.sitl_json import ServoPacket  # noqa: E402
 from tests.stack import Gcs, start_runtime, start_sim, stop  # noqa: E402
 
 DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
-WAYPOINTS = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0)]
-"""A mission the trained policy flies to the end on map 1 (about 58 s of simulated time)."""
+WAYPOINTS = [(12.0, 7.0), (-12.0, 7.0)]
+"""The paper's test case 1, which the shipped policy flies to the end on map 1 through the stack
+(``make demo``); about 200 s of simulated time."""
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
