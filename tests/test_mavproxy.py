@@ -69,6 +69,34 @@ class Listener:
         self.conn.close()
 
 
+class MavProxyConsole:
+    """An unmodified MAVProxy between the vehicle and the listener, driven from its console."""
+
+    def __init__(self, vehicle_port: int, out_port: int, cwd: Path, log: Any) -> None:
+        self.proc = subprocess.Popen(
+            [
+                str(mavproxy()),
+                f"--master=udpin:127.0.0.1:{vehicle_port}",
+                f"--out=udp:127.0.0.1:{out_port}",
+            ],
+            stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=cwd,
+        )  # fmt: skip
+
+    def command(self, line: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+
+    def close(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()  # EOF on the console ends MAVProxy
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.terminate()
+            self.proc.wait(timeout=10)
+
+
 def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> None:
     points = [(1.5, 0.0), (3.0, 0.0)]
     mission = tmp_path / "short.waypoints"
@@ -80,24 +108,8 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
         SimulatedRover(p_controller_onnx, vehicle_port, tmp_path) as rover,
         open(mp_log, "w") as log,
     ):
-        proc = subprocess.Popen(
-            [
-                str(mavproxy()),
-                f"--master=udpin:127.0.0.1:{vehicle_port}",
-                f"--out=udp:127.0.0.1:{out_port}",
-            ],
-            stdin=subprocess.PIPE,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=tmp_path,
-        )
-        assert proc.stdin is not None
-
-        def command(line: str) -> None:
-            assert proc.stdin is not None
-            proc.stdin.write(line + "\n")
-            proc.stdin.flush()
+        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
+        command = console.command
 
         def context() -> str:
             return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
@@ -129,12 +141,7 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
                 context,
             )
         finally:
-            proc.stdin.close()  # EOF on the console ends MAVProxy
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.terminate()
-                proc.wait(timeout=10)
+            console.close()
             listener.close()
         rover.check_alive()
 
@@ -163,20 +170,8 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
         ) as rover,
         open(mp_log, "w") as log,
     ):
-        proc = subprocess.Popen(
-            [
-                str(mavproxy()),
-                f"--master=udpin:127.0.0.1:{vehicle_port}",
-                f"--out=udp:127.0.0.1:{out_port}",
-            ],
-            stdin=subprocess.PIPE, stdout=log, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
-        )  # fmt: skip
-        assert proc.stdin is not None
-
-        def command(line: str) -> None:
-            assert proc.stdin is not None
-            proc.stdin.write(line + "\n")
-            proc.stdin.flush()
+        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
+        command = console.command
 
         def context() -> str:
             return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
@@ -194,12 +189,7 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
                 context,
             )
         finally:
-            proc.stdin.close()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.terminate()
-                proc.wait(timeout=10)
+            console.close()
             listener.close()
         rover.check_alive()
         logs = rover.logs()
