@@ -19,12 +19,13 @@ import os
 import re
 import subprocess
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import PAPER_CASES, run_trial
 
@@ -49,6 +50,13 @@ class TrainConfig:
     eval_cases: tuple[str, ...] = ("1", "2", "3", "4")
     eval_trials: int = 1
     init_from: str | None = None  # an SB3 zip whose weights start this run (fine-tuning)
+    train_maps: tuple[str, ...] = ()
+    """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
+    terrain); empty: every env on ``env.map``. One map per env because building a heightfield
+    costs about a second, too much for every episode."""
+    eval_maps: tuple[str, ...] = ()
+    """Maps of the periodic evaluation (model selection); empty: ``env.map``. Keep the test
+    maps out of it, or the best model is chosen on the test set."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -63,6 +71,8 @@ class TrainConfig:
         unknown = [c for c in self.eval_cases if c not in PAPER_CASES]
         if unknown:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
+        for name in (*self.train_maps, *self.eval_maps):
+            map_params(name)  # raises for an unknown map
 
     @property
     def num_envs(self) -> int:
@@ -80,9 +90,9 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"config {path}: unknown key(s) {', '.join(sorted(unknown))}")
         raw["env"] = PpmcSettings.from_kwargs(**(raw.get("env") or {}))
-        for key in ("net_arch", "eval_cases"):
+        for key in ("net_arch", "eval_cases", "train_maps", "eval_maps"):
             if key in raw:
-                raw[key] = tuple(str(v) if key == "eval_cases" else int(v) for v in raw[key])
+                raw[key] = tuple(int(v) if key == "net_arch" else str(v) for v in raw[key])
         try:
             return cls(**raw)
         except TypeError as exc:
@@ -92,8 +102,15 @@ class TrainConfig:
         d = asdict(self)
         d["env"] = self.env.to_dict()
         d["net_arch"] = list(self.net_arch)
-        d["eval_cases"] = list(self.eval_cases)
+        for key in ("eval_cases", "train_maps", "eval_maps"):
+            d[key] = list(getattr(self, key))
         return d
+
+    def env_settings(self, rank: int) -> PpmcSettings:
+        """The settings of training env ``rank``."""
+        if not self.train_maps:
+            return self.env
+        return replace(self.env, map=self.train_maps[rank % len(self.train_maps)])
 
 
 def git_revision() -> str:
@@ -128,13 +145,17 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_vec_env(settings: PpmcSettings, n_envs: int, seed: int) -> Any:
+def make_vec_env(settings: PpmcSettings | list[PpmcSettings], n_envs: int, seed: int) -> Any:
+    """``n_envs`` monitored envs; a list of settings gives env i ``settings[i % len]``."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    per_env = settings if isinstance(settings, list) else [settings]
+
     def thunk(rank: int) -> Any:
         def make() -> Any:
-            env = Monitor(CloverPpmcEnv(settings), info_keywords=("is_success",))
+            env_settings = per_env[rank % len(per_env)]
+            env = Monitor(CloverPpmcEnv(env_settings), info_keywords=("is_success",))
             env.reset(seed=seed + rank)
             return env
 
@@ -168,7 +189,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     (out / "git_rev.txt").write_text(git_revision() + "\n")
     n_envs = config.num_envs
-    venv = make_vec_env(config.env, n_envs, config.seed)
+    venv = make_vec_env([config.env_settings(i) for i in range(n_envs)], n_envs, config.seed)
     cls = _algo_class(config.algo)
     last = _last_checkpoint(out) if resume else None
     if resume and last is None:
@@ -206,8 +227,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             print(f"initialized from {config.init_from}")
 
     started = time.monotonic()
-    eval_settings = config.env
-    evaluator = _PeriodicEval(config, out, eval_settings, started, BaseCallback)
+    evaluator = _PeriodicEval(config, out, started, BaseCallback)
     callbacks = CallbackList(
         [
             CheckpointCallback(
@@ -236,9 +256,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     return final
 
 
-def _PeriodicEval(
-    config: TrainConfig, out: Path, settings: PpmcSettings, started: float, base: Any
-) -> Any:
+def _PeriodicEval(config: TrainConfig, out: Path, started: float, base: Any) -> Any:
     """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
 
     Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.
@@ -247,7 +265,8 @@ def _PeriodicEval(
     class PeriodicEval(base):  # type: ignore[misc]
         def __init__(self) -> None:
             super().__init__()
-            self.env = CloverPpmcEnv(settings)
+            maps = config.eval_maps or (config.env.map,)
+            self.envs = [CloverPpmcEnv(replace(config.env, map=m)) for m in maps]
             self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
 
@@ -260,7 +279,8 @@ def _PeriodicEval(
                 return self.model.predict(obs, deterministic=True)[0]
 
             trials = [
-                run_trial(self.env, policy, case, PAPER_CASES[case], seed)
+                run_trial(env, policy, case, PAPER_CASES[case], seed)
+                for env in self.envs
                 for case in config.eval_cases
                 for seed in range(config.eval_trials)
             ]
@@ -271,7 +291,7 @@ def _PeriodicEval(
                 "wall_s": round(time.monotonic() - started, 1),
                 "success_rate": rate,
                 "mean_time_s": -speed,
-                "failures": [t.failure for t in trials if not t.success],
+                "failures": [f"{t.map}/{t.case}: {t.failure}" for t in trials if not t.success],
             }
             with (out / "evaluations.jsonl").open("a") as fh:
                 fh.write(json.dumps(record) + "\n")
