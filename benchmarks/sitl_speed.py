@@ -12,8 +12,14 @@ other work shares the cores (the absolute figures then drop). About 1 to 2 minut
    command is non-zero; wall seconds = from the AUTO COMMAND_ACK to the first of the last
    MISSION_ITEM_REACHED / MISSION_CURRENT COMPLETE. Target >= 20x real time.
 2. The in-process ``trainer.env.CloverPpmcEnv`` flying the same mission with the same policy
-   (``runtime.policy.Policy``) on the same map: control steps/s, real-time factor = steps/s *
-   control period. Target: stack / in-process >= 70 %.
+   (``runtime.policy.Policy``) on the same map, replaying what the wire does (the idle frames
+   before AUTO, actions through 1 us PWM, waypoints through degE7), so that it drives the
+   stack's own path: Bullet's cost per step depends on the contacts along the path (the plain
+   env's path of this mission, which parts from the stack's by centimetres, ran at 183 steps/s
+   where the stack's own path replayed in-process ran at 118), so only the same path makes the
+   ratio a measure of the stack's overhead. Control steps/s of the driving steps, real-time
+   factor = steps/s * control period, and the distance between the two end points (0 when the
+   replay is exact). Target: stack / in-process >= 70 %.
 3. ``Policy.act`` latency on single observations, 10 000 calls after 1 000 warm-up calls.
    Target p99 <= 100 us.
 4. ``--realtime`` on both sim and runtime: a UDP relay in a child process sits between them and
@@ -28,6 +34,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import math
 import multiprocessing as mp
 import select
 import socket
@@ -42,8 +49,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from protocols.sitl_json import ServoPacket  # noqa: E402
-from tests.stack import Gcs, start_runtime, start_sim, stop  # noqa: E402
+from protocols.sitl_json import ServoPacket, command_to_pwm, pwm_to_command  # noqa: E402
+from tests.stack import Gcs, as_flown, start_runtime, start_sim, stop  # noqa: E402
 
 DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
 WAYPOINTS = [(12.0, 7.0), (-12.0, 7.0)]
@@ -118,8 +125,10 @@ def stack_lockstep(model: Path, map_name: str, waypoints: list[tuple[float, floa
         if end is None:
             raise RuntimeError(f"mission did not complete; runtime: {runtime_result[2][-2000:]}")
         with log.open() as f:
-            rows = [(float(r["time_s"]), float(r["left_rad_s"]), float(r["right_rad_s"]))
-                    for r in csv.DictReader(f)]  # fmt: skip
+            log_rows = list(csv.DictReader(f))
+    rows = [(float(r["time_s"]), float(r["left_rad_s"]), float(r["right_rad_s"]))
+            for r in log_rows]  # fmt: skip
+    idle_frames = next(i for i, (_, left, right) in enumerate(rows) if (left, right) != (0, 0)) - 1
     driven_s = sum(
         t - rows[i - 1][0] for i, (t, left, right) in enumerate(rows)
         if i > 0 and (left, right) != (0.0, 0.0) and t > rows[i - 1][0]
@@ -130,6 +139,8 @@ def stack_lockstep(model: Path, map_name: str, waypoints: list[tuple[float, floa
         "wall_s": wall_s,
         "rtf": driven_s / wall_s,
         "frames": len(rows) - 1,
+        "idle_frames": idle_frames,
+        "end_xy_m": (float(log_rows[-1]["x_m"]), float(log_rows[-1]["y_m"])),
         "sim_stderr_tail": sim_result[2].strip().splitlines()[-1:],
     }
 
@@ -137,18 +148,24 @@ def stack_lockstep(model: Path, map_name: str, waypoints: list[tuple[float, floa
 # -- 2. the in-process env -----------------------------------------------------------------------
 
 
-def in_process(model: Path, map_name: str, waypoints: list[tuple[float, float]]) -> dict:
+def in_process(
+    model: Path, map_name: str, waypoints: list[tuple[float, float]], idle_steps: int
+) -> dict:
     from runtime.policy import Policy
     from trainer.env import CloverPpmcEnv
 
     policy = Policy(model)
     env = CloverPpmcEnv(map=map_name, layout=policy.contract.layout_name)
     period_s = env.dt_s
+    flown = [as_flown(x, y) for x, y in waypoints]
     try:
-        obs, _ = env.reset(options={"waypoints": waypoints, "yaw_rad": 0.0, "start_xy_m": (0, 0)})
+        obs, _ = env.reset(options={"waypoints": flown, "yaw_rad": 0.0, "start_xy_m": (0, 0)})
+        for _ in range(idle_steps):
+            obs, *_ = env.step(np.zeros(2, dtype=np.float32))
         steps, start = 0, time.perf_counter()
         while True:
-            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            action = [pwm_to_command(command_to_pwm(float(a))) for a in policy.act(obs)]
+            obs, _, terminated, truncated, info = env.step(np.array(action, dtype=np.float32))
             steps += 1
             if terminated or truncated:
                 break
@@ -161,6 +178,7 @@ def in_process(model: Path, map_name: str, waypoints: list[tuple[float, float]])
         "steps_per_s": steps / wall_s,
         "rtf": steps / wall_s * period_s,
         "success": bool(info["is_success"]),
+        "end_xy_m": tuple(info["position_m"][:2]),
     }
 
 
@@ -292,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
     print("1/4 stack, lockstep ...", flush=True)
     stack = stack_lockstep(args.model, args.map, waypoints)
     print("2/4 in-process env ...", flush=True)
-    env = in_process(args.model, args.map, waypoints)
+    env = in_process(args.model, args.map, waypoints, stack["idle_frames"])
     print("3/4 policy latency ...", flush=True)
     latency = policy_latency(args.model)
     print(f"4/4 real time, {args.seconds:g} s ...", flush=True)
@@ -316,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"stack: {stack['sim_s']:.1f} s simulated in {stack['wall_s']:.2f} s wall "
         f"({stack['frames']} frames); env: {env['steps']} steps in {env['wall_s']:.2f} s "
-        f"({env['steps_per_s']:.0f} steps/s, success {env['success']})"
+        f"({env['steps_per_s']:.0f} steps/s, success {env['success']}); end points "
+        f"{math.dist(stack['end_xy_m'], env['end_xy_m']):.3g} m apart"
     )
     print(
         f"policy: max {latency['max_us']:.0f} us; real time: {jitter['periods']} periods over "

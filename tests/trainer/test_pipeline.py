@@ -23,6 +23,8 @@ TINY = {
     "checkpoint_every_steps": 512,
     "eval_every_steps": 1024,
     "eval_cases": ["4"],
+    "train_maps": ["1", "flat"],
+    "eval_maps": ["flat"],
     "env": {"map": "1", "physics": {"solver_iterations": 20}},
     "hyperparams": {"n_steps": 256, "batch_size": 128, "n_epochs": 2},
 }
@@ -58,6 +60,7 @@ def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
     resolved = yaml.safe_load((tiny_run / "config.yaml").read_text())
     assert resolved["env"]["reward"]["velocity"] == 12.5  # defaults filled in
     assert resolved["net_arch"] == [80] * 5
+    assert resolved["train_maps"] == ["1", "flat"] and resolved["eval_maps"] == ["flat"]
     evals = [json.loads(line) for line in (tiny_run / "evaluations.jsonl").read_text().splitlines()]
     assert evals and {"steps", "wall_s", "success_rate"} <= set(evals[0])
 
