@@ -6,7 +6,10 @@
    same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
    machine could do if training cost nothing but physics.
 2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
-   for ``--steps`` env steps; env steps/s = steps / wall time of ``learn`` (SB3's fps).
+   for ``--steps`` env steps; env steps/s = SB3's own ``time/fps`` at the end (steps / wall time
+   of ``learn``, PPO updates included), read from the run's TensorBoard log. Starting the env
+   processes (about 10 s for 8 envs: pybullet import and the heightfield) comes before ``learn``
+   and is reported apart.
 Prints both and the ratio (target >= 0.75).
 """
 
@@ -40,6 +43,15 @@ def _raw_worker(args: tuple[str, dict[str, float], float]) -> float:
     return steps / (time.perf_counter() - start)
 
 
+def _last_scalar(tb_dir: Path, tag: str) -> float:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    (run,) = [p for p in tb_dir.iterdir() if p.is_dir()]
+    events = EventAccumulator(str(run))
+    events.Reload()
+    return float(events.Scalars(tag)[-1].value)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
@@ -63,7 +75,7 @@ def main() -> None:
         start = time.perf_counter()
         train(config, Path(tmp) / "run", progress=False)
         wall = time.perf_counter() - start
-    rate = args.steps / wall
+        rate = _last_scalar(Path(tmp) / "run" / "tb", "time/fps")
     print(
         f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
         f"solver iterations {config.env.physics.solver_iterations}"
@@ -73,8 +85,8 @@ def main() -> None:
         f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
     )
     print(
-        f"training                   {rate:8.1f} env steps/s ({args.steps} steps in {wall:.0f} s,"
-        " including env start-up and PPO updates)"
+        f"training                   {rate:8.1f} env steps/s (SB3 fps, PPO updates included; "
+        f"{args.steps} steps in {wall:.0f} s with env start-up)"
     )
     print(f"training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
 
