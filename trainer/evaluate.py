@@ -30,6 +30,9 @@ PAPER_CASES: dict[str, tuple[Waypoint, ...]] = {
     "4": ((0.0, 8.0), (3.0, 10.0)),
 }
 START_JITTER_M = 0.03
+STUCK_TIME_S = 2.0
+"""A trial stalled this long fails, as the runtime's stuck failsafe would stop the vehicle
+(DESIGN.md's protocol has no such criterion: ``ppmc-eval --stuck-time 0`` is that protocol)."""
 
 
 @dataclass(frozen=True)
@@ -110,7 +113,16 @@ def summarize(trials: Sequence[TrialResult]) -> dict[str, Any]:
     }
 
 
-def evaluation_settings(base: PpmcSettings, map_name: str) -> PpmcSettings:
+def evaluation_settings(
+    base: PpmcSettings, map_name: str, stuck_time_s: float = STUCK_TIME_S
+) -> PpmcSettings:
     """The protocol's env settings: the policy's layout and reward, the given map, the paper's
-    default physics (whatever the policy was trained with), no start jitter from the env."""
-    return replace(base, map=str(map_name), physics=SimSettings(), start_jitter_m=0.0)
+    default physics (whatever the policy was trained with), no start jitter from the env, and
+    the stuck criterion of the protocol (not the one the policy was trained with)."""
+    return replace(
+        base,
+        map=str(map_name),
+        physics=SimSettings(),
+        start_jitter_m=0.0,
+        stuck_time_s=stuck_time_s,
+    )

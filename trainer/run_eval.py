@@ -11,6 +11,7 @@ and map (Fig. 6) and a 3D path over the terrain (Fig. 3).
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -23,7 +24,14 @@ import numpy.typing as npt
 
 from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
-from trainer.evaluate import PAPER_CASES, TrialResult, evaluation_settings, run_trial, summarize
+from trainer.evaluate import (
+    PAPER_CASES,
+    STUCK_TIME_S,
+    TrialResult,
+    evaluation_settings,
+    run_trial,
+    summarize,
+)
 
 Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
 Cases = dict[str, tuple[tuple[float, float], ...]]
@@ -36,6 +44,7 @@ class EvalSpec:
     trials: int = 30
     seed: int = 0
     cases: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = tuple(PAPER_CASES.items())
+    stuck_time_s: float = STUCK_TIME_S
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -44,6 +53,8 @@ class EvalSpec:
             map_params(m)
         if not self.cases:
             raise ValueError("no test cases")
+        if not (self.stuck_time_s >= 0 and math.isfinite(self.stuck_time_s)):
+            raise ValueError(f"--stuck-time must be >= 0, got {self.stuck_time_s}")
 
 
 def load_cases(path: Path) -> Cases:
@@ -98,8 +109,9 @@ def load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
 _worker: dict[str, Any] = {}
 
 
-def _init_worker(model: str) -> None:
+def _init_worker(model: str, stuck_time_s: float) -> None:
     _worker["policy"], _worker["settings"], _ = load_policy(model)
+    _worker["stuck_time_s"] = stuck_time_s
     _worker["envs"] = {}
 
 
@@ -107,7 +119,8 @@ def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> Tr
     case, waypoints, map_name, seed = task
     envs = _worker["envs"]
     if map_name not in envs:
-        envs[map_name] = CloverPpmcEnv(evaluation_settings(_worker["settings"], map_name))
+        settings = evaluation_settings(_worker["settings"], map_name, _worker["stuck_time_s"])
+        envs[map_name] = CloverPpmcEnv(settings)
     return run_trial(envs[map_name], _worker["policy"], case, waypoints, seed)
 
 
@@ -123,7 +136,8 @@ def evaluate(spec: EvalSpec, workers: int = 0, progress: bool = True) -> list[Tr
     results: list[TrialResult] = []
     from tqdm import tqdm
 
-    with get_context("forkserver").Pool(workers, _init_worker, (spec.model,)) as pool:
+    init_args = (spec.model, spec.stuck_time_s)
+    with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
         bar = tqdm(total=len(tasks), desc="trials", unit="trial", disable=not progress)
         for result in pool.imap_unordered(_run_task, tasks):
             results.append(result)
@@ -155,7 +169,8 @@ def write_outputs(
         "trials_per_case_and_map": spec.trials,
         "base_seed": spec.seed,
         "cases": {c: [list(w) for w in wps] for c, wps in spec.cases},
-        "env": evaluation_settings(settings, spec.maps[0]).to_dict() | {"map": list(spec.maps)},
+        "env": evaluation_settings(settings, spec.maps[0], spec.stuck_time_s).to_dict()
+        | {"map": list(spec.maps)},
         "start": "origin, heading uniform in [-pi, pi), jitter +-3 cm, seed = base_seed + trial",
         "time_budget": "each leg max(100 s, 2 x leg length / top speed)",
     }
@@ -324,12 +339,26 @@ def main(argv: list[str] | None = None) -> int:
         "--cases", type=Path, help="JSON file of cases (default: the paper's four test cases)"
     )
     parser.add_argument("--seed", type=int, default=0, help="base seed of the trials")
+    parser.add_argument(
+        "--stuck-time",
+        type=float,
+        default=STUCK_TIME_S,
+        metavar="S",
+        help="a trial stalled for S seconds fails, as the runtime's stuck failsafe would stop "
+        f"the vehicle (default: {STUCK_TIME_S:g}; 0: off, DESIGN.md's protocol exactly)",
+    )
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
-        spec = EvalSpec(model=args.model, maps=tuple(args.maps), trials=args.trials, seed=args.seed)
+        spec = EvalSpec(
+            model=args.model,
+            maps=tuple(args.maps),
+            trials=args.trials,
+            seed=args.seed,
+            stuck_time_s=args.stuck_time,
+        )
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
         _, settings, description = load_policy(spec.model)

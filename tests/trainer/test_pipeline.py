@@ -112,6 +112,7 @@ def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
         assert row["trials"] == 2 and 0 <= row["successes"] <= 2 and 0 <= row["spl"] <= 1
     assert doc["protocol"]["trials_per_case_and_map"] == 2
     assert doc["protocol"]["env"]["physics"]["solver_iterations"] == 100  # paper physics
+    assert doc["protocol"]["env"]["stuck_time_s"] == 2.0  # the runtime's failsafe
     for fig in (
         "fig5_all_trials_map2.png",
         "fig6_paths_per_case_and_map.png",
@@ -144,10 +145,14 @@ def test_scripted_follower_has_a_known_outcome(tmp_path: Path) -> None:
         str(out),
         "--cases",
         str(_write(tmp_path / "c.json", {"4": [[0, 8], [3, 10]]})),
+        "--stuck-time",
+        "0",
         "--no-progress",
     )
     assert done.returncode == 0, done.stderr
-    (row,) = json.loads((out / "results.json").read_text())["rows"]
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["protocol"]["env"]["stuck_time_s"] == 0.0
+    (row,) = doc["rows"]
     assert row["successes"] == 3
     assert row["spl"] > 0.85  # near-straight lines after turning on the spot (0.92 measured)
     assert 60 < row["mean_time_s"] < 100  # 11.6 m at up to 0.2 m/s plus turning on the spot
@@ -158,6 +163,8 @@ def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
     assert done.returncode == 2 and "does not exist" in done.stderr
     done = run("ppmc-eval", "scripted", "--maps", "9", "--out", str(tmp_path / "o"))
     assert done.returncode == 2 and "unknown map" in done.stderr
+    done = run("ppmc-eval", "scripted", "--stuck-time", "-1", "--out", str(tmp_path / "o"))
+    assert done.returncode == 2 and "--stuck-time must be >= 0" in done.stderr
     bad = _write(tmp_path / "bad.yaml", {"algo": "dqn"})
     done = run("ppmc-train", "--config", str(bad), "--out", str(tmp_path / "r"))
     assert done.returncode == 2 and "algo must be one of" in done.stderr
