@@ -27,9 +27,16 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
 
 
 def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
+    """Ten start headings, not one: the policy stalls in about one trial in ten (the model
+    card's 317/360), so one trial would test luck. Both the shipped policy and the one before
+    it drive 9 of these 10."""
     policy = Policy(MODELS / "clover_ppmc.onnx")
     env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=policy.contract.layout_name))
-    trial = run_trial(env, policy.act, "short", [(2.0, 1.0), (-1.0, 3.0)], seed=3)
+    trials = [
+        run_trial(env, policy.act, "short", [(2.0, 1.0), (-1.0, 3.0)], seed=seed)
+        for seed in range(10)
+    ]
     env.close()
-    assert trial.success, trial.failure
-    assert trial.spl > 0.7
+    done = [t for t in trials if t.success]
+    assert len(done) >= 8, [t.failure for t in trials]
+    assert min(t.spl for t in done) > 0.7
