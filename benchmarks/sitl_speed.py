@@ -49,8 +49,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from protocols.sitl_json import ServoPacket, command_to_pwm, pwm_to_command  # noqa: E402
-from tests.stack import Gcs, as_flown, start_runtime, start_sim, stop  # noqa: E402
+from protocols.sitl_json import ServoPacket  # noqa: E402
+from tests.stack import Gcs, as_commanded, as_flown, start_runtime, start_sim, stop  # noqa: E402
 
 DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
 WAYPOINTS = [(12.0, 7.0), (-12.0, 7.0)]
@@ -164,8 +164,7 @@ def in_process(
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))
         steps, start = 0, time.perf_counter()
         while True:
-            action = [pwm_to_command(command_to_pwm(float(a))) for a in policy.act(obs)]
-            obs, _, terminated, truncated, info = env.step(np.array(action, dtype=np.float32))
+            obs, _, terminated, truncated, info = env.step(as_commanded(policy.act(obs)))
             steps += 1
             if terminated or truncated:
                 break

@@ -19,9 +19,12 @@ from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+import numpy.typing as npt
 from pymavlink import mavutil
 
 from protocols.geo import DEFAULT_ORIGIN
+from protocols.sitl_json import command_to_pwm, pwm_to_command
 
 REPO = Path(__file__).resolve().parents[1]
 GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
@@ -95,6 +98,13 @@ def as_flown(x_m: float, y_m: float) -> tuple[float, float]:
     lat_e7, lon_e7 = to_e7(x_m, y_m)
     x, y, _ = DEFAULT_ORIGIN.to_enu(lat_e7 / 1e7, lon_e7 / 1e7, DEFAULT_ORIGIN.alt_m)
     return x, y
+
+
+def as_commanded(action: npt.ArrayLike) -> npt.NDArray[np.float32]:
+    """What the vehicle applies for a policy action: each wheel command through 1 us PWM."""
+    return np.array(
+        [pwm_to_command(command_to_pwm(float(a))) for a in np.asarray(action)], dtype=np.float32
+    )
 
 
 class Gcs:

@@ -14,8 +14,7 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from protocols.sitl_json import command_to_pwm, pwm_to_command
-from tests.stack import as_flown, stack
+from tests.stack import as_commanded, as_flown, stack
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
@@ -83,7 +82,7 @@ def _env_trajectory(
         for _ in range(3000):
             action = session.run(None, {"obs": obs[None]})[0][0]
             if through_pwm:
-                action = np.array([pwm_to_command(command_to_pwm(float(a))) for a in action])
+                action = as_commanded(action)
             obs, _, terminated, truncated, info = env.step(action)
             path.append(info["position_m"][:2])
             if terminated or truncated:
