@@ -12,6 +12,7 @@ stochastic policy), as a running mean over the last ``--window`` episodes of a r
 ``--out``:
 
     episodes.csv   one row per finished training episode (algo, seed, steps, wall_s, success)
+    runs/ALGO_seedN/  each run's final model as a run folder (``ppmc-eval`` takes it)
     summary.md     per run and per algorithm: steps, wall time, throughput, final success rate
     success.png    success rate against env steps (left) and wall time (right), mean of seeds
 
@@ -27,7 +28,7 @@ import argparse
 import csv
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,13 +38,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import torch as th
+import yaml
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecNormalize
 
 import trainer  # noqa: F401  (registers ppmc/Clover-v0)
 from trainer.acktr import ACKTR
-from trainer.train import TrainConfig, make_vec_env
+from trainer.train import TrainConfig, _schedule, make_vec_env
 
 ALGOS: dict[str, Any] = {"acktr": ACKTR, "ppo": PPO}
 
@@ -88,18 +90,13 @@ class EpisodeRecorder(BaseCallback):
         return True
 
 
-def schedule(value: Any) -> Any:
-    """RL Zoo style ``lin_3e-4`` (as in the YAML configs) -> a linear decay to 0."""
-    if isinstance(value, str) and value.startswith("lin_"):
-        start = float(value[4:])
-        return lambda progress_remaining: progress_remaining * start
-    return value
-
-
 def run(
-    algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int
+    algo: str, seed: int, config: TrainConfig, steps: int, n_envs: int, run_dir: Path
 ) -> tuple[list[Episode], float, int]:
-    """Train one (algo, seed); returns its episodes, the wall time of ``learn`` and its steps."""
+    """Train one (algo, seed); returns its episodes, the wall time of ``learn`` and its steps.
+
+    The final model is kept in ``run_dir`` as a run folder (``final_model.zip`` beside the
+    ``config.yaml`` it was trained with), so ``ppmc-eval`` and ``ppmc-export`` take it."""
     venv: Any = make_vec_env(config.env, n_envs, seed)
     if config.normalize_reward:
         venv = VecNormalize(
@@ -112,9 +109,10 @@ def run(
     act = th.nn.Tanh if config.activation == "tanh" else th.nn.ReLU
     policy_kwargs = {"activation_fn": act, "net_arch": {"pi": arch, "vf": arch}}
     if algo == "ppo":
-        hyper = {k: schedule(v) for k, v in config.hyperparams.items()}
+        yaml_hyper = dict(config.hyperparams)
     else:
-        hyper = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
+        yaml_hyper = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
+    hyper = {k: _schedule(v) for k, v in yaml_hyper.items()}
     model = ALGOS[algo](
         "MlpPolicy", venv, seed=seed, verbose=0, policy_kwargs=policy_kwargs, **hyper
     )
@@ -122,6 +120,11 @@ def run(
     started = time.monotonic()
     model.learn(total_timesteps=steps, callback=recorder)
     wall = time.monotonic() - started
+    run_dir.mkdir(parents=True, exist_ok=True)
+    resolved = replace(config, algo=algo, seed=seed, total_timesteps=steps, n_envs=n_envs)
+    resolved = replace(resolved, hyperparams=yaml_hyper)
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved.to_dict(), sort_keys=False))
+    model.save(run_dir / "final_model.zip")
     venv.close()
     return recorder.episodes, wall, model.num_timesteps
 
@@ -232,7 +235,8 @@ def main(argv: list[str] | None = None) -> None:
         writer.writerow(["algo", "seed", "steps", "wall_s", "success"])
         for seed in args.seeds:
             for algo in args.algos:
-                episodes, wall, steps = run(algo, seed, config, args.steps, n_envs)
+                run_dir = args.out / "runs" / f"{algo}_seed{seed}"
+                episodes, wall, steps = run(algo, seed, config, args.steps, n_envs, run_dir)
                 results[(algo, seed)] = (episodes, wall, steps)
                 writer.writerows(
                     [e.algo, e.seed, e.steps, f"{e.wall_s:.2f}", int(e.success)] for e in episodes
