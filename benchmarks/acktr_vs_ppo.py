@@ -5,7 +5,8 @@ Both algorithms train on the same env settings, network (5 x 80 tanh, separate a
 and reward normalization, taken from a ``trainer.train`` YAML config (default: the shipped
 ``configs/clover_ppo.yaml``). PPO uses that config's hyperparameters; ACKTR uses the paper's
 Table I defaults of :class:`trainer.acktr.ACKTR` (lr 0.25 linear decay, 40 steps per env,
-kl_clip 0.001, ent_coef 0.01) with the config's gamma.
+kl_clip 0.001, ent_coef 0.01) with the config's gamma, the settings ``configs/clover_acktr.yaml``
+spells out for ``ppmc-train``.
 
 The success rate is that of the training episodes (Monitor ``info_keywords=('is_success',)``,
 stochastic policy), as a running mean over the last ``--window`` episodes of a run. Written to
