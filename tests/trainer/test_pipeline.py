@@ -158,6 +158,43 @@ def test_scripted_follower_has_a_known_outcome(tmp_path: Path) -> None:
     assert 60 < row["mean_time_s"] < 100  # 11.6 m at up to 0.2 m/s plus turning on the spot
 
 
+def test_acktr_trains_resumes_exports_and_evaluates_like_ppo(tmp_path: Path) -> None:
+    """``algo: acktr`` through the same CLIs: the paper's learner is a first-class algorithm."""
+    tiny = {
+        **TINY,
+        "algo": "acktr",
+        "total_timesteps": 480,  # 6 updates of 2 envs x 40 steps (Table I's batch per env)
+        "checkpoint_every_steps": 240,
+        "eval_every_steps": 480,
+        "hyperparams": {"n_steps": 40},
+    }
+    out = tmp_path / "run"
+    config = _write(tmp_path / "acktr.yaml", tiny)
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    more = _write(tmp_path / "more.yaml", {**tiny, "total_timesteps": 720})
+    done = run("ppmc-train", "--config", str(more), "--out", str(out), "--resume", "--no-progress")
+    assert done.returncode == 0, done.stderr
+    assert "resuming from model_480_steps.zip" in done.stdout
+    assert (out / "checkpoints" / "model_720_steps.zip").is_file()
+
+    onnx_path = tmp_path / "acktr.onnx"
+    done = run("ppmc-export", str(out), "--out", str(onnx_path), "--parity-samples", "500")
+    assert done.returncode == 0, done.stderr
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert meta["ppmc.algo"] == "acktr"
+
+    cases = _write(tmp_path / "cases.json", {"short": [[1.0, 0.5], [0.0, 1.5]]})
+    for model, policy in ((out, "SB3 acktr"), (onnx_path, "ONNX")):  # torch, onnxruntime
+        done = run(
+            "ppmc-eval", str(model), "--maps", "flat", "--trials", "1", "--cases", str(cases),
+            "--out", str(tmp_path / "eval"), "--no-progress",
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        doc = json.loads((tmp_path / "eval" / "results.json").read_text())
+        assert doc["protocol"]["policy"].startswith(policy) and doc["total"]["trials"] == 1
+
+
 def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
     done = run("ppmc-eval", str(tmp_path / "missing.onnx"), "--out", str(tmp_path / "o"))
     assert done.returncode == 2 and "does not exist" in done.stderr
