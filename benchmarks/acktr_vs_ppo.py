@@ -13,8 +13,10 @@ stochastic policy), as a running mean over the last ``--window`` episodes of a r
 ``--out``:
 
     episodes.csv   one row per finished training episode (algo, seed, steps, wall_s, success)
+    runs.csv       one row per run (algo, seed, env steps, wall time of learn)
     runs/ALGO_seedN/  each run's final model as a run folder (``ppmc-eval`` takes it)
-    summary.md     per run and per algorithm: steps, wall time, throughput, final success rate
+    summary.md     per run and per algorithm: steps, wall time, throughput, the env steps and
+                   wall time to 50 % and 90 % success, the final success rate
     success.png    success rate against env steps (left) and wall time (right), mean of seeds
 
 Usage (the full comparison takes hours on 2 cores; check the plumbing with a tiny budget)::
@@ -140,38 +142,96 @@ def running_success(episodes: list[Episode], window: int) -> tuple[np.ndarray, .
     return (np.array([e.steps for e in episodes]), np.array([e.wall_s for e in episodes]), rate)
 
 
+def first_reaching(
+    episodes: list[Episode], window: int, level: float
+) -> tuple[float, float] | None:
+    """(env steps, wall s) of the first episode whose running success over a full ``window``
+    of episodes reaches ``level``; None if it never does. Final success rates saturate near 1
+    for both algorithms, so how soon they get there is what tells them apart."""
+    if len(episodes) < window:
+        return None
+    steps, wall, rate = running_success(episodes, window)
+    hits = np.flatnonzero(rate[window - 1 :] >= level)
+    return (
+        (float(steps[hits[0] + window - 1]), float(wall[hits[0] + window - 1]))
+        if hits.size
+        else None
+    )
+
+
+LEVELS = (0.5, 0.9)
+
+
 def write_summary(path: Path, results: Results, window: int) -> None:
+    def cell(hit: tuple[float, float] | None) -> str:
+        return "-" if hit is None else f"{hit[0] / 1000:.0f}k / {hit[1]:.0f} s"
+
+    levels = " | ".join(f"to {level:.0%} (steps / wall)" for level in LEVELS)
     lines = [
         "# ACKTR vs PPO on ppmc/Clover-v0",
         "",
-        f"Success rate: training episodes (stochastic policy), the last {window} of a run.",
+        f"Success rate: training episodes (stochastic policy), running mean of the last {window}.",
         "",
-        "| algo | seed | env steps | wall (s) | steps/s | episodes | final success | overall |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| algo | seed | env steps | wall (s) | steps/s | episodes | {levels} | final success |",
+        "|---|---|---|---|---|---|" + "---|" * len(LEVELS) + "---|",
     ]
-    per_algo: dict[str, list[tuple[float, float, float]]] = {}
+    per_algo: dict[str, list[list[float]]] = {}
     for (algo, seed), (episodes, wall, steps) in results.items():
         final = float(np.mean([e.success for e in episodes[-window:]])) if episodes else np.nan
-        overall = float(np.mean([e.success for e in episodes])) if episodes else np.nan
-        per_algo.setdefault(algo, []).append((final, wall, steps / wall))
+        hits = [first_reaching(episodes, window, level) for level in LEVELS]
+        reached = [h if h is not None else (np.nan, np.nan) for h in hits]
+        per_algo.setdefault(algo, []).append(
+            [final, wall, steps / wall, *(v for h in reached for v in h)]
+        )
         lines.append(
-            f"| {algo} | {seed} | {steps} | {wall:.0f} | {steps / wall:.0f} | "
-            f"{len(episodes)} | {final:.2f} | {overall:.2f} |"
+            f"| {algo} | {seed} | {steps} | {wall:.0f} | {steps / wall:.0f} | {len(episodes)} | "
+            + " | ".join(cell(h) for h in hits)
+            + f" | {final:.2f} |"
         )
     lines += [
         "",
-        "| algo | seeds | final success (mean ± std) | wall (s, mean) | steps/s |",
-        "|---|---|---|---|---|",
+        "Per algorithm, means over its seeds:",
+        "",
+        f"| algo | seeds | final success (mean ± std) | {levels} | wall (s) | steps/s |",
+        "|---|---|---|" + "---|" * len(LEVELS) + "---|---|",
     ]
     for algo, rows in per_algo.items():
-        table = np.array(rows)  # columns: final success, wall time, steps/s
-        done = table[np.isfinite(table[:, 0]), 0]  # runs that finished at least one episode
-        mean, std = (done.mean(), done.std()) if done.size else (np.nan, np.nan)
+        table = np.array(rows)  # final, wall, steps/s, then (steps, wall) per level
+        with warnings.catch_warnings():  # all-nan columns: no run got there
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(table, axis=0)
+            std = np.nanstd(table[:, 0])
+        hit = np.isfinite(table[:, 3::2])  # run x level: did it get there
+        reached = [  # a mean over the runs that got there would flatter: count them instead
+            cell((mean[3 + 2 * i], mean[4 + 2 * i]))
+            if hit[:, i].all()
+            else f"{hit[:, i].sum()} of {len(rows)} runs"
+            for i in range(len(LEVELS))
+        ]
         lines.append(
-            f"| {algo} | {len(rows)} | {mean:.2f} ± {std:.2f} | "
-            f"{table[:, 1].mean():.0f} | {table[:, 2].mean():.0f} |"
+            f"| {algo} | {len(rows)} | {mean[0]:.2f} ± {std:.2f} | "
+            + " | ".join(reached)
+            + f" | {mean[1]:.0f} | {mean[2]:.0f} |"
         )
     path.write_text("\n".join(lines) + "\n")
+
+
+def load_results(out: Path) -> Results:
+    """The results of an earlier run of this benchmark, from its ``episodes.csv`` and
+    ``runs.csv`` (to redraw the summary and the figure without training again)."""
+    results: Results = {}
+    with (out / "runs.csv").open() as fh:
+        for row in csv.DictReader(fh):
+            results[(row["algo"], int(row["seed"]))] = ([], float(row["wall_s"]), int(row["steps"]))
+    with (out / "episodes.csv").open() as fh:
+        for row in csv.DictReader(fh):
+            key = (row["algo"], int(row["seed"]))
+            results[key][0].append(
+                Episode(
+                    key[0], key[1], int(row["steps"]), float(row["wall_s"]), row["success"] == "1"
+                )
+            )
+    return results
 
 
 def plot(path: Path, results: Results, window: int) -> None:
@@ -217,39 +277,63 @@ def plot(path: Path, results: Results, window: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, required=True, help="env steps per run")
+    parser.add_argument("--steps", type=int, help="env steps per run")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     parser.add_argument("--algos", nargs="+", choices=sorted(ALGOS), default=["acktr", "ppo"])
     parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
     parser.add_argument("--n-envs", type=int, default=0, help="0: the config's n_envs")
-    parser.add_argument("--window", type=int, default=100, help="episodes in the running mean")
+    parser.add_argument("--window", type=int, default=50, help="episodes in the running mean")
+    parser.add_argument(
+        "--summarize",
+        action="store_true",
+        help="train nothing: redraw summary.md and success.png from --out's CSV files",
+    )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.summarize:
+        try:
+            results = load_results(args.out)
+        except (OSError, KeyError, ValueError) as exc:
+            parser.error(f"cannot read an earlier run from {args.out}: {exc}")
+    elif args.steps is None or args.steps <= 0:
+        parser.error("--steps N (> 0) is required unless --summarize")
+    else:
+        results = train_all(args)
+    write_summary(args.out / "summary.md", results, args.window)
+    plot(args.out / "success.png", results, args.window)
+    print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")
 
+
+def train_all(args: argparse.Namespace) -> Results:
+    """Every (seed, algo) run in turn, each written to the CSV files as soon as it ends."""
     th.set_num_threads(1)
     config = TrainConfig.load(args.config)
     n_envs = args.n_envs or config.num_envs
     args.out.mkdir(parents=True, exist_ok=True)
     results: Results = {}
-    with (args.out / "episodes.csv").open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(["algo", "seed", "steps", "wall_s", "success"])
+    with (
+        (args.out / "episodes.csv").open("w", newline="") as episodes_fh,
+        (args.out / "runs.csv").open("w", newline="") as runs_fh,
+    ):
+        episodes_csv, runs_csv = csv.writer(episodes_fh), csv.writer(runs_fh)
+        episodes_csv.writerow(["algo", "seed", "steps", "wall_s", "success"])
+        runs_csv.writerow(["algo", "seed", "steps", "wall_s"])
         for seed in args.seeds:
             for algo in args.algos:
                 run_dir = args.out / "runs" / f"{algo}_seed{seed}"
                 episodes, wall, steps = run(algo, seed, config, args.steps, n_envs, run_dir)
                 results[(algo, seed)] = (episodes, wall, steps)
-                writer.writerows(
+                episodes_csv.writerows(
                     [e.algo, e.seed, e.steps, f"{e.wall_s:.2f}", int(e.success)] for e in episodes
                 )
-                fh.flush()
+                runs_csv.writerow([algo, seed, steps, f"{wall:.2f}"])
+                episodes_fh.flush()
+                runs_fh.flush()
                 print(
                     f"{algo} seed {seed}: {steps} steps in {wall:.0f} s, "
                     f"{len(episodes)} episodes, {sum(e.success for e in episodes)} successful"
                 )
-    write_summary(args.out / "summary.md", results, args.window)
-    plot(args.out / "success.png", results, args.window)
-    print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")
+    return results
 
 
 if __name__ == "__main__":
