@@ -18,10 +18,15 @@ stochastic policy), as a running mean over the last ``--window`` episodes of a r
     summary.md     per run and per algorithm: steps, wall time, throughput, the env steps and
                    wall time to 50 % and 90 % success, the final success rate
     success.png    success rate against env steps (left) and wall time (right), mean of seeds
+    eval/ALGO_seedN/  with ``--eval-trials N``: ``ppmc-eval``'s outputs for each final model on
+                   the paper's protocol (4 cases x maps 1-2-3 x N trials), tabled in summary.md.
+                   Training success saturates near 1 for both; the test cases (goals up to 14 m
+                   away, outside the +-5 m training perimeter, on Maps 2 and 3 too) tell them
+                   apart.
 
-Usage (the full comparison takes hours on 2 cores; check the plumbing with a tiny budget)::
+Usage (the first takes about 2 h on 2 cores; check the plumbing with a tiny budget)::
 
-    .venv/bin/python benchmarks/acktr_vs_ppo.py --steps 1000000 --out runs/acktr_vs_ppo
+    .venv/bin/python benchmarks/acktr_vs_ppo.py --steps 300000 --eval-trials 3 --out runs/avp
     .venv/bin/python benchmarks/acktr_vs_ppo.py --steps 2000 --seeds 1 --n-envs 2 --out /tmp/avp
 """
 
@@ -29,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import time
 import warnings
 from dataclasses import dataclass, replace
@@ -48,6 +54,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 import trainer  # noqa: F401  (registers ppmc/Clover-v0)
 from trainer.acktr import ACKTR
+from trainer.run_eval import EvalSpec, evaluate, load_policy, write_outputs
 from trainer.train import TrainConfig, _schedule, make_vec_env
 
 ALGOS: dict[str, Any] = {"acktr": ACKTR, "ppo": PPO}
@@ -213,7 +220,61 @@ def write_summary(path: Path, results: Results, window: int) -> None:
             + " | ".join(reached)
             + f" | {mean[1]:.0f} | {mean[2]:.0f} |"
         )
+    lines += protocol_table(path.parent)
     path.write_text("\n".join(lines) + "\n")
+
+
+def protocol_table(out: Path) -> list[str]:
+    """Successes per map and SPL of each run's final model on the paper's protocol."""
+    docs = {
+        p.parent.name: json.loads(p.read_text()) for p in sorted(out.glob("eval/*/results.json"))
+    }
+    if not docs:
+        return []
+    maps = list(next(iter(docs.values()))["protocol"]["maps"])
+    lines = [
+        "",
+        "Final models on the paper's protocol (`ppmc-eval`: 4 cases, deterministic actions, "
+        "paper physics):",
+        "",
+        "| run | " + " | ".join(f"Map {m}" for m in maps) + " | total | SPL |",
+        "|---|" + "---|" * len(maps) + "---|---|",
+    ]
+    per_algo: dict[str, list[tuple[int, int, float]]] = {}
+    for name, doc in docs.items():
+        by_map = {m: [r for r in doc["rows"] if r["map"] == m] for m in maps}
+        cells = [
+            f"{sum(r['successes'] for r in rs)}/{sum(r['trials'] for r in rs)}"
+            for rs in by_map.values()
+        ]
+        total = doc["total"]
+        per_algo.setdefault(name.split("_seed")[0], []).append(
+            (total["successes"], total["trials"], total["spl"])
+        )
+        lines.append(
+            f"| {name} | " + " | ".join(cells) + f" | {total['successes']}/{total['trials']} | "
+            f"{total['spl']:.3f} |"
+        )
+    lines += ["", "| algo | runs | successes | SPL (mean) |", "|---|---|---|---|"]
+    for algo, rows in per_algo.items():
+        won, tried = sum(r[0] for r in rows), sum(r[1] for r in rows)
+        lines.append(
+            f"| {algo} | {len(rows)} | {won}/{tried} ({won / tried:.0%}) | "
+            f"{np.mean([r[2] for r in rows]):.3f} |"
+        )
+    return lines
+
+
+def evaluate_runs(out: Path, results: Results, trials: int) -> None:
+    """``ppmc-eval`` of each run's final model, skipping those already evaluated."""
+    for algo, seed in results:
+        dest = out / "eval" / f"{algo}_seed{seed}"
+        if (dest / "results.json").is_file():
+            continue
+        spec = EvalSpec(model=str(out / "runs" / f"{algo}_seed{seed}"), trials=trials)
+        _, settings, description = load_policy(spec.model)
+        write_outputs(spec, evaluate(spec), dest, description, settings)
+        print(f"{algo} seed {seed}: evaluated, {dest / 'results.json'}")
 
 
 def load_results(out: Path) -> Results:
@@ -286,10 +347,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--summarize",
         action="store_true",
-        help="train nothing: redraw summary.md and success.png from --out's CSV files",
+        help="train nothing: redraw summary.md and success.png from --out's CSV files "
+        "(and evaluate the models not yet evaluated, with --eval-trials)",
+    )
+    parser.add_argument(
+        "--eval-trials",
+        type=int,
+        default=0,
+        metavar="N",
+        help="evaluate each final model on the paper's protocol, N trials per case and map "
+        "(default 0: none; about 5 minutes per model for N=3 on 2 cores)",
     )
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
+    if args.eval_trials < 0:
+        parser.error("--eval-trials must be >= 0")
     if args.summarize:
         try:
             results = load_results(args.out)
@@ -299,6 +371,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--steps N (> 0) is required unless --summarize")
     else:
         results = train_all(args)
+    if args.eval_trials:
+        evaluate_runs(args.out, results, args.eval_trials)
     write_summary(args.out / "summary.md", results, args.window)
     plot(args.out / "success.png", results, args.window)
     print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")
