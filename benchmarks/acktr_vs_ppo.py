@@ -131,8 +131,9 @@ def run(
     model.learn(total_timesteps=steps, callback=recorder)
     wall = time.monotonic() - started
     run_dir.mkdir(parents=True, exist_ok=True)
-    resolved = replace(config, algo=algo, seed=seed, total_timesteps=steps, n_envs=n_envs)
-    resolved = replace(resolved, hyperparams=yaml_hyper)
+    resolved = replace(
+        config, algo=algo, seed=seed, total_timesteps=steps, n_envs=n_envs, hyperparams=yaml_hyper
+    )
     (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved.to_dict(), sort_keys=False))
     model.save(run_dir / "final_model.zip")
     venv.close()
@@ -372,7 +373,10 @@ def main(argv: list[str] | None = None) -> None:
     else:
         results = train_all(args)
     if args.eval_trials:
-        evaluate_runs(args.out, results, args.eval_trials)
+        try:
+            evaluate_runs(args.out, results, args.eval_trials)
+        except ValueError as exc:  # a run folder missing or not a model
+            parser.error(str(exc))
     write_summary(args.out / "summary.md", results, args.window)
     plot(args.out / "success.png", results, args.window)
     print(f"wrote {args.out / 'summary.md'} and {args.out / 'success.png'}")
