@@ -338,11 +338,19 @@ def plot(path: Path, results: Results, window: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        description="ACKTR (the paper's learner) against PPO on ppmc/Clover-v0: training success "
+        "against env steps and wall time over seeds, and each final model on the paper's protocol."
+    )
     parser.add_argument("--steps", type=int, help="env steps per run")
-    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3], help="default: 1 2 3")
     parser.add_argument("--algos", nargs="+", choices=sorted(ALGOS), default=["acktr", "ppo"])
-    parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
+    parser.add_argument(
+        "--config",
+        type=Path,
+        default=Path("configs/clover_ppo.yaml"),
+        help="env, network and PPO settings (default: configs/clover_ppo.yaml)",
+    )
     parser.add_argument("--n-envs", type=int, default=0, help="0: the config's n_envs")
     parser.add_argument("--window", type=int, default=50, help="episodes in the running mean")
     parser.add_argument(
@@ -359,7 +367,7 @@ def main(argv: list[str] | None = None) -> None:
         help="evaluate each final model on the paper's protocol, N trials per case and map "
         "(default 0: none; about 5 minutes per model for N=3 on 2 cores)",
     )
-    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
     args = parser.parse_args(argv)
     if args.eval_trials < 0:
         parser.error("--eval-trials must be >= 0")
