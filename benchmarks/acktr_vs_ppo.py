@@ -39,7 +39,6 @@ import time
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import matplotlib
 
@@ -48,16 +47,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import torch as th
 import yaml
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import VecNormalize
 
 import trainer  # noqa: F401  (registers ppmc/Clover-v0)
-from trainer.acktr import ACKTR
 from trainer.run_eval import EvalSpec, evaluate, load_policy, write_outputs
-from trainer.train import TrainConfig, _schedule, make_vec_env
+from trainer.train import TrainConfig, make_vec_env, new_model
 
-ALGOS: dict[str, Any] = {"acktr": ACKTR, "ppo": PPO}
+ALGOS = ("acktr", "ppo")
 
 
 @dataclass(frozen=True)
@@ -107,33 +103,20 @@ def run(
 
     The final model is kept in ``run_dir`` as a run folder (``final_model.zip`` beside the
     ``config.yaml`` it was trained with), so ``ppmc-eval`` and ``ppmc-export`` take it."""
-    venv: Any = make_vec_env(config.env, n_envs, seed)
-    if config.normalize_reward:
-        venv = VecNormalize(
-            venv,
-            norm_obs=False,
-            norm_reward=True,
-            gamma=float(config.hyperparams.get("gamma", 0.99)),
-        )
-    arch = list(config.net_arch)
-    act = th.nn.Tanh if config.activation == "tanh" else th.nn.ReLU
-    policy_kwargs = {"activation_fn": act, "net_arch": {"pi": arch, "vf": arch}}
     if algo == "ppo":
-        yaml_hyper = dict(config.hyperparams)
-    else:
-        yaml_hyper = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
-    hyper = {k: _schedule(v) for k, v in yaml_hyper.items()}
-    model = ALGOS[algo](
-        "MlpPolicy", venv, seed=seed, verbose=0, policy_kwargs=policy_kwargs, **hyper
+        hyperparams = dict(config.hyperparams)
+    else:  # ACKTR's defaults are Table I's; only the discount comes from the config
+        hyperparams = {"gamma": float(config.hyperparams.get("gamma", 0.99))}
+    resolved = replace(
+        config, algo=algo, seed=seed, total_timesteps=steps, n_envs=n_envs, hyperparams=hyperparams
     )
+    venv = make_vec_env([resolved.env_settings(i) for i in range(n_envs)], seed)
+    model = new_model(resolved, venv)
     recorder = EpisodeRecorder(algo, seed)
     started = time.monotonic()
     model.learn(total_timesteps=steps, callback=recorder)
     wall = time.monotonic() - started
     run_dir.mkdir(parents=True, exist_ok=True)
-    resolved = replace(
-        config, algo=algo, seed=seed, total_timesteps=steps, n_envs=n_envs, hyperparams=yaml_hyper
-    )
     (run_dir / "config.yaml").write_text(yaml.safe_dump(resolved.to_dict(), sort_keys=False))
     model.save(run_dir / "final_model.zip")
     venv.close()

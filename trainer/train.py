@@ -145,26 +145,50 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_vec_env(settings: PpmcSettings | list[PpmcSettings], n_envs: int, seed: int) -> Any:
-    """``n_envs`` monitored envs; a list of settings gives env i ``settings[i % len]``."""
+def make_vec_env(settings: list[PpmcSettings], seed: int) -> Any:
+    """One monitored env per entry of ``settings``, env i seeded ``seed + i``."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    per_env = settings if isinstance(settings, list) else [settings]
-
     def thunk(rank: int) -> Any:
         def make() -> Any:
-            env_settings = per_env[rank % len(per_env)]
-            env = Monitor(CloverPpmcEnv(env_settings), info_keywords=("is_success",))
+            env = Monitor(CloverPpmcEnv(settings[rank]), info_keywords=("is_success",))
             env.reset(seed=seed + rank)
             return env
 
         return make
 
-    fns = [thunk(i) for i in range(n_envs)]
-    if n_envs == 1:
+    fns = [thunk(i) for i in range(len(settings))]
+    if len(fns) == 1:
         return DummyVecEnv(fns)
     return SubprocVecEnv(fns, start_method="forkserver")
+
+
+def new_model(config: TrainConfig, venv: Any, tensorboard_log: str | None = None) -> Any:
+    """A fresh ``config.algo`` model on ``venv``: the config's network, hyperparameters and
+    seed, and reward normalization around ``venv`` if the config asks for it. ``ppmc-train``
+    and ``benchmarks/acktr_vs_ppo.py`` both build their models here, so they train the same."""
+    import torch
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if config.normalize_reward:
+        gamma = float(config.hyperparams.get("gamma", 0.99))
+        venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
+    act = torch.nn.Tanh if config.activation == "tanh" else torch.nn.ReLU
+    arch = list(config.net_arch)
+    policy_kwargs: dict[str, Any] = {"activation_fn": act}
+    policy_kwargs["net_arch"] = (
+        {"pi": arch, "vf": arch} if config.algo in ("ppo", "a2c", "acktr") else arch
+    )
+    return _algo_class(config.algo)(
+        "MlpPolicy",
+        venv,
+        seed=config.seed,
+        verbose=0,
+        policy_kwargs=policy_kwargs,
+        tensorboard_log=tensorboard_log,
+        **{k: _schedule(v) for k, v in config.hyperparams.items()},
+    )
 
 
 def _last_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
@@ -189,7 +213,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     (out / "git_rev.txt").write_text(git_revision() + "\n")
     n_envs = config.num_envs
-    venv = make_vec_env([config.env_settings(i) for i in range(n_envs)], n_envs, config.seed)
+    venv = make_vec_env([config.env_settings(i) for i in range(n_envs)], config.seed)
     cls = _algo_class(config.algo)
     last = _last_checkpoint(out) if resume else None
     if resume and last is None:
@@ -201,27 +225,9 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
         model = cls.load(model_path, env=venv, tensorboard_log=str(out / "tb"))
         print(f"resuming from {model_path.name} ({model.num_timesteps} steps)")
     else:
-        if config.normalize_reward:
-            gamma = float(config.hyperparams.get("gamma", 0.99))
-            venv = VecNormalize(venv, norm_obs=False, norm_reward=True, gamma=gamma)
-        act = torch.nn.Tanh if config.activation == "tanh" else torch.nn.ReLU
-        arch = list(config.net_arch)
-        policy_kwargs: dict[str, Any] = {"activation_fn": act}
-        policy_kwargs["net_arch"] = (
-            {"pi": arch, "vf": arch} if config.algo in ("ppo", "a2c", "acktr") else arch
-        )
-        hyper = {k: _schedule(v) for k, v in config.hyperparams.items()}
         if config.init_from is not None and not Path(config.init_from).is_file():
             raise ValueError(f"init_from: no model at {config.init_from}")
-        model = cls(
-            "MlpPolicy",
-            venv,
-            seed=config.seed,
-            verbose=0,
-            policy_kwargs=policy_kwargs,
-            tensorboard_log=str(out / "tb"),
-            **hyper,
-        )
+        model = new_model(config, venv, tensorboard_log=str(out / "tb"))
         if config.init_from is not None:
             model.set_parameters(config.init_from, exact_match=True, device="cpu")
             print(f"initialized from {config.init_from}")
