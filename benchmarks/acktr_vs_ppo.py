@@ -37,6 +37,7 @@ import csv
 import json
 import time
 import warnings
+from collections import Counter
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -221,8 +222,8 @@ def protocol_table(out: Path) -> list[str]:
         "Final models on the paper's protocol (`ppmc-eval`: 4 cases, deterministic actions, "
         "paper physics):",
         "",
-        "| run | " + " | ".join(f"Map {m}" for m in maps) + " | total | SPL |",
-        "|---|" + "---|" * len(maps) + "---|---|",
+        "| run | " + " | ".join(f"Map {m}" for m in maps) + " | total | SPL | failures |",
+        "|---|" + "---|" * len(maps) + "---|---|---|",
     ]
     per_algo: dict[str, list[tuple[int, int, float]]] = {}
     for name, doc in docs.items():
@@ -235,9 +236,12 @@ def protocol_table(out: Path) -> list[str]:
         per_algo.setdefault(name.split("_seed")[0], []).append(
             (total["successes"], total["trials"], total["spl"])
         )
+        failures = Counter(t["failure"] for t in doc["trials"] if not t["success"])
         lines.append(
             f"| {name} | " + " | ".join(cells) + f" | {total['successes']}/{total['trials']} | "
-            f"{total['spl']:.3f} |"
+            f"{total['spl']:.3f} | "
+            + (", ".join(f"{n} {why}" for why, n in failures.most_common()) or "-")
+            + " |"
         )
     lines += ["", "| algo | runs | successes | SPL (mean) |", "|---|---|---|---|"]
     for algo, rows in per_algo.items():
