@@ -38,13 +38,22 @@ class SimSettings:
     wheel_contact_damping_n_s_m: float = 300.0
     physics_dt_s: float = 0.005
     solver_iterations: int = 100
+    # Bullet's solver stops iterating once the residual of its least-squares pass is below this
+    # (PyBullet's own default is 1e-7; 0 runs every iteration, as Bullet 2.78 of the paper did).
+    # Outcomes of the shipped policy are as chaotic in 0 vs 1e-7 as in 1e-7 vs 1e-4 (a few cm of
+    # path, a stall or two flipped in 24 trials), and 1e-4 steps ~1.8x faster than 1e-7
+    # (README, "Solver tolerance"). It is a numerical tolerance, not a robot or terrain fact.
+    solver_residual_threshold: float = 1e-4
     gravity_m_s2: float = EARTH_GRAVITY_M_S2
     control_period_s: float = 0.1
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not (math.isfinite(value) and value > 0):
+            if f.name == "solver_residual_threshold":
+                if not (math.isfinite(value) and value >= 0):
+                    raise ValueError(f"{f.name} must be finite and >= 0, got {value!r}")
+            elif not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{f.name} must be a positive finite number, got {value!r}")
         if self.total_mass_kg <= 4 * self.wheel_mass_kg:
             raise ValueError(

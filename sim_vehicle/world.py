@@ -33,6 +33,7 @@ class CloverWorld:
         c.setPhysicsEngineParameter(
             fixedTimeStep=self.settings.physics_dt_s,
             numSolverIterations=self.settings.solver_iterations,
+            solverResidualThreshold=self.settings.solver_residual_threshold,
             deterministicOverlappingPairs=1,
         )
         c.setGravity(0, 0, -self.settings.gravity_m_s2)
