@@ -100,11 +100,11 @@ def as_flown(x_m: float, y_m: float) -> tuple[float, float]:
     return x, y
 
 
-def as_commanded(action: npt.ArrayLike) -> npt.NDArray[np.float32]:
-    """What the vehicle applies for a policy action: each wheel command through 1 us PWM."""
-    return np.array(
-        [pwm_to_command(command_to_pwm(float(a))) for a in np.asarray(action)], dtype=np.float32
-    )
+def as_commanded(action: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """What the vehicle applies for a policy action: each wheel command through 1 us PWM, in
+    float64 as the simulator gets it (float32 would part the paths by mm within a minute: Bullet
+    stops iterating at a residual threshold, which magnifies differences in the last bits)."""
+    return np.array([pwm_to_command(command_to_pwm(float(a))) for a in np.asarray(action)])
 
 
 class Gcs:

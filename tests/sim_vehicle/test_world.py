@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -103,6 +104,8 @@ def test_lunar_gravity_is_configurable() -> None:
         ("control_period_s", 0.0123),
         ("max_wheel_speed_rad_s", math.nan),
         ("track_m", 0.1),
+        ("solver_residual_threshold", -1e-4),
+        ("solver_residual_threshold", math.inf),
     ],
 )
 def test_settings_are_validated(field: str, value: float) -> None:
@@ -116,6 +119,19 @@ def test_defaults_are_the_papers_rover() -> None:
     assert (s.total_mass_kg, s.max_wheel_torque_nm, s.max_wheel_speed_rad_s) == (7.5, 200.0, 2.0)
     assert (s.physics_dt_s, s.solver_iterations, s.steps_per_control) == (0.005, 100, 20)
     assert s.top_speed_m_s == pytest.approx(0.2)
+
+
+def test_solver_tolerance_is_numerical_not_physical() -> None:
+    """The default early exit of Bullet's solver drives where running all 100 iterations does."""
+    ends = []
+    for threshold in (0.0, SimSettings().solver_residual_threshold):
+        with CloverWorld("1", replace(SimSettings(), solver_residual_threshold=threshold)) as w:
+            w.command(2.0, 1.5)
+            for _ in range(50):
+                w.step()
+            ends.append(w.state().position_m)
+    assert math.dist(ends[0], (0, 0, ends[0][2])) > 0.5  # it drove
+    assert math.dist(*ends) < 0.01
 
 
 def test_maps_order_by_roughness_and_random_maps_lie_between() -> None:
