@@ -1,10 +1,13 @@
 """Speed of the whole SITL stack (ppmc-sim + ppmc-runtime + a GCS) against the in-process env.
 
     python benchmarks/sitl_speed.py [--model models/clover_ppmc.onnx] [--map 1] [--seconds 20]
-                                    [--json figures.json]
+                                    [--repeats 3] [--json figures.json]
 
 Everything is measured in one run, on the same machine, so the ratios mean something even when
-other work shares the cores (the absolute figures then drop). About 1 to 2 minutes.
+other work shares the cores (the absolute figures then drop). Figures 1 and 2 are run in turn
+``--repeats`` times and their medians reported (a shared VM's speed drifts by tens of percent
+from minute to minute, and alternating the two keeps the drift out of their ratio). About 2
+minutes.
 
 1. Lockstep real-time factor of the whole stack: ppmc-sim (lockstep, ``--log``) and
    ppmc-runtime on free ports, a plain pymavlink GCS uploads a mission (MISSION_COUNT /
@@ -14,10 +17,11 @@ other work shares the cores (the absolute figures then drop). About 1 to 2 minut
 2. The in-process ``trainer.env.CloverPpmcEnv`` flying the same mission with the same policy
    (``runtime.policy.Policy``) on the same map, replaying what the wire does (the idle frames
    before AUTO, actions through 1 us PWM, waypoints through degE7), so that it drives the
-   stack's own path: Bullet's cost per step depends on the contacts along the path (the plain
-   env's path of this mission, which parts from the stack's by centimetres, ran at 183 steps/s
-   where the stack's own path replayed in-process ran at 118), so only the same path makes the
-   ratio a measure of the stack's overhead. Control steps/s of the driving steps, real-time
+   stack's own path: Bullet's cost per step depends on the contacts along the path and on how
+   many solver iterations it takes to reach its residual threshold (an earlier plain env run
+   of this mission, parting from the stack's path by centimetres, ran 1.5x faster than the
+   stack's path replayed), so only the same path makes the ratio a measure of the stack's
+   overhead. Control steps/s of the driving steps, real-time
    factor = steps/s * control period, and the distance between the two end points (0 when the
    replay is exact). Target: stack / in-process >= 70 %.
 3. ``Policy.act`` latency on single observations, 10 000 calls after 1 000 warm-up calls.
@@ -299,17 +303,26 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="exported ONNX policy")
     parser.add_argument("--map", default="1", help="terrain map")
     parser.add_argument("--seconds", type=float, default=20.0, help="real-time window (s)")
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="stack and in-process runs, in turn (medians)"
+    )
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args(argv)
     if not args.model.is_file():
         parser.error(f"model {args.model} does not exist")
+    if args.repeats < 1:
+        parser.error("--repeats must be at least 1")
     waypoints = WAYPOINTS
 
     print(f"model {args.model}, map {args.map}, mission {waypoints}", flush=True)
-    print("1/4 stack, lockstep ...", flush=True)
-    stack = stack_lockstep(args.model, args.map, waypoints)
-    print("2/4 in-process env ...", flush=True)
-    env = in_process(args.model, args.map, waypoints, stack["idle_frames"])
+    stacks, envs = [], []
+    for i in range(args.repeats):
+        print(f"1/4 stack, lockstep ({i + 1}/{args.repeats}) ...", flush=True)
+        stacks.append(stack_lockstep(args.model, args.map, waypoints))
+        print(f"2/4 in-process env ({i + 1}/{args.repeats}) ...", flush=True)
+        envs.append(in_process(args.model, args.map, waypoints, stacks[-1]["idle_frames"]))
+    stack = sorted(stacks, key=lambda r: r["rtf"])[len(stacks) // 2]
+    env = sorted(envs, key=lambda r: r["rtf"])[len(envs) // 2]
     print("3/4 policy latency ...", flush=True)
     latency = policy_latency(args.model)
     print(f"4/4 real time, {args.seconds:g} s ...", flush=True)
@@ -337,6 +350,12 @@ def main(argv: list[str] | None = None) -> int:
         f"{math.dist(stack['end_xy_m'], env['end_xy_m']):.3g} m apart"
     )
     print(
+        "real-time factors of the runs: stack "
+        + ", ".join(f"{r['rtf']:.1f}" for r in stacks)
+        + "; in-process "
+        + ", ".join(f"{r['rtf']:.1f}" for r in envs)
+    )
+    print(
         f"policy: max {latency['max_us']:.0f} us; real time: {jitter['periods']} periods over "
         f"{jitter['window_s']:.1f} s, mean period {jitter['mean_period_ms']:.2f} ms, "
         f"max jitter {jitter['max_ms']:.2f} ms"
@@ -354,6 +373,8 @@ def main(argv: list[str] | None = None) -> int:
             "waypoints": waypoints,
             "stack": stack,
             "in_process": env,
+            "stack_rtf_runs": [r["rtf"] for r in stacks],
+            "in_process_rtf_runs": [r["rtf"] for r in envs],
             "stack_over_in_process": ratio,
             "policy_latency": latency,
             "realtime_jitter": jitter,

@@ -3,7 +3,7 @@
 Usage::
 
     ppmc-sim --map 1 [--port 9002] [--host 127.0.0.1] [--realtime] [--log path.csv]
-             [--start-x M] [--start-y M] [--start-yaw RAD]
+             [--start-x M] [--start-y M] [--start-yaw RAD] [--busy-poll-ms 5]
 
 Lockstep on the servo packet (``protocols.sitl_json``): every NEW ``frame_count`` sets the wheel
 commands from PWM channel 1 (left pair) and 3 (right pair), steps the world by 1/frame_rate
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import signal
 import socket
 import sys
@@ -64,6 +65,8 @@ class SimServerSettings:
     start_x_m: float = 0.0
     start_y_m: float = 0.0
     start_yaw_rad: float = 0.0
+    busy_poll_s: float = 0.005
+    """How long to spin for the next frame before blocking (0: always block); see ``_receive``."""
 
     def __post_init__(self) -> None:
         map_params(self.map_name)  # ValueError for an unknown map
@@ -72,6 +75,8 @@ class SimServerSettings:
         for name in ("start_x_m", "start_y_m", "start_yaw_rad"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        if not 0 <= self.busy_poll_s <= 1:
+            raise ValueError(f"busy_poll_s must be in [0, 1], got {self.busy_poll_s!r}")
 
 
 def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -156,6 +161,7 @@ class SimServer:
         self._last_count: int | None = None
         self._last_reply = b""
         self._warned_rates: set[int] = set()
+        self._last_wait_s = 0.0
         self._log: IO[str] | None = None
         if settings.log_path is not None:
             self._log = settings.log_path.open("w", encoding="utf-8", buffering=1)  # tail -f
@@ -224,9 +230,32 @@ class SimServer:
                 time.sleep(delay)
         return self._last_reply
 
+    def _receive(self) -> tuple[bytes, Any]:
+        """The next datagram. Spins (for ``busy_poll_s``) before it blocks while frames come fast.
+
+        A process that blocks gives its CPU back, and on the VMs this runs on a woken process
+        then steps Bullet about 40 % slower than one that kept its CPU busy. In lockstep the
+        next frame comes within a millisecond or two of the reply, so waiting for it spinning
+        costs that much CPU and keeps the physics at full speed; when the last frame took longer
+        than ``busy_poll_s`` (an idle or real-time autopilot) it blocks and costs nothing.
+        """
+        start = time.perf_counter()
+        if self._last_wait_s < self.settings.busy_poll_s:
+            while time.perf_counter() - start < self.settings.busy_poll_s:
+                try:
+                    received = self.sock.recvfrom(65536, socket.MSG_DONTWAIT)
+                except BlockingIOError:
+                    os.sched_yield()
+                    continue
+                self._last_wait_s = time.perf_counter() - start
+                return received
+        received = self.sock.recvfrom(65536)
+        self._last_wait_s = time.perf_counter() - start
+        return received
+
     def serve(self) -> None:
         while True:
-            data, sender = self.sock.recvfrom(65536)
+            data, sender = self._receive()
             reply = self.handle(data)
             if reply is not None:
                 try:
@@ -258,6 +287,13 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="pace physics by the wall clock instead of stepping as fast as frames come",
     )
+    parser.add_argument(
+        "--busy-poll-ms",
+        type=float,
+        default=5.0,
+        help="while frames come faster than this, wait for the next one spinning instead of "
+        "sleeping (Bullet steps slower on a CPU that was just woken); 0: always sleep",
+    )
     parser.add_argument("--log", type=Path, help="ground-truth path CSV to write (default: none)")
     parser.add_argument("--start-x", type=float, default=0.0, help="start x east (m)")
     parser.add_argument("--start-y", type=float, default=0.0, help="start y north (m)")
@@ -274,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
             port=args.port,
             realtime=args.realtime,
             log_path=args.log,
+            busy_poll_s=args.busy_poll_ms / 1000,
             start_x_m=args.start_x,
             start_y_m=args.start_y,
             start_yaw_rad=args.start_yaw,

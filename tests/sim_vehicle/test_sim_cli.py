@@ -137,6 +137,34 @@ def test_log_and_exit_report(sim: tuple[Client, Path, list[str]]) -> None:
     assert [float(v) for v in lines[-1].split(",")[5:]] == [2.0, -2.0]
 
 
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
+
+
+def test_waits_for_fast_frames_spinning_and_for_slow_ones_asleep() -> None:
+    """Lockstep frames that come quickly are awaited busy (Bullet runs slower on a CPU that
+    was just woken); once a frame took longer than --busy-poll-ms the sim blocks again."""
+    proc, port = start_sim("--map", "flat", "--busy-poll-ms", "200")
+    try:
+        client = Client(port)
+        client.frame(1)
+        time.sleep(0.5)  # slower than 200 ms: the next wait blocks
+        client.frame(2)
+        before = _cpu_s(proc.pid)
+        time.sleep(1.0)
+        asleep_s = _cpu_s(proc.pid) - before
+        client.frame(3)  # answered at once after the last: the next wait spins
+        client.frame(4)
+        before = _cpu_s(proc.pid)
+        time.sleep(0.15)
+        spinning_s = _cpu_s(proc.pid) - before
+    finally:
+        stop(proc)
+    assert asleep_s < 0.1, asleep_s
+    assert spinning_s > 0.05, spinning_s
+
+
 def test_bad_arguments_exit_with_one_line() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "sim_vehicle.cli", "--map", "9"],
