@@ -77,7 +77,13 @@ def main() -> None:
     raw = raw_rate(args.map, args.seconds)
     single = env_rate(args.map, args.seconds)
     vec = vec_rate(args.map, args.seconds, args.envs)
-    print(f"map {args.map}, {os.cpu_count()} cores, default physics (5 ms, 100 solver iterations)")
+    from sim_vehicle.settings import SimSettings
+
+    p = SimSettings()
+    print(
+        f"map {args.map}, {os.cpu_count()} cores, default physics ({1000 * p.physics_dt_s:g} ms, "
+        f"{p.solver_iterations} solver iterations, threshold {p.solver_residual_threshold:g})"
+    )
     print(f"raw PyBullet        {raw:9.0f} physics steps/s = {raw / 20:7.1f} control steps/s")
     print(f"env, 1 process      {single:9.1f} control steps/s")
     print(f"vectorized, {args.envs} envs  {vec:9.1f} control steps/s")

@@ -1,7 +1,7 @@
 """Speed of the whole SITL stack (ppmc-sim + ppmc-runtime + a GCS) against the in-process env.
 
     python benchmarks/sitl_speed.py [--model models/clover_ppmc.onnx] [--map 1] [--seconds 20]
-                                    [--repeats 3] [--json figures.json]
+                                    [--repeats 3] [--busy-poll-ms 5] [--json figures.json]
 
 Everything is measured in one run, on the same machine, so the ratios mean something even when
 other work shares the cores (the absolute figures then drop). Figures 1 and 2 are run in turn
@@ -106,11 +106,15 @@ def _wait_heartbeat(gcs: Gcs, procs: list[Any], timeout_s: float = 60.0) -> None
 # -- 1. the stack in lockstep --------------------------------------------------------------------
 
 
-def stack_lockstep(model: Path, map_name: str, waypoints: list[tuple[float, float]]) -> dict:
+def stack_lockstep(
+    model: Path, map_name: str, waypoints: list[tuple[float, float]], busy_poll_ms: float
+) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "path.csv"
         gcs = Gcs()
-        sim, port = start_sim("--map", map_name, "--log", str(log))
+        sim, port = start_sim(
+            "--map", map_name, "--log", str(log), "--busy-poll-ms", str(busy_poll_ms)
+        )
         runtime = start_runtime(model, port, gcs.port)
         end = None
         try:
@@ -304,6 +308,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--map", default="1", help="terrain map")
     parser.add_argument("--seconds", type=float, default=20.0, help="real-time window (s)")
     parser.add_argument(
+        "--busy-poll-ms", type=float, default=5.0, help="ppmc-sim's --busy-poll-ms (0: block)"
+    )
+    parser.add_argument(
         "--repeats", type=int, default=3, help="stack and in-process runs, in turn (medians)"
     )
     parser.add_argument("--json", type=Path, help="also write the figures here")
@@ -318,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     stacks, envs = [], []
     for i in range(args.repeats):
         print(f"1/4 stack, lockstep ({i + 1}/{args.repeats}) ...", flush=True)
-        stacks.append(stack_lockstep(args.model, args.map, waypoints))
+        stacks.append(stack_lockstep(args.model, args.map, waypoints, args.busy_poll_ms))
         print(f"2/4 in-process env ({i + 1}/{args.repeats}) ...", flush=True)
         envs.append(in_process(args.model, args.map, waypoints, stacks[-1]["idle_frames"]))
     stack = sorted(stacks, key=lambda r: r["rtf"])[len(stacks) // 2]
