@@ -234,7 +234,7 @@ class SimServer:
         """The next datagram. Spins (for ``busy_poll_s``) before it blocks while frames come fast.
 
         A process that blocks gives its CPU back, and on the VMs this runs on a woken process
-        then steps Bullet about 40 % slower than one that kept its CPU busy. In lockstep the
+        then steps Bullet up to 40 % slower than one that kept its CPU busy. In lockstep the
         next frame comes within a millisecond or two of the reply, so waiting for it spinning
         costs that much CPU and keeps the physics at full speed; when the last frame took longer
         than ``busy_poll_s`` (an idle or real-time autopilot) it blocks and costs nothing.

@@ -40,8 +40,8 @@ class SimSettings:
     solver_iterations: int = 100
     # Bullet's solver stops iterating once the residual of its least-squares pass is below this
     # (PyBullet's own default is 1e-7; 0 runs every iteration, as Bullet 2.78 of the paper did).
-    # Outcomes of the shipped policy are as chaotic in 0 vs 1e-7 as in 1e-7 vs 1e-4 (a few cm of
-    # path, a stall or two flipped in 24 trials), and 1e-4 steps ~1.8x faster than 1e-7
+    # The shipped policy's paths move as far from 0 to 1e-7 as from 0 to 1e-4 (6-8 cm median
+    # over 24 trials; 0 vs 1e-7 already flips 2 of them), and 1e-4 steps ~1.9x faster than 1e-7
     # (README, "Solver tolerance"). It is a numerical tolerance, not a robot or terrain fact.
     solver_residual_threshold: float = 1e-4
     gravity_m_s2: float = EARTH_GRAVITY_M_S2

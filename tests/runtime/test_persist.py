@@ -66,17 +66,18 @@ while True:
 def test_sigkill_during_writes_never_leaves_a_partial_mission(tmp_path: Path) -> None:
     """A process rewriting a 2000- and a 1999-item mission in turn, in a tight loop, is
     SIGKILLed at random moments (nearly all its time is spent inside a write); the file is
-    always one whole mission."""
+    always one whole mission. At least 20 kills, more (up to 60) until kills have landed after
+    both writes: on a loaded machine one write can outlast the first few kill delays."""
     store = StateStore(tmp_path)
     rng = random.Random(5)
-    lengths = []
-    for _ in range(20):
+    lengths: list[int] = []
+    while len(lengths) < 20 or (set(lengths) != {1999, 2000} and len(lengths) < 60):
         proc = subprocess.Popen(
             [sys.executable, "-c", WRITER, str(tmp_path)], stdout=subprocess.PIPE, text=True,
             env=_env(), cwd=REPO,
         )  # fmt: skip
         assert proc.stdout is not None and proc.stdout.readline() == "ready\n"
-        time.sleep(rng.uniform(0.0, 0.2))
+        time.sleep(rng.uniform(0.0, 0.2 + 0.01 * len(lengths)))
         proc.kill()
         proc.wait()
         mission = store.load_mission()
