@@ -302,6 +302,11 @@ def realtime_jitter(
 # -- report --------------------------------------------------------------------------------------
 
 
+def _median_run(runs: list[dict]) -> dict:
+    """The run of median real-time factor (a whole run, so its other figures go with it)."""
+    return sorted(runs, key=lambda r: r["rtf"])[len(runs) // 2]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="exported ONNX policy")
@@ -328,8 +333,7 @@ def main(argv: list[str] | None = None) -> int:
         stacks.append(stack_lockstep(args.model, args.map, waypoints, args.busy_poll_ms))
         print(f"2/4 in-process env ({i + 1}/{args.repeats}) ...", flush=True)
         envs.append(in_process(args.model, args.map, waypoints, stacks[-1]["idle_frames"]))
-    stack = sorted(stacks, key=lambda r: r["rtf"])[len(stacks) // 2]
-    env = sorted(envs, key=lambda r: r["rtf"])[len(envs) // 2]
+    stack, env = _median_run(stacks), _median_run(envs)
     print("3/4 policy latency ...", flush=True)
     latency = policy_latency(args.model)
     print(f"4/4 real time, {args.seconds:g} s ...", flush=True)

@@ -20,6 +20,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -28,14 +29,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "clover_ppmc.onnx"
 
 
-def fly(model: str, threshold: float, seeds: list[int]) -> tuple[list, float]:
+def fly(policy: Any, base: Any, threshold: float, seeds: list[int]) -> tuple[list, float]:
     """Every (map, case, seed) trial at ``threshold``: their results and the wall s per step."""
     from sim_vehicle.settings import SimSettings
     from trainer.env import CloverPpmcEnv
     from trainer.evaluate import PAPER_CASES, evaluation_settings, run_trial
-    from trainer.run_eval import load_policy
 
-    policy, base, _ = load_policy(model)
     trials, steps, wall_s = [], 0, 0.0
     for map_name in ("1", "2", "3"):
         settings = evaluation_settings(base, map_name)
@@ -76,11 +75,14 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.model).exists():
         parser.error(f"model {args.model} does not exist")
 
+    from trainer.run_eval import load_policy
+
+    policy, base, _ = load_policy(args.model)
     reference: list | None = None
     rows = []
     for threshold in args.thresholds:
         print(f"threshold {threshold:g} ...", flush=True)
-        trials, per_step_s = fly(args.model, threshold, args.seeds)
+        trials, per_step_s = fly(policy, base, threshold, args.seeds)
         reference = reference or trials
         pairs = zip(trials, reference, strict=True)
         devs = sorted(deviation_m(t.path_xyz_m, r.path_xyz_m) for t, r in pairs)
