@@ -84,6 +84,9 @@ class CloverWorld:
             linkJointTypes=[p.JOINT_REVOLUTE] * 4,
             linkJointAxis=[[0, 1, 0]] * 4,
         )
+        # One setting group per call: PyBullet ignores contact stiffness beside the friction
+        # settings, and a call that also sets maxJointVelocity writes lateralFriction to the
+        # base instead of the link (PyBullet 3.2.x), which left every wheel at Bullet's 0.5.
         for j in range(4):
             c.changeDynamics(
                 body,
@@ -91,9 +94,9 @@ class CloverWorld:
                 lateralFriction=s.wheel_friction,
                 rollingFriction=0.0,
                 spinningFriction=0.0,
-                maxJointVelocity=10 * s.max_wheel_speed_rad_s,
             )
-            c.changeDynamics(  # its own call: Bullet ignores it beside the friction settings
+            c.changeDynamics(body, j, maxJointVelocity=10 * s.max_wheel_speed_rad_s)
+            c.changeDynamics(
                 body,
                 j,
                 contactStiffness=s.wheel_contact_stiffness_n_m,

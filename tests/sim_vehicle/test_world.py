@@ -55,6 +55,23 @@ def test_opposite_commands_turn_in_place(
     assert moved < 0.1  # in place
 
 
+@pytest.mark.parametrize("friction", [1.0, 0.3])
+def test_wheels_pull_with_the_configured_friction(friction: float) -> None:
+    """Spinning up from rest, the wheels slip: traction / load is the friction coefficient.
+
+    (PyBullet once left every wheel at its default 0.5 whatever was set: ``changeDynamics``
+    with ``maxJointVelocity`` beside ``lateralFriction`` wrote the friction to the base.)"""
+    with CloverWorld("flat", SimSettings(wheel_friction=friction)) as world:
+        world.reset(0, 0, 0)
+        world.command(2.0, 2.0)
+        world.step(1)
+        contacts = world._client.getContactPoints(world._rover, world._ground)
+        load = sum(c[9] for c in contacts)
+        traction = sum(c[10] * np.array(c[11]) + c[12] * np.array(c[13]) for c in contacts)
+        assert {c[3] for c in contacts} == {0, 1, 2, 3}  # all four wheels, no chassis
+        assert np.linalg.norm(traction) / load == pytest.approx(friction, rel=0.05)
+
+
 def test_random_commands_on_map3_never_go_through_the_terrain() -> None:
     rng = np.random.default_rng(0)
     with CloverWorld("3") as world:
