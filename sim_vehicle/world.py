@@ -88,13 +88,7 @@ class CloverWorld:
         # settings, and a call that also sets maxJointVelocity writes lateralFriction to the
         # base instead of the link (PyBullet 3.2.x), which left every wheel at Bullet's 0.5.
         for j in range(4):
-            c.changeDynamics(
-                body,
-                j,
-                lateralFriction=s.wheel_friction,
-                rollingFriction=0.0,
-                spinningFriction=0.0,
-            )
+            c.changeDynamics(body, j, rollingFriction=0.0, spinningFriction=0.0)
             c.changeDynamics(body, j, maxJointVelocity=10 * s.max_wheel_speed_rad_s)
             c.changeDynamics(
                 body,
@@ -103,7 +97,22 @@ class CloverWorld:
                 contactDamping=s.wheel_contact_damping_n_s_m,
             )
         c.changeDynamics(body, -1, lateralFriction=0.5)
-        return int(body)
+        self._rover = int(body)
+        self.set_wheel_friction(s.wheel_friction)
+        return self._rover
+
+    def set_wheel_friction(self, friction: float) -> None:
+        """Friction coefficient of the four wheels (settings.wheel_friction until changed); the
+        trainer's domain randomization draws one per episode."""
+        if not (math.isfinite(friction) and friction > 0):
+            raise ValueError(f"wheel friction must be a positive finite number, got {friction!r}")
+        for j in range(4):
+            self._client.changeDynamics(self._rover, j, lateralFriction=float(friction))
+        self._wheel_friction = float(friction)
+
+    @property
+    def wheel_friction(self) -> float:
+        return self._wheel_friction
 
     # -- the four calls -----------------------------------------------------------------------
 

@@ -97,6 +97,9 @@ class PpmcSettings:
     stuck_time_s: float = 2.0
     map_margin_m: float = 1.0
     start_jitter_m: float = 0.0
+    # (low, high): each episode draws the wheels' friction uniformly from it (domain
+    # randomization; rl-anchors.md: 0.5-1.25); empty: always physics.wheel_friction.
+    wheel_friction_range: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         map_params(self.map)  # raises for an unknown map
@@ -113,6 +116,11 @@ class PpmcSettings:
         for name in ("time_extension_s", "map_margin_m", "start_jitter_m", "stuck_time_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        r = self.wheel_friction_range
+        if r and not (len(r) == 2 and all(math.isfinite(v) for v in r) and 0 < r[0] <= r[1]):
+            raise ValueError(
+                f"wheel_friction_range must be empty or (low, high) with 0 < low <= high, got {r}"
+            )
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> PpmcSettings:
@@ -123,8 +131,9 @@ class PpmcSettings:
             kwargs["physics"] = SimSettings(**kwargs["physics"])
         if "map" in kwargs:
             kwargs["map"] = str(kwargs["map"])
-        if "reach_box_m" in kwargs:
-            kwargs["reach_box_m"] = tuple(float(v) for v in kwargs["reach_box_m"])
+        for key in ("reach_box_m", "wheel_friction_range"):
+            if key in kwargs:
+                kwargs[key] = tuple(float(v) for v in kwargs[key])
         unknown = set(kwargs) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown PPMC setting(s): {', '.join(sorted(unknown))}")
@@ -133,6 +142,7 @@ class PpmcSettings:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["reach_box_m"] = list(self.reach_box_m)
+        d["wheel_friction_range"] = list(self.wheel_friction_range)
         return d
 
 
@@ -226,6 +236,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
         self._stuck_s = 0.0
+        if s.wheel_friction_range:
+            self.world.set_wheel_friction(float(rng.uniform(*s.wheel_friction_range)))
         self._state = self.world.reset(float(start[0]), float(start[1]), yaw)
         return self._obs(), self._info()
 

@@ -117,12 +117,14 @@ def evaluation_settings(
     base: PpmcSettings, map_name: str, stuck_time_s: float = STUCK_TIME_S
 ) -> PpmcSettings:
     """The protocol's env settings: the policy's layout and reward, the given map, the paper's
-    default physics (whatever the policy was trained with), no start jitter from the env, and
-    the stuck criterion of the protocol (not the one the policy was trained with)."""
+    default physics (whatever the policy was trained with), no start jitter from the env, no
+    friction randomization, and the stuck criterion of the protocol (not the one the policy
+    was trained with)."""
     return replace(
         base,
         map=str(map_name),
         physics=SimSettings(),
         start_jitter_m=0.0,
+        wheel_friction_range=(),
         stuck_time_s=stuck_time_s,
     )

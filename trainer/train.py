@@ -272,7 +272,10 @@ def _PeriodicEval(config: TrainConfig, out: Path, started: float, base: Any) -> 
         def __init__(self) -> None:
             super().__init__()
             maps = config.eval_maps or (config.env.map,)
-            self.envs = [CloverPpmcEnv(replace(config.env, map=m)) for m in maps]
+            # The training physics without the friction randomization: fixed cases, fixed world.
+            self.envs = [
+                CloverPpmcEnv(replace(config.env, map=m, wheel_friction_range=())) for m in maps
+            ]
             self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
 

@@ -70,6 +70,7 @@ def test_wheels_pull_with_the_configured_friction(friction: float) -> None:
         traction = sum(c[10] * np.array(c[11]) + c[12] * np.array(c[13]) for c in contacts)
         assert {c[3] for c in contacts} == {0, 1, 2, 3}  # all four wheels, no chassis
         assert np.linalg.norm(traction) / load == pytest.approx(friction, rel=0.05)
+        assert world.wheel_friction == friction
 
 
 def test_random_commands_on_map3_never_go_through_the_terrain() -> None:

@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import trainer
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
+from trainer.evaluate import evaluation_settings
 
 FORWARD = np.array([1.0, 1.0], dtype=np.float32)
 STOP = np.zeros(2, dtype=np.float32)
@@ -206,3 +207,18 @@ def test_slow_driving_is_not_stuck(flat_env: CloverPpmcEnv) -> None:
     for _ in range(50):  # 10 % command: below the stuck detector's 20 % threshold
         *_, terminated, _, info = flat_env.step(np.array([0.1, 0.1], np.float32))
     assert not terminated and info["failure"] is None
+
+
+def test_wheel_friction_is_drawn_per_episode_and_fixed_in_evaluation() -> None:
+    env = CloverPpmcEnv(map="flat", wheel_friction_range=[0.5, 1.25])
+    drawn = []
+    for seed in range(5):
+        env.reset(seed=seed)
+        drawn.append(env.world.wheel_friction)
+    env.close()
+    assert all(0.5 <= mu <= 1.25 for mu in drawn) and len(set(drawn)) == 5
+    assert evaluation_settings(env.settings, "1").wheel_friction_range == ()
+    assert CloverPpmcEnv(map="flat").world.wheel_friction == 1.0
+    for bad in ([1.0, 0.5], [0.0, 1.0], [0.5]):
+        with pytest.raises(ValueError, match="wheel_friction_range"):
+            PpmcSettings.from_kwargs(wheel_friction_range=bad)
