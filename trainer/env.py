@@ -237,7 +237,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._net_turn_rad = 0.0
         self._stuck_s = 0.0
         if s.wheel_friction_range:
-            self.world.set_wheel_friction(float(rng.uniform(*s.wheel_friction_range)))
+            low, high = s.wheel_friction_range
+            self.world.set_wheel_friction(float(rng.uniform(low, high)))
         self._state = self.world.reset(float(start[0]), float(start[1]), yaw)
         return self._obs(), self._info()
 

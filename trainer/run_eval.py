@@ -6,10 +6,15 @@ MODEL is a run folder, an SB3 zip, an exported ONNX file (run through onnxruntim
 (case, map); ``protocol``: the settings used; ``trials``: every trial), ``table.md`` in the layout
 of the paper's Table II, and PNG figures: every trial's path per map (Fig. 5), the paths per case
 and map (Fig. 6) and a 3D path over the terrain (Fig. 3).
+
+A full evaluation takes most of an hour on two cores, so each trial is appended to
+``trials.jsonl`` in the output folder as it ends, and ``--resume`` runs only the trials that the
+file does not hold yet (after a crash, Ctrl-C or a killed job).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -124,7 +129,46 @@ def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> Tr
     return run_trial(envs[map_name], _worker["policy"], case, waypoints, seed)
 
 
-def evaluate(spec: EvalSpec, workers: int = 0, progress: bool = True) -> list[TrialResult]:
+def _journal_header(spec: EvalSpec) -> dict[str, Any]:
+    """What a journal's trials depend on: the spec and, for a model file, its content."""
+    model = Path(spec.model)
+    digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
+    return {"spec": json.loads(json.dumps(asdict(spec))), "model_sha256": digest}
+
+
+def _record(result: TrialResult) -> str:
+    return json.dumps(asdict(result) | {"path_xyz_m": np.round(result.path_xyz_m, 4).tolist()})
+
+
+def _read_journal(journal: Path, header: dict[str, Any]) -> list[TrialResult]:
+    lines = journal.read_text().splitlines()
+    if not lines or json.loads(lines[0]) != header:
+        raise ValueError(
+            f"{journal} holds the trials of another evaluation (model, maps, cases, trials, seed "
+            "or stuck time differ); use another --out, or leave out --resume to start afresh"
+        )
+    done = []
+    for i, line in enumerate(lines[1:], start=2):
+        try:
+            record = json.loads(line)
+            record["path_xyz_m"] = [tuple(p) for p in record["path_xyz_m"]]
+            done.append(TrialResult(**record))
+        except (ValueError, TypeError, KeyError):
+            if i == len(lines):  # the last line of a killed run may be cut off
+                break
+            raise ValueError(f"{journal}:{i} is not a trial record") from None
+    return done
+
+
+def evaluate(
+    spec: EvalSpec,
+    workers: int = 0,
+    progress: bool = True,
+    journal: Path | None = None,
+    resume: bool = False,
+) -> list[TrialResult]:
+    """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
+    it as it ends, and with ``resume`` keep the trials it already holds."""
     tasks = [
         (case, wps, m, spec.seed + i)
         for case, wps in spec.cases
@@ -132,19 +176,35 @@ def evaluate(spec: EvalSpec, workers: int = 0, progress: bool = True) -> list[Tr
         for i in range(spec.trials)
     ]
     load_policy(spec.model)  # fail here, with the reason, not inside a worker
-    workers = workers or os.cpu_count() or 1
     results: list[TrialResult] = []
+    if journal is not None:
+        header = _journal_header(spec)
+        if resume and journal.exists():
+            results = _read_journal(journal, header)
+        journal.parent.mkdir(parents=True, exist_ok=True)  # rewritten without a cut-off line
+        journal.write_text(
+            "".join(line + "\n" for line in [json.dumps(header)] + [_record(r) for r in results])
+        )
+    held = {(r.case, r.map, r.seed) for r in results}
+    todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
+    workers = workers or os.cpu_count() or 1
     from tqdm import tqdm
 
+    bar = tqdm(total=len(tasks), desc="trials", unit="trial", disable=not progress)
+    bar.update(len(tasks) - len(todo))
     init_args = (spec.model, spec.stuck_time_s)
-    with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
-        bar = tqdm(total=len(tasks), desc="trials", unit="trial", disable=not progress)
-        for result in pool.imap_unordered(_run_task, tasks):
+    with (
+        get_context("forkserver").Pool(workers, _init_worker, init_args) as pool,
+        open(journal, "a") if journal is not None else open(os.devnull, "w") as log,
+    ):
+        for result in pool.imap_unordered(_run_task, todo):
             results.append(result)
+            log.write(_record(result) + "\n")
+            log.flush()
             done = sum(r.success for r in results)
             bar.set_postfix_str(f"{done}/{len(results)} successful")
             bar.update()
-        bar.close()
+    bar.close()
     order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
     results.sort(key=lambda r: (order[(r.case, r.map)], r.seed))
     return results
@@ -349,6 +409,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep the trials an interrupted run of the same evaluation left in "
+        "OUT/trials.jsonl and run only the others",
+    )
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -362,7 +428,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
         _, settings, description = load_policy(spec.model)
-        results = evaluate(spec, args.workers, progress=not args.no_progress)
+        results = evaluate(
+            spec,
+            args.workers,
+            progress=not args.no_progress,
+            journal=args.out / "trials.jsonl",
+            resume=args.resume,
+        )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

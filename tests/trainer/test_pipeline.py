@@ -195,6 +195,28 @@ def test_acktr_trains_resumes_exports_and_evaluates_like_ppo(tmp_path: Path) -> 
         assert doc["protocol"]["policy"].startswith(policy) and doc["total"]["trials"] == 1
 
 
+def test_an_interrupted_evaluation_resumes_from_its_journal(tmp_path: Path) -> None:
+    cases = _write(tmp_path / "c.json", {"short": [[1.0, 0.5], [0.0, 1.5]]})
+    args = ("ppmc-eval", "scripted", "--maps", "flat", "--cases", str(cases), "--no-progress")
+    full, part = tmp_path / "full", tmp_path / "part"
+    assert run(*args, "--trials", "3", "--out", str(full)).returncode == 0
+    header, *records = (full / "trials.jsonl").read_text().splitlines()
+    assert len(records) == 3
+    kept = json.loads(records[1]) | {"time_s": 99.0}  # marked: it must come from the journal
+    part.mkdir()  # as a killed run leaves it: two trials, the last one cut off mid-line
+    (part / "trials.jsonl").write_text(f"{header}\n{json.dumps(kept)}\n{records[2][:50]}")
+    done = run(*args, "--trials", "3", "--out", str(part), "--resume")
+    assert done.returncode == 0, done.stderr
+    resumed = json.loads((part / "results.json").read_text())["trials"]
+    expected = json.loads((full / "results.json").read_text())["trials"]
+    assert [t["seed"] for t in resumed] == [0, 1, 2]
+    assert resumed[1]["time_s"] == 99.0
+    assert [resumed[0], resumed[2]] == [expected[0], expected[2]]
+    assert len((part / "trials.jsonl").read_text().splitlines()) == 4
+    done = run(*args, "--trials", "2", "--out", str(part), "--resume")
+    assert done.returncode == 2 and "another evaluation" in done.stderr
+
+
 def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
     done = run("ppmc-eval", str(tmp_path / "missing.onnx"), "--out", str(tmp_path / "o"))
     assert done.returncode == 2 and "does not exist" in done.stderr
