@@ -1,7 +1,7 @@
-# Stage 4 of the shipped CLOVER policy: fine-tune stage 3 (configs/clover_ppo_rough.yaml) on the
-# wheel friction drawn per episode from 0.5-1.25. Stages 1-3 ran with every wheel at Bullet's
-# default 0.5 whatever `wheel_friction` said (a PyBullet quirk, fixed in CloverWorld); the
-# evaluation physics is 1.0. Same maps, reward and model selection as stage 3.
+# Stage 4: fine-tune stage 3 (configs/clover_ppo_rough.yaml) with the wheel friction drawn per
+# episode from 0.5-1.25 (domain randomization; stages 1-3 and the evaluation physics have 0.5;
+# the run in the model card chose its best model at 1.0, the default of that revision).
+# Same maps, reward and model selection as stage 3.
 # `ppmc-train --config configs/clover_ppo_friction.yaml --out runs/clover_ppo_friction`
 algo: ppo
 seed: 4
@@ -35,7 +35,7 @@ env:
     fail: 50.0
   start_jitter_m: 0.03
   stuck_time_s: 2.0
-  wheel_friction_range: [0.5, 1.25]   # per episode (domain randomization); evaluation: 1.0
+  wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
   physics:
     solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
 hyperparams:

@@ -29,7 +29,11 @@ class SimSettings:
     track_m: float = 0.42
     max_wheel_torque_nm: float = 200.0
     max_wheel_speed_rad_s: float = 2.0
-    wheel_friction: float = 1.0
+    # Coulomb friction of wheel on regolith. 0.5 is what every policy here was trained and
+    # evaluated with (it was Bullet's default sitting under a setting of 1.0 that never took
+    # effect; see CloverWorld). At 1.0 the shipped policy fails other trials than at 0.5, and
+    # Bullet's solver takes ~40 % longer per step (README, "Wheel friction").
+    wheel_friction: float = 0.5
     ground_friction: float = 1.0
     # Contact compliance of wheel on regolith (about 6 mm sinkage under a quarter of the rover's
     # weight). A rigid contact leaves a rigid four-wheel chassis on two diagonal wheels on
