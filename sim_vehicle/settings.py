@@ -31,8 +31,8 @@ class SimSettings:
     max_wheel_speed_rad_s: float = 2.0
     # Coulomb friction of wheel on regolith. 0.5 is what every policy here was trained and
     # evaluated with (it was Bullet's default sitting under a setting of 1.0 that never took
-    # effect; see CloverWorld). At 1.0 the shipped policy fails other trials than at 0.5, and
-    # Bullet's solver takes ~40 % longer per step (README, "Wheel friction").
+    # effect; see CloverWorld). At 1.0 the shipped policy fails other trials than at 0.5
+    # (README, "Wheel friction").
     wheel_friction: float = 0.5
     ground_friction: float = 1.0
     # Contact compliance of wheel on regolith (about 6 mm sinkage under a quarter of the rover's
