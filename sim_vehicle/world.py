@@ -39,6 +39,7 @@ class CloverWorld:
         c.setGravity(0, 0, -self.settings.gravity_m_s2)
         self._ground = self._make_ground()
         self._rover = self._make_rover()
+        self.set_wheel_friction(self.settings.wheel_friction)
         self._wheels = list(range(4))
         self._time_s = 0.0
         self._command = (0.0, 0.0)
@@ -97,9 +98,7 @@ class CloverWorld:
                 contactDamping=s.wheel_contact_damping_n_s_m,
             )
         c.changeDynamics(body, -1, lateralFriction=0.5)
-        self._rover = int(body)
-        self.set_wheel_friction(s.wheel_friction)
-        return self._rover
+        return int(body)
 
     def set_wheel_friction(self, friction: float) -> None:
         """Friction coefficient of the four wheels (settings.wheel_friction until changed); the

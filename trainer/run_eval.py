@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import (
@@ -130,10 +131,12 @@ def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> Tr
 
 
 def _journal_header(spec: EvalSpec) -> dict[str, Any]:
-    """What a journal's trials depend on: the spec and, for a model file, its content."""
+    """What a journal's trials depend on: the spec, the evaluation physics and, for a model
+    file, its content."""
     model = Path(spec.model)
     digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
-    return {"spec": json.loads(json.dumps(asdict(spec))), "model_sha256": digest}
+    header = {"spec": asdict(spec), "physics": asdict(SimSettings()), "model_sha256": digest}
+    return dict(json.loads(json.dumps(header)))
 
 
 def _record(result: TrialResult) -> str:
@@ -144,8 +147,9 @@ def _read_journal(journal: Path, header: dict[str, Any]) -> list[TrialResult]:
     lines = journal.read_text().splitlines()
     if not lines or json.loads(lines[0]) != header:
         raise ValueError(
-            f"{journal} holds the trials of another evaluation (model, maps, cases, trials, seed "
-            "or stuck time differ); use another --out, or leave out --resume to start afresh"
+            f"{journal} holds the trials of another evaluation (model, maps, cases, trials, seed, "
+            "stuck time or physics differ); use another --out, or leave out --resume to start "
+            "afresh"
         )
     done = []
     for i, line in enumerate(lines[1:], start=2):
