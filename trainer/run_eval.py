@@ -194,8 +194,8 @@ def evaluate(
     workers = workers or os.cpu_count() or 1
     from tqdm import tqdm
 
-    bar = tqdm(total=len(tasks), desc="trials", unit="trial", disable=not progress)
-    bar.update(len(tasks) - len(todo))
+    kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
+    bar = tqdm(total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress)
     init_args = (spec.model, spec.stuck_time_s)
     with (
         get_context("forkserver").Pool(workers, _init_worker, init_args) as pool,
