@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import trainer
 from sim_vehicle.settings import SimSettings
+from sim_vehicle.world import CloverWorld
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
 from trainer.evaluate import evaluation_settings
 
@@ -219,7 +220,8 @@ def test_wheel_friction_is_drawn_per_episode_and_fixed_in_evaluation() -> None:
     env.close()
     assert all(0.5 <= mu <= 1.25 for mu in drawn) and len(set(drawn)) == 5
     assert evaluation_settings(env.settings, "1").wheel_friction_range == ()
-    assert CloverPpmcEnv(map="flat").world.wheel_friction == SimSettings().wheel_friction
+    with CloverWorld("flat") as world:
+        assert world.wheel_friction == SimSettings().wheel_friction
     for bad in ([1.0, 0.5], [0.0, 1.0], [0.5]):
         with pytest.raises(ValueError, match="wheel_friction_range"):
             PpmcSettings.from_kwargs(wheel_friction_range=bad)
