@@ -50,6 +50,10 @@ class TrainConfig:
     eval_cases: tuple[str, ...] = ("1", "2", "3", "4")
     eval_trials: int = 1
     init_from: str | None = None  # an SB3 zip whose weights start this run (fine-tuning)
+    init_action_std: float | None = None
+    """Fine-tuning: the Gaussian policy's action std after loading ``init_from`` (PPO, A2C,
+    ACKTR; it goes on being learned). A std learned early (about 0.5) hides the stalls the
+    deterministic policy drives into: any noise breaks them, so they are never penalized."""
     train_maps: tuple[str, ...] = ()
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
@@ -73,6 +77,12 @@ class TrainConfig:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
         for name in (*self.train_maps, *self.eval_maps):
             map_params(name)  # raises for an unknown map
+        if self.init_action_std is not None:
+            std = self.init_action_std
+            if not (isinstance(std, int | float) and math.isfinite(std) and std > 0):
+                raise ValueError(f"init_action_std must be a positive number, got {std!r}")
+            if self.init_from is None or self.algo not in ("ppo", "a2c", "acktr"):
+                raise ValueError("init_action_std needs init_from and algo ppo, a2c or acktr")
 
     @property
     def num_envs(self) -> int:
@@ -231,6 +241,9 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
         if config.init_from is not None:
             model.set_parameters(config.init_from, exact_match=True, device="cpu")
             print(f"initialized from {config.init_from}")
+            if config.init_action_std is not None:
+                with torch.no_grad():
+                    model.policy.log_std.fill_(math.log(config.init_action_std))
 
     started = time.monotonic()
     evaluator = _PeriodicEval(config, out, started, BaseCallback)

@@ -76,6 +76,30 @@ def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Pat
     assert (tiny_run / "checkpoints" / "model_1536_steps.zip").is_file()
 
 
+def test_fine_tuning_starts_from_the_weights_with_the_action_std_it_is_given(
+    tiny_run: Path, tmp_path: Path
+) -> None:
+    import torch
+    from stable_baselines3 import PPO
+
+    start = PPO.load(tiny_run / "final_model.zip", device="cpu")
+    assert float(torch.exp(start.policy.log_std).mean()) > 0.5  # SB3's initial std is 1
+    config = tmp_path / "finetune.yaml"
+    tuned = {
+        **TINY,
+        "total_timesteps": 512,
+        "init_from": str(tiny_run / "final_model.zip"),
+        "init_action_std": 0.1,
+    }
+    config.write_text(yaml.safe_dump(tuned))
+    out = tmp_path / "tuned"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    std = torch.exp(PPO.load(out / "final_model.zip", device="cpu").policy.log_std)
+    # one update of a few small Adam steps moves it little from the 0.1 it started at
+    assert torch.allclose(std, torch.full_like(std, 0.1), rtol=0.05)
+
+
 def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
     onnx_path = tmp_path / "tiny.onnx"
     done = run("ppmc-export", str(tiny_run), "--out", str(onnx_path), "--parity-samples", "500")

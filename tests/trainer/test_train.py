@@ -45,3 +45,17 @@ def test_the_shipped_configs_load() -> None:
     assert paths
     for path in paths:
         TrainConfig.load(path)
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        {"init_action_std": 0.1},  # nothing to fine-tune
+        {"init_action_std": 0.1, "init_from": "x.zip", "algo": "sac"},  # no Gaussian std
+        {"init_action_std": 0.0, "init_from": "x.zip"},
+        {"init_action_std": float("nan"), "init_from": "x.zip"},
+    ],
+)
+def test_a_bad_init_action_std_is_refused(tmp_path: Path, raw: dict[str, object]) -> None:
+    with pytest.raises(ValueError, match="init_action_std"):
+        _load(tmp_path, **raw)
