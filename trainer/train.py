@@ -13,6 +13,7 @@ A run folder holds everything needed to audit and resume the run::
 
 from __future__ import annotations
 
+import collections
 import json
 import math
 import os
@@ -256,6 +257,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                 save_vecnormalize=True,
             ),
             evaluator,
+            _EpisodeOutcomes(BaseCallback),
         ]
     )
     remaining = config.total_timesteps - model.num_timesteps
@@ -273,6 +275,37 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
         model.get_env().save(str(out / "vecnormalize.pkl"))
     venv.close()
     return final
+
+
+OUTCOMES = ("success", "timeout", "stuck", "roll_over", "excessive_turning", "left_map")
+
+
+def _EpisodeOutcomes(base: Any, window: int = 100) -> Any:
+    """A callback that logs how the last ``window`` training episodes ended
+    (``rollout/outcome_stuck`` ...): the success rate alone does not say which fail criterion
+    the stochastic policy meets, and that decides what to change."""
+
+    class EpisodeOutcomes(base):  # type: ignore[misc]
+        def __init__(self) -> None:
+            super().__init__()
+            self.recent: collections.deque[str] = collections.deque(maxlen=window)
+
+        def _on_step(self) -> bool:
+            for done, info in zip(self.locals["dones"], self.locals["infos"], strict=True):
+                if done:
+                    failure = info.get("failure")
+                    self.recent.append(
+                        "success" if info.get("is_success") else failure or "timeout"
+                    )
+            return True
+
+        def _on_rollout_end(self) -> None:
+            if self.recent:
+                for name in OUTCOMES:
+                    share = sum(o == name for o in self.recent) / len(self.recent)
+                    self.logger.record(f"rollout/outcome_{name}", share)
+
+    return EpisodeOutcomes()
 
 
 def _PeriodicEval(config: TrainConfig, out: Path, started: float, base: Any) -> Any:

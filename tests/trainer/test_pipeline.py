@@ -100,6 +100,26 @@ def test_fine_tuning_starts_from_the_weights_with_the_action_std_it_is_given(
     assert torch.allclose(std, torch.full_like(std, 0.1), rtol=0.05)
 
 
+def test_training_logs_how_its_episodes_end(tmp_path: Path) -> None:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from trainer.train import OUTCOMES
+
+    short = {**TINY, "total_timesteps": 256, "hyperparams": {"n_steps": 128, "batch_size": 64}}
+    short["env"] = {**TINY["env"], "time_limit_s": 2.0}  # episodes of 20 steps
+    config = tmp_path / "short.yaml"
+    config.write_text(yaml.safe_dump(short))
+    out = tmp_path / "short"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    (events,) = (out / "tb").glob("*/events*")
+    logged = EventAccumulator(str(events))
+    logged.Reload()
+    shares = {name: logged.Scalars(f"rollout/outcome_{name}")[-1].value for name in OUTCOMES}
+    assert sum(shares.values()) == pytest.approx(1.0)
+    assert shares["timeout"] > 0.5  # 2 s is seldom enough to reach two random waypoints
+
+
 def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
     onnx_path = tmp_path / "tiny.onnx"
     done = run("ppmc-export", str(tiny_run), "--out", str(onnx_path), "--parity-samples", "500")
