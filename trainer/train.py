@@ -247,7 +247,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                     model.policy.log_std.fill_(math.log(config.init_action_std))
 
     started = time.monotonic()
-    evaluator = _PeriodicEval(config, out, started, BaseCallback)
+    evaluator = _PeriodicEval(config, out, started, BaseCallback, resumed=last is not None)
     callbacks = CallbackList(
         [
             CheckpointCallback(
@@ -308,8 +308,14 @@ def _EpisodeOutcomes(base: Any, window: int = 100) -> Any:
     return EpisodeOutcomes()
 
 
-def _PeriodicEval(config: TrainConfig, out: Path, started: float, base: Any) -> Any:
+def _PeriodicEval(
+    config: TrainConfig, out: Path, started: float, base: Any, resumed: bool = False
+) -> Any:
     """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
+
+    A resumed run goes on from the run's ``evaluations.jsonl``: the best so far is the one to
+    beat (else its first evaluation would replace a better best model) and evaluation steps
+    already done are not repeated.
 
     Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.
     """
@@ -324,6 +330,11 @@ def _PeriodicEval(config: TrainConfig, out: Path, started: float, base: Any) -> 
             ]
             self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
+            log = out / "evaluations.jsonl"
+            if resumed and log.is_file():
+                for record in map(json.loads, log.read_text().splitlines()):
+                    self.best = max(self.best, (record["success_rate"], -record["mean_time_s"]))
+                    self.next_at = record["steps"] + config.eval_every_steps
 
         def _on_step(self) -> bool:
             if self.num_timesteps < self.next_at:

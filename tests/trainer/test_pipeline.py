@@ -67,13 +67,21 @@ def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
 
 def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
     config = tmp_path / "more.yaml"
-    config.write_text(yaml.safe_dump({**TINY, "total_timesteps": 1536}))
+    config.write_text(yaml.safe_dump({**TINY, "total_timesteps": 2048}))
+    # The run's record says its best model cannot be beaten: the resumed run must keep it.
+    log = tiny_run / "evaluations.jsonl"
+    best = {"steps": 1024, "wall_s": 1.0, "success_rate": 1.0, "mean_time_s": 0.0, "failures": []}
+    log.write_text(json.dumps(best) + "\n")
+    kept = (tiny_run / "best_model.zip").read_bytes()
     done = run(
         "ppmc-train", "--config", str(config), "--out", str(tiny_run), "--resume", "--no-progress"
     )
     assert done.returncode == 0, done.stderr
     assert "resuming from model_1024_steps.zip" in done.stdout
-    assert (tiny_run / "checkpoints" / "model_1536_steps.zip").is_file()
+    assert (tiny_run / "checkpoints" / "model_2048_steps.zip").is_file()
+    evals = [json.loads(line) for line in log.read_text().splitlines()]
+    assert [e["steps"] for e in evals] == [1024, 2048]  # 1024 is not evaluated again
+    assert (tiny_run / "best_model.zip").read_bytes() == kept
 
 
 def test_fine_tuning_starts_from_the_weights_with_the_action_std_it_is_given(
