@@ -6,7 +6,7 @@
 # `ppmc-train --config configs/clover_ppo_lownoise.yaml --out runs/clover_ppo_lownoise`
 algo: ppo
 seed: 5
-total_timesteps: 400000
+total_timesteps: 800000
 init_from: runs/clover_ppo_friction/best_model.zip
 init_action_std: 0.1
 n_envs: 8
