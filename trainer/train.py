@@ -314,8 +314,10 @@ def _PeriodicEval(
     """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
 
     A resumed run goes on from the run's ``evaluations.jsonl``: the best so far is the one to
-    beat (else its first evaluation would replace a better best model) and evaluation steps
-    already done are not repeated.
+    beat (else its first evaluation would replace a better best model), evaluation steps
+    already done are not repeated, and ``wall_s`` counts on from the last record (the time
+    from the start of training to a model is what the model card reports; the time after the
+    last record until the run stopped is not counted).
 
     Built as a closure over SB3's BaseCallback so that importing this module needs no SB3.
     """
@@ -330,11 +332,13 @@ def _PeriodicEval(
             ]
             self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
+            self.started = started
             log = out / "evaluations.jsonl"
             if resumed and log.is_file():
                 for record in map(json.loads, log.read_text().splitlines()):
                     self.best = max(self.best, (record["success_rate"], -record["mean_time_s"]))
                     self.next_at = record["steps"] + config.eval_every_steps
+                    self.started = started - record["wall_s"]
 
         def _on_step(self) -> bool:
             if self.num_timesteps < self.next_at:
@@ -354,7 +358,7 @@ def _PeriodicEval(
             speed = -sum(t.time_s for t in trials) / len(trials)
             record = {
                 "steps": self.num_timesteps,
-                "wall_s": round(time.monotonic() - started, 1),
+                "wall_s": round(time.monotonic() - self.started, 1),
                 "success_rate": rate,
                 "mean_time_s": -speed,
                 "failures": [f"{t.map}/{t.case}: {t.failure}" for t in trials if not t.success],

@@ -70,7 +70,13 @@ def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Pat
     config.write_text(yaml.safe_dump({**TINY, "total_timesteps": 2048}))
     # The run's record says its best model cannot be beaten: the resumed run must keep it.
     log = tiny_run / "evaluations.jsonl"
-    best = {"steps": 1024, "wall_s": 1.0, "success_rate": 1.0, "mean_time_s": 0.0, "failures": []}
+    best = {
+        "steps": 1024,
+        "wall_s": 1000.0,
+        "success_rate": 1.0,
+        "mean_time_s": 0.0,
+        "failures": [],
+    }
     log.write_text(json.dumps(best) + "\n")
     kept = (tiny_run / "best_model.zip").read_bytes()
     done = run(
@@ -81,6 +87,7 @@ def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Pat
     assert (tiny_run / "checkpoints" / "model_2048_steps.zip").is_file()
     evals = [json.loads(line) for line in log.read_text().splitlines()]
     assert [e["steps"] for e in evals] == [1024, 2048]  # 1024 is not evaluated again
+    assert evals[1]["wall_s"] > 1000.0  # the clock goes on from the run's last record
     assert (tiny_run / "best_model.zip").read_bytes() == kept
 
 
