@@ -14,15 +14,17 @@ file does not hold yet (after a crash, Ctrl-C or a killed job).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -180,38 +182,58 @@ def evaluate(
         for i in range(spec.trials)
     ]
     load_policy(spec.model)  # fail here, with the reason, not inside a worker
-    results: list[TrialResult] = []
-    if journal is not None:
-        header = _journal_header(spec)
-        if resume and journal.exists():
-            results = _read_journal(journal, header)
-        journal.parent.mkdir(parents=True, exist_ok=True)  # rewritten without a cut-off line
-        journal.write_text(
-            "".join(line + "\n" for line in [json.dumps(header)] + [_record(r) for r in results])
-        )
-    held = {(r.case, r.map, r.seed) for r in results}
-    todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
-    workers = workers or os.cpu_count() or 1
     from tqdm import tqdm
 
-    kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
-    bar = tqdm(total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress)
-    init_args = (spec.model, spec.stuck_time_s)
-    with (
-        get_context("forkserver").Pool(workers, _init_worker, init_args) as pool,
-        open(journal, "a") if journal is not None else open(os.devnull, "w") as log,
-    ):
-        for result in pool.imap_unordered(_run_task, todo):
-            results.append(result)
-            log.write(_record(result) + "\n")
-            log.flush()
-            done = sum(r.success for r in results)
-            bar.set_postfix_str(f"{done}/{len(results)} successful")
-            bar.update()
-    bar.close()
+    with _open_journal(journal, spec, resume) as (log, results):
+        held = {(r.case, r.map, r.seed) for r in results}
+        todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
+        workers = workers or os.cpu_count() or 1
+        kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
+        bar = tqdm(
+            total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress
+        )
+        init_args = (spec.model, spec.stuck_time_s)
+        with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
+            for result in pool.imap_unordered(_run_task, todo):
+                results.append(result)
+                log.write(_record(result) + "\n")
+                log.flush()
+                done = sum(r.success for r in results)
+                bar.set_postfix_str(f"{done}/{len(results)} successful")
+                bar.update()
+        bar.close()
     order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
     results.sort(key=lambda r: (order[(r.case, r.map)], r.seed))
     return results
+
+
+@contextlib.contextmanager
+def _open_journal(
+    journal: Path | None, spec: EvalSpec, resume: bool
+) -> Iterator[tuple[IO[str], list[TrialResult]]]:
+    """The journal, locked and rewritten (header, then the trials kept with ``resume``, without
+    a cut-off last line), and those trials. The lock refuses a second evaluation into the same
+    folder, whose records would mix with this one's."""
+    if journal is None:
+        with open(os.devnull, "w") as log:
+            yield log, []
+        return
+    journal.parent.mkdir(parents=True, exist_ok=True)
+    had_trials = journal.exists() and journal.stat().st_size > 0
+    with open(journal, "a") as log:
+        try:
+            fcntl.flock(log, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise ValueError(
+                f"{journal} is being written by another evaluation; wait for it to end or use "
+                "another --out"
+            ) from None
+        header = _journal_header(spec)
+        results = _read_journal(journal, header) if resume and had_trials else []
+        log.truncate(0)
+        log.write("".join(f"{line}\n" for line in [json.dumps(header), *map(_record, results)]))
+        log.flush()
+        yield log, results
 
 
 def write_outputs(

@@ -276,6 +276,21 @@ def test_an_interrupted_evaluation_resumes_from_its_journal(tmp_path: Path) -> N
     assert done.returncode == 2 and "another evaluation" in done.stderr
 
 
+def test_a_second_evaluation_into_a_folder_in_use_is_refused(tmp_path: Path) -> None:
+    import fcntl
+
+    journal = tmp_path / "out" / "trials.jsonl"
+    journal.parent.mkdir()
+    journal.write_text('{"spec": "the running evaluation\'s"}\n')
+    with open(journal, "a") as held:  # what a running ppmc-eval holds
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        done = run(
+            "ppmc-eval", "scripted", "--maps", "flat", "--trials", "1", "--out", str(journal.parent)
+        )
+    assert done.returncode == 2 and "being written by another evaluation" in done.stderr
+    assert journal.read_text() == '{"spec": "the running evaluation\'s"}\n'
+
+
 def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
     done = run("ppmc-eval", str(tmp_path / "missing.onnx"), "--out", str(tmp_path / "o"))
     assert done.returncode == 2 and "does not exist" in done.stderr
