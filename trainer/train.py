@@ -54,7 +54,8 @@ class TrainConfig:
     init_action_std: float | None = None
     """Fine-tuning: the Gaussian policy's action std after loading ``init_from`` (PPO, A2C,
     ACKTR; it goes on being learned). A std learned early (about 0.5) hides the stalls the
-    deterministic policy drives into: any noise breaks them, so they are never penalized."""
+    deterministic policy drives into: such noise breaks them, so training hardly ever meets
+    them (models/clover_ppmc.md, "Why the deterministic policy stalls")."""
     train_maps: tuple[str, ...] = ()
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
@@ -246,8 +247,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                 with torch.no_grad():
                     model.policy.log_std.fill_(math.log(config.init_action_std))
 
-    started = time.monotonic()
-    evaluator = _PeriodicEval(config, out, started, BaseCallback, resumed=last is not None)
+    evaluator = _PeriodicEval(config, out, BaseCallback, resumed=last is not None)
     callbacks = CallbackList(
         [
             CheckpointCallback(
@@ -308,9 +308,7 @@ def _EpisodeOutcomes(base: Any, window: int = 100) -> Any:
     return EpisodeOutcomes()
 
 
-def _PeriodicEval(
-    config: TrainConfig, out: Path, started: float, base: Any, resumed: bool = False
-) -> Any:
+def _PeriodicEval(config: TrainConfig, out: Path, base: Any, resumed: bool = False) -> Any:
     """A callback that drives the fixed eval cases (deterministic) and keeps the best model.
 
     A resumed run goes on from the run's ``evaluations.jsonl``: the best so far is the one to
@@ -332,13 +330,13 @@ def _PeriodicEval(
             ]
             self.next_at = config.eval_every_steps
             self.best = (-1.0, -math.inf)
-            self.started = started
+            self.started = time.monotonic()
             log = out / "evaluations.jsonl"
             if resumed and log.is_file():
                 for record in map(json.loads, log.read_text().splitlines()):
                     self.best = max(self.best, (record["success_rate"], -record["mean_time_s"]))
                     self.next_at = record["steps"] + config.eval_every_steps
-                    self.started = started - record["wall_s"]
+                    self.started = time.monotonic() - record["wall_s"]
 
         def _on_step(self) -> bool:
             if self.num_timesteps < self.next_at:
