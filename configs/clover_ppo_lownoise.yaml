@@ -1,9 +1,11 @@
 # Stage 5: fine-tune stage 4 (configs/clover_ppo_friction.yaml) with the policy's action noise
 # cut from the std of about 0.5 it had learned to 0.1. The deterministic policy's failures are
-# stalls that any noise of that size breaks (a one-sided pivot on two diagonal wheels), so with
-# 0.5 the training never met them and never paid the fail penalty for them.
+# stalls that noise of that size breaks (pivot turns resting on two diagonal wheels), so with
+# 0.5 the training hardly ever met them and the fail penalty could not teach it to avoid them.
 # Same maps, reward, friction randomization and model selection as stage 4.
 # `ppmc-train --config configs/clover_ppo_lownoise.yaml --out runs/clover_ppo_lownoise`
+# (the shipped run: 400 000 steps, then --resume with total_timesteps raised to 800 000; its
+# last model is shipped, chosen over the best one on held-out maps: models/clover_ppmc.md)
 algo: ppo
 seed: 5
 total_timesteps: 800000

@@ -91,9 +91,7 @@ def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Pat
     assert (tiny_run / "best_model.zip").read_bytes() == kept
 
 
-def test_fine_tuning_starts_from_the_weights_with_the_action_std_it_is_given(
-    tiny_run: Path, tmp_path: Path
-) -> None:
+def test_fine_tuning_runs_with_the_action_std_it_is_given(tiny_run: Path, tmp_path: Path) -> None:
     import torch
     from stable_baselines3 import PPO
 
