@@ -604,7 +604,7 @@ class RoverVehicle:
         return [command_ack(msg, ACCEPTED), self._home_position(now)]
 
     def _cmd_message_interval(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
-        msg_id, interval_us = int(p[0]), p[1]
+        msg_id, interval_us = int(p[0]) if math.isfinite(p[0]) else -1, p[1]
         if msg_id not in self._streams or not math.isfinite(interval_us):
             return [command_ack(msg, FAILED)]
         stream = self._streams[msg_id]

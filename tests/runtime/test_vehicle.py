@@ -201,6 +201,9 @@ def test_home_position_and_message_intervals() -> None:
     (local,) = of(v.poll(20.0), "LOCAL_POSITION_NED")
     assert (local.x, local.y) == pytest.approx((2.0, 1.0))  # north, east
     assert ack(v.handle(cmd(511, 12345, 0), 0.0)).result == 4
+    # a non-finite message id (found by the fuzz test: it raised) is refused the same way
+    assert ack(v.handle(cmd(511, float("inf"), 0), 0.0)).result == 4
+    assert ack(v.handle(cmd(511, float("nan"), 0), 0.0)).result == 4
 
 
 def test_gcs_failsafe_holds_when_enabled() -> None:
