@@ -56,6 +56,8 @@ from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
 
 Waypoint = tuple[float, float]
+FAILURES = ("roll_over", "excessive_turning", "left_map", "stuck")
+"""The fail criteria's names, as ``info["failure"]`` gives them."""
 
 
 @dataclass(frozen=True)

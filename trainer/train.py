@@ -27,7 +27,7 @@ from typing import Any
 import yaml
 
 from sim_vehicle.terrain import map_params
-from trainer.env import CloverPpmcEnv, PpmcSettings
+from trainer.env import FAILURES, CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import PAPER_CASES, run_trial
 
 ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
@@ -277,7 +277,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     return final
 
 
-OUTCOMES = ("success", "timeout", "stuck", "roll_over", "excessive_turning", "left_map")
+OUTCOMES = ("success", "timeout", *FAILURES)
 
 
 def _EpisodeOutcomes(base: Any, window: int = 100) -> Any:
