@@ -87,7 +87,8 @@ class ObsField:
     scale: float
 
 
-Builder = Callable[[VehicleState, Vec2, Vec2, float], list[float]]
+Builder = Callable[[VehicleState, Vec2, Vec2, float, float], list[float]]
+"""(state, goal, next goal, elapsed s, stalled s) -> raw values, in the layout's order."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,9 @@ class ObservationLayout:
         return "\n".join(rows)
 
 
-def _paper29(state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float) -> list[float]:
+def _paper29(
+    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+) -> list[float]:
     return [
         *state.wheel_speeds_rad_s,
         *state.wheel_torques_nm,
@@ -174,7 +177,9 @@ PAPER_29 = ObservationLayout(
 )
 
 
-def _ego20(state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float) -> list[float]:
+def _ego20(
+    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+) -> list[float]:
     dx, dy = goal[0] - state.position_m[0], goal[1] - state.position_m[1]
     dist = math.hypot(dx, dy)
     err = heading_error(state, goal)
@@ -233,7 +238,29 @@ EGO_20 = ObservationLayout(
     ),
 )
 
-LAYOUTS: dict[str, ObservationLayout] = {layout.name: layout for layout in (PAPER_29, EGO_20)}
+
+def _ego21(
+    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+) -> list[float]:
+    return [*_ego20(state, goal, next_goal, elapsed_s, stalled_s), stalled_s]
+
+
+EGO_21 = ObservationLayout(
+    name="ego-21",
+    version=1,
+    fields=(*EGO_20.fields, ObsField("stalled_time", "s (StallClock; saturates at 2 s)", 2.0)),
+    raw=_ego21,
+    summary=(
+        "ego-20 plus how long the rover has been driven without moving (StallClock). A "
+        "deterministic policy that sees only the present has fixed points: a pivot turn resting "
+        "on two wheels gives the same observation every step, so the same action, forever. "
+        "The clock changes while stalled, so the policy can act differently the longer it lasts."
+    ),
+)
+
+LAYOUTS: dict[str, ObservationLayout] = {
+    layout.name: layout for layout in (PAPER_29, EGO_20, EGO_21)
+}
 
 
 def get_layout(name: str) -> ObservationLayout:
@@ -250,16 +277,49 @@ def observe(
     goal_xy_m: Vec2,
     next_goal_xy_m: Vec2,
     elapsed_s: float,
+    stalled_s: float,
 ) -> npt.NDArray[np.float32]:
     """The observation vector for ``layout``: raw values / scales, clipped into (-1, 1).
 
     ``next_goal_xy_m`` is the waypoint after ``goal_xy_m``; on the last leg pass the final
-    waypoint for both. Non-finite inputs give non-finite outputs on purpose, so a broken sensor
+    waypoint for both. ``stalled_s`` is the caller's :class:`StallClock` (layouts without it
+    ignore it). Non-finite inputs give non-finite outputs on purpose, so a broken sensor
     is caught by the caller's check instead of being clipped into a plausible number.
     """
-    raw = np.asarray(layout.raw(state, goal_xy_m, next_goal_xy_m, elapsed_s), dtype=np.float32)
+    raw = np.asarray(
+        layout.raw(state, goal_xy_m, next_goal_xy_m, elapsed_s, stalled_s), dtype=np.float32
+    )
     scaled: npt.NDArray[np.float32] = np.clip(raw / layout.scales, -OBS_BOUND, OBS_BOUND)
     return scaled
+
+
+STALL_COMMAND_FRACTION = 0.2
+STALL_SPEED_M_S = 0.02
+STALL_YAW_RATE_RAD_S = 0.08
+
+
+@dataclass
+class StallClock:
+    """How long the rover has been driven without moving: some wheel commanded at >= 20 % of
+    top speed, yet ground speed < 2 cm/s and yaw rate < 0.08 rad/s. Training's stuck criterion
+    and the ``ego-21`` observation both read it, so the env and the runtime keep one each and
+    update it once per control step with the command that produced ``state``."""
+
+    stalled_s: float = 0.0
+
+    def update(self, state: VehicleState, command_fraction: float, dt_s: float) -> float:
+        """``command_fraction``: the larger wheel command / top wheel speed (0..1)."""
+        vx, vy, _ = state.velocity_world_m_s
+        moving = (
+            math.hypot(vx, vy) >= STALL_SPEED_M_S
+            or abs(state.angular_velocity_body_rad_s[2]) >= STALL_YAW_RATE_RAD_S
+        )
+        driven = command_fraction >= STALL_COMMAND_FRACTION
+        self.stalled_s = self.stalled_s + dt_s if driven and not moving else 0.0
+        return self.stalled_s
+
+    def reset(self) -> None:
+        self.stalled_s = 0.0
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols.contract import ActionMapping, observe
+from protocols.contract import ActionMapping, StallClock, observe
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
@@ -167,6 +167,9 @@ class Runtime:
         wall = time.monotonic()
         self.clock = RuntimeClock(settings.realtime, wall)
         self.command: tuple[float, float] = (0.0, 0.0)
+        # The policy's StallClock (ego-21 observes it), on the simulator's or sensors' clock.
+        self.stall = StallClock()
+        self._state_time_s: float | None = None
         self._startup_notes = self._restore()
         self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
         self._rejected_reported = 0
@@ -274,9 +277,19 @@ class Runtime:
         self._send(out)
         guidance = self.vehicle.guidance(now)
         self.command = (0.0, 0.0)
-        if guidance is not None:
+        dt_s = 0.0 if self._state_time_s is None else max(0.0, state.time_s - self._state_time_s)
+        self._state_time_s = state.time_s
+        if guidance is None:
+            self.stall.reset()
+        else:
+            stalled_s = self.stall.update(state, throttle, dt_s)
             obs = observe(
-                self.layout, state, guidance.goal_xy_m, guidance.next_goal_xy_m, guidance.elapsed_s
+                self.layout,
+                state,
+                guidance.goal_xy_m,
+                guidance.next_goal_xy_m,
+                guidance.elapsed_s,
+                stalled_s,
             )
             if not np.all(np.isfinite(obs)):
                 self._send(self.vehicle.policy_fault("input", now))

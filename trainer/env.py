@@ -23,7 +23,7 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the last waypoint beyond
 ``max_turn_rad``: circling instead of driving), leaving the map, and being stuck (wheels
 commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
-runtime's stuck failsafe). ``truncated`` when the time
+runtime's stuck failsafe; ``protocols.contract.StallClock``). ``truncated`` when the time
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
 ``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step.
 
@@ -47,6 +47,7 @@ import numpy.typing as npt
 from protocols.contract import (
     ActionMapping,
     ObservationLayout,
+    StallClock,
     VehicleState,
     get_layout,
     observe,
@@ -179,6 +180,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.waypoints: list[Waypoint] = []
         self._state: VehicleState | None = None
+        self._stall = StallClock()
 
     # -- episode bookkeeping -------------------------------------------------------------------
 
@@ -190,7 +192,9 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def _obs(self) -> npt.NDArray[np.float32]:
         assert self._state is not None
         goal, next_goal = self._goals()
-        return observe(self.layout, self._state, goal, next_goal, self.elapsed_s)
+        return observe(
+            self.layout, self._state, goal, next_goal, self.elapsed_s, self._stall.stalled_s
+        )
 
     def _info(self) -> dict[str, Any]:
         assert self._state is not None
@@ -237,7 +241,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.goal_index = 0
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
-        self._stuck_s = 0.0
+        self._stall.reset()
         if s.wheel_friction_range:
             low, high = s.wheel_friction_range
             self.world.set_wheel_friction(float(rng.uniform(low, high)))
@@ -283,9 +287,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             if self.goal_index < len(self.waypoints):
                 self.time_limit_s += self._extensions[self.goal_index]
 
-        commanded = max(abs(left), abs(right)) >= 0.2 * self.action_mapping.max_wheel_speed_rad_s
-        moving = math.hypot(*state.velocity_world_m_s[:2]) >= 0.02 or turn >= 0.08
-        self._stuck_s = self._stuck_s + self.dt_s if commanded and not moving else 0.0
+        fraction = max(abs(left), abs(right)) / self.action_mapping.max_wheel_speed_rad_s
+        stalled_s = self._stall.update(state, fraction, self.dt_s)
         failure = None
         if max(abs(state.roll_rad), abs(state.pitch_rad)) > s.max_tilt_rad:
             failure = "roll_over"
@@ -293,7 +296,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             failure = "excessive_turning"
         elif not self.terrain.contains(x, y, margin_m=s.map_margin_m) or not state.is_finite():
             failure = "left_map"
-        elif s.stuck_time_s and self._stuck_s >= s.stuck_time_s - 1e-9:
+        elif s.stuck_time_s and stalled_s >= s.stuck_time_s - 1e-9:
             failure = "stuck"
         if failure is not None:
             terms["fail"] = -w.fail

@@ -50,12 +50,18 @@ class TrainConfig:
     eval_every_steps: int = 100_000
     eval_cases: tuple[str, ...] = ("1", "2", "3", "4")
     eval_trials: int = 1
-    init_from: str | None = None  # an SB3 zip whose weights start this run (fine-tuning)
+    init_from: str | None = None
+    """Fine-tuning: the weights this run starts from, an SB3 zip of the same config (all of the
+    model) or an exported ONNX policy (the actor only: see :func:`init_actor_from_onnx`)."""
     init_action_std: float | None = None
     """Fine-tuning: the Gaussian policy's action std after loading ``init_from`` (PPO, A2C,
     ACKTR; it goes on being learned). A std learned early (about 0.5) hides the stalls the
     deterministic policy drives into: such noise breaks them, so training hardly ever meets
     them (models/clover_ppmc.md, "Why the deterministic policy stalls")."""
+    critic_warmup_steps: int = 0
+    """Steps at the start during which only the value function learns (PPO, A2C, ACKTR): a
+    policy started from ONNX has a fresh critic, whose first advantages are noise that would
+    otherwise push a good policy around."""
     train_maps: tuple[str, ...] = ()
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
@@ -67,6 +73,13 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
+        if self.critic_warmup_steps < 0:
+            raise ValueError(f"critic_warmup_steps must be >= 0, got {self.critic_warmup_steps}")
+        if self.critic_warmup_steps and self.algo not in ("ppo", "a2c", "acktr"):
+            raise ValueError("critic_warmup_steps needs algo ppo, a2c or acktr")
+        if self.init_from is not None and self.init_from.endswith(".onnx"):
+            if self.algo not in ("ppo", "a2c", "acktr"):
+                raise ValueError("init_from an ONNX policy needs algo ppo, a2c or acktr")
         for name in ("total_timesteps", "checkpoint_every_steps", "eval_every_steps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -241,7 +254,10 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             raise ValueError(f"init_from: no model at {config.init_from}")
         model = new_model(config, venv, tensorboard_log=str(out / "tb"))
         if config.init_from is not None:
-            model.set_parameters(config.init_from, exact_match=True, device="cpu")
+            if config.init_from.endswith(".onnx"):
+                init_actor_from_onnx(model.policy, config.init_from, config.env)
+            else:
+                model.set_parameters(config.init_from, exact_match=True, device="cpu")
             print(f"initialized from {config.init_from}")
             if config.init_action_std is not None:
                 with torch.no_grad():
@@ -258,6 +274,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             ),
             evaluator,
             _EpisodeOutcomes(BaseCallback),
+            _CriticWarmup(BaseCallback, config.critic_warmup_steps),
         ]
     )
     remaining = config.total_timesteps - model.num_timesteps
@@ -275,6 +292,95 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
         model.get_env().save(str(out / "vecnormalize.pkl"))
     venv.close()
     return final
+
+
+ACTOR_PREFIXES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
+"""The parameters of an SB3 ActorCriticPolicy that make up the actor (what ppmc-export keeps)."""
+
+
+def init_actor_from_onnx(policy: Any, path: str | Path, env: PpmcSettings) -> None:
+    """Load an exported policy's actor weights into ``policy`` (the critic stays fresh).
+
+    The ONNX initializers keep SB3's parameter names (``policy.<name>``). The first layer's
+    columns are matched by observation field name, and fields the ONNX model's layout lacks get
+    zero weights: a model trained on ``ego-20`` starts an ``ego-21`` run acting exactly as it
+    did, and learns what to do with the new input. Refuses what would change the policy
+    silently: another network shape, a dropped field, observation normalization, another
+    action mapping or control period.
+    """
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    from protocols.contract import PolicyContract, get_layout
+
+    proto = onnx.load(str(path))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    try:
+        source = PolicyContract.from_metadata(meta)
+    except ValueError as error:
+        raise ValueError(f"init_from {path}: {error}") from None
+    if source.control_period_s != env.physics.control_period_s or (
+        source.action.max_wheel_speed_rad_s != env.physics.max_wheel_speed_rad_s
+    ):
+        raise ValueError(f"init_from {path}: its control period or wheel speed differ from env's")
+    weights = {
+        i.name.removeprefix("policy."): numpy_helper.to_array(i)
+        for i in proto.graph.initializer
+        if i.name.startswith("policy.")
+    }
+    if {"mean", "std"} & {i.name for i in proto.graph.initializer}:
+        raise ValueError(f"init_from {path}: observation normalization is not supported")
+    state = policy.state_dict()
+    actor = [k for k in state if k.startswith(ACTOR_PREFIXES)]
+    first = "mlp_extractor.policy_net.0.weight"
+    old = [f.name for f in source.layout.fields]
+    new = [f.name for f in get_layout(env.layout).fields]
+    dropped = sorted(set(old) - set(new))
+    if dropped:
+        raise ValueError(f"init_from {path}: layout {env.layout!r} lacks input(s) {dropped}")
+    loaded = {}
+    for key in actor:
+        if key not in weights:
+            raise ValueError(f"init_from {path}: no {key!r}; not an SB3 policy of this net_arch")
+        value = torch.as_tensor(weights[key].copy())
+        if key == first and value.shape[1:] == (len(old),):
+            columns = torch.zeros(value.shape[0], len(new))
+            for i, name in enumerate(old):
+                columns[:, new.index(name)] = value[:, i]
+            value = columns
+        if value.shape != state[key].shape:
+            raise ValueError(
+                f"init_from {path}: {key} has shape {tuple(value.shape)}, this config's "
+                f"network needs {tuple(state[key].shape)}"
+            )
+        loaded[key] = value
+    policy.load_state_dict(loaded, strict=False)
+
+
+def _CriticWarmup(base: Any, steps: int) -> Any:
+    """A callback that keeps the actor's parameters frozen for the first ``steps`` steps."""
+
+    class CriticWarmup(base):  # type: ignore[misc]
+        def _set_actor_trainable(self, trainable: bool) -> None:
+            for name, param in self.model.policy.named_parameters():
+                if name.startswith(ACTOR_PREFIXES):
+                    param.requires_grad_(trainable)
+
+        def _on_training_start(self) -> None:
+            self.frozen = self.num_timesteps < steps
+            if self.frozen:
+                self._set_actor_trainable(False)
+
+        def _on_rollout_start(self) -> None:
+            if self.frozen and self.num_timesteps >= steps:
+                self._set_actor_trainable(True)
+                self.frozen = False
+
+        def _on_step(self) -> bool:
+            return True
+
+    return CriticWarmup()
 
 
 OUTCOMES = ("success", "timeout", *FAILURES)

@@ -11,10 +11,12 @@ from hypothesis import strategies as st
 
 from protocols.contract import (
     EGO_20,
+    EGO_21,
     LAYOUTS,
     PAPER_29,
     ActionMapping,
     PolicyContract,
+    StallClock,
     VehicleState,
     get_layout,
     heading_error,
@@ -47,10 +49,10 @@ def rover(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> VehicleState:
     )
 
 
-@given(states, goal, goal, finite)
+@given(states, goal, goal, st.floats(0, 1e4))
 def test_every_layout_lies_strictly_inside_unit_interval(s, g, n, t) -> None:
     for layout in LAYOUTS.values():
-        obs = observe(layout, s, g, n, t)
+        obs = observe(layout, s, g, n, t, t)
         assert obs.dtype == np.float32 and obs.shape == (layout.size,)
         assert np.all(np.abs(obs) < 1.0)
 
@@ -60,7 +62,7 @@ def test_paper29_has_the_papers_29_values_in_order() -> None:
     names = [f.name for f in PAPER_29.fields]
     assert names[:4] == ["wheel_speed_fl", "wheel_speed_rl", "wheel_speed_fr", "wheel_speed_rr"]
     assert names[-4:] == ["goal_x", "goal_y", "next_goal_x", "next_goal_y"]
-    obs = observe(PAPER_29, rover(2.0, -4.0, 0.0), (4.0, -4.0), (6.0, 8.0), 60.0)
+    obs = observe(PAPER_29, rover(2.0, -4.0, 0.0), (4.0, -4.0), (6.0, 8.0), 60.0, 0.0)
     assert obs[8] == pytest.approx(2.0 / 20) and obs[9] == pytest.approx(-4.0 / 20)
     assert obs[23] == pytest.approx(60.0 / 600)
     assert obs[24] == pytest.approx(0.0)  # goal dead ahead
@@ -68,17 +70,50 @@ def test_paper29_has_the_papers_29_values_in_order() -> None:
 
 
 def test_ego20_is_invariant_to_where_on_the_map_the_rover_is() -> None:
-    a = observe(EGO_20, rover(0, 0, 0.5), (3.0, 1.0), (3.0, 5.0), 10.0)
-    b = observe(EGO_20, rover(-11, 6, 0.5), (-8.0, 7.0), (-8.0, 11.0), 90.0)
+    a = observe(EGO_20, rover(0, 0, 0.5), (3.0, 1.0), (3.0, 5.0), 10.0, 0.0)
+    b = observe(EGO_20, rover(-11, 6, 0.5), (-8.0, 7.0), (-8.0, 11.0), 90.0, 0.0)
     assert np.allclose(a, b, atol=1e-6)
 
 
 def test_ego20_saturates_far_goals() -> None:
-    near = observe(EGO_20, rover(), (0.0, 5.0), (0.0, 5.0), 0.0)
-    far = observe(EGO_20, rover(), (0.0, 28.0), (0.0, 28.0), 0.0)
+    near = observe(EGO_20, rover(), (0.0, 5.0), (0.0, 5.0), 0.0, 0.0)
+    far = observe(EGO_20, rover(), (0.0, 28.0), (0.0, 28.0), 0.0, 0.0)
     assert near[14] == pytest.approx(0.5)
     assert far[14] == pytest.approx(1.0, abs=1e-5)
     assert far[12:14] == pytest.approx(near[12:14])
+
+
+def test_ego21_is_ego20_plus_the_stall_clock() -> None:
+    args = (rover(1, 2, 0.3), (4.0, 6.0), (-3.0, 5.0), 12.0)
+    base = observe(EGO_20, *args, 0.0)
+    for stalled_s, expected in ((0.0, 0.0), (1.0, 0.5), (7.0, 1.0)):
+        obs = observe(EGO_21, *args, stalled_s)
+        assert np.array_equal(obs[:20], base)
+        assert obs[20] == pytest.approx(expected, abs=1e-5)
+    assert [f.name for f in EGO_21.fields[:20]] == [f.name for f in EGO_20.fields]
+
+
+def moving(speed_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0) -> VehicleState:
+    zero3 = (0.0, 0.0, 0.0)
+    return VehicleState(
+        0.0, zero3, (0.0, speed_m_s, 0.0), zero3, (0.0, 0.0, yaw_rate_rad_s),
+        0.0, 0.0, 0.0, (0.0,) * 4, (0.0,) * 4,
+    )  # fmt: skip
+
+
+def test_stall_clock_counts_only_while_driven_without_moving() -> None:
+    clock = StallClock()
+    for _ in range(5):
+        clock.update(moving(), 1.0, 0.1)
+    assert clock.stalled_s == pytest.approx(0.5)
+    # Moving, turning, or not driven hard enough: the clock starts again.
+    for state, fraction in ((moving(0.05), 1.0), (moving(yaw_rate_rad_s=-0.1), 1.0),
+                            (moving(), 0.1)):  # fmt: skip
+        clock.update(moving(), 1.0, 0.1)
+        assert clock.update(state, fraction, 0.1) == 0.0
+    assert clock.update(moving(0.019, 0.079), 0.2, 0.1) == pytest.approx(0.1)
+    clock.reset()
+    assert clock.stalled_s == 0.0
 
 
 def test_heading_error_sign_is_left_positive() -> None:

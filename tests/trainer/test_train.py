@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -59,3 +60,70 @@ def test_the_shipped_configs_load() -> None:
 def test_a_bad_init_action_std_is_refused(tmp_path: Path, raw: dict[str, object]) -> None:
     with pytest.raises(ValueError, match="init_action_std"):
         _load(tmp_path, **raw)
+
+
+@pytest.mark.parametrize(
+    ("raw", "message"),
+    [
+        ({"critic_warmup_steps": -1}, "critic_warmup_steps must be >= 0"),
+        ({"critic_warmup_steps": 10, "algo": "sac"}, "critic_warmup_steps needs"),
+        ({"init_from": "m.onnx", "algo": "td3"}, "ONNX policy needs"),
+    ],
+)
+def test_bad_warm_start_settings_are_refused(
+    tmp_path: Path, raw: dict[str, object], message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        _load(tmp_path, **raw)
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+
+
+def _fresh_policy(layout: str, net_arch: tuple[int, ...] = (80,) * 5) -> object:
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainer.env import CloverPpmcEnv, PpmcSettings
+    from trainer.train import new_model
+
+    config = TrainConfig(env=PpmcSettings(map="flat", layout=layout), net_arch=net_arch)
+    venv = DummyVecEnv([lambda: CloverPpmcEnv(config.env)])
+    return new_model(config, venv).policy
+
+
+def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> None:
+    import torch
+
+    from runtime.policy import Policy
+    from trainer.env import PpmcSettings
+    from trainer.train import init_actor_from_onnx
+
+    policy = _fresh_policy("ego-21")
+    init_actor_from_onnx(policy, SHIPPED, PpmcSettings(map="flat", layout="ego-21"))
+    obs = np.random.default_rng(0).uniform(-1, 1, (500, 21)).astype(np.float32)
+    with torch.no_grad():
+        ours = policy._predict(torch.as_tensor(obs), deterministic=True).clamp(-1, 1).numpy()
+    theirs = np.stack([Policy(SHIPPED).act(o[:20]) for o in obs])
+    assert np.max(np.abs(ours - theirs)) < 1e-5  # the stall clock's column starts at zero
+    first = policy.state_dict()["mlp_extractor.policy_net.0.weight"]
+    assert torch.count_nonzero(first[:, 20]) == 0 and torch.count_nonzero(first[:, :20]) > 0
+
+
+@pytest.mark.parametrize(
+    ("layout", "net_arch", "message"),
+    [
+        ("paper-29", (80,) * 5, "lacks input"),  # ego-20's inputs are not all in paper-29
+        ("ego-20", (64, 64), "shape"),
+    ],
+)
+def test_an_onnx_actor_that_does_not_fit_is_refused(
+    layout: str, net_arch: tuple[int, ...], message: str
+) -> None:
+    from trainer.env import PpmcSettings
+    from trainer.train import init_actor_from_onnx
+
+    policy = _fresh_policy(layout, net_arch)
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    with pytest.raises(ValueError, match=message):
+        init_actor_from_onnx(policy, SHIPPED, PpmcSettings(map="flat", layout=layout))
+    assert all((before[k] == v).all() for k, v in policy.state_dict().items())  # untouched
