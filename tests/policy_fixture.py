@@ -93,3 +93,43 @@ def write_p_controller_onnx(path: str | Path, **kwargs: object) -> Path:
     path = Path(path)
     onnx.save(p_controller_model(**kwargs), str(path))  # type: ignore[arg-type]
     return path
+
+
+def write_stall_escape_onnx(path: str | Path) -> Path:
+    """An ``ego-21`` policy whose action hangs on the stall clock (index 20), no goal seeking:
+    (left, right) = clip((0.5, 0) + clock x (0.5, 1), -1, 1). A pivot on a stopped side stalls
+    this chassis; as the clock rises the command straightens until the rover moves, the clock
+    drops to 0 and it stalls again. Its path is only right if the clock is."""
+    contract = PolicyContract(layout_name="ego-21")
+    w = np.zeros((contract.layout.size, 2), dtype=np.float32)
+    w[20] = (0.5, 1.0)
+    node = helper.make_node
+    graph = helper.make_graph(
+        nodes=[
+            node("MatMul", [ONNX_INPUT, "w"], ["raw"]),
+            node("Add", ["raw", "b"], ["biased"]),
+            node("Clip", ["biased", "low", "high"], [ONNX_OUTPUT]),
+        ],
+        name="ppmc_stall_escape",
+        inputs=[
+            helper.make_tensor_value_info(
+                ONNX_INPUT, TensorProto.FLOAT, ["batch", contract.layout.size]
+            )
+        ],
+        outputs=[helper.make_tensor_value_info(ONNX_OUTPUT, TensorProto.FLOAT, ["batch", 2])],
+        initializer=[
+            numpy_helper.from_array(w, "w"),
+            _const("b", [0.5, 0.0]),
+            _const("low", -1.0),
+            _const("high", 1.0),
+        ],
+    )
+    model = helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", 17)], producer_name="ppmc-tests"
+    )
+    model.ir_version = 8
+    helper.set_model_props(model, contract.to_metadata())
+    onnx.checker.check_model(model)
+    path = Path(path)
+    onnx.save(model, str(path))
+    return path

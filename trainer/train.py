@@ -77,9 +77,9 @@ class TrainConfig:
             raise ValueError(f"critic_warmup_steps must be >= 0, got {self.critic_warmup_steps}")
         if self.critic_warmup_steps and self.algo not in ("ppo", "a2c", "acktr"):
             raise ValueError("critic_warmup_steps needs algo ppo, a2c or acktr")
-        if self.init_from is not None and self.init_from.endswith(".onnx"):
-            if self.algo not in ("ppo", "a2c", "acktr"):
-                raise ValueError("init_from an ONNX policy needs algo ppo, a2c or acktr")
+        onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
+        if onnx_init and self.algo not in ("ppo", "a2c", "acktr"):
+            raise ValueError("init_from an ONNX policy needs algo ppo, a2c or acktr")
         for name in ("total_timesteps", "checkpoint_every_steps", "eval_every_steps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")

@@ -62,16 +62,22 @@ def _env_trajectory(
     start: tuple[float, float, float],
     idle_steps: int,
     through_pwm: bool,
+    steps: int | None = None,
 ) -> np.ndarray:
     """(x, y) after each policy step of the in-process env, optionally replaying what the wire
     does: ``idle_steps`` neutral steps before the mission, actions quantized to 1 us PWM and
-    waypoints quantized to degE7."""
+    waypoints quantized to degE7. ``steps``: drive that many steps with the fail criteria off
+    (a policy that does not seek the goal); None: until the mission succeeds."""
+    from protocols.contract import PolicyContract
     from trainer.env import CloverPpmcEnv
 
     if through_pwm:
         waypoints = [as_flown(x, y) for x, y in waypoints]
     session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
-    env = CloverPpmcEnv(map="1")
+    meta = session.get_modelmeta().custom_metadata_map
+    layout = PolicyContract.from_metadata(meta).layout_name
+    fails_off = {"stuck_time_s": 0.0, "max_turn_rad": 1e9} if steps is not None else {}
+    env = CloverPpmcEnv(map="1", layout=layout, **fails_off)
     try:
         obs, _ = env.reset(
             options={"waypoints": waypoints, "yaw_rad": start[2], "start_xy_m": start[:2]}
@@ -79,13 +85,13 @@ def _env_trajectory(
         for _ in range(idle_steps):
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))
         path = []
-        for _ in range(3000):
+        for _ in range(steps or 3000):
             action = session.run(None, {"obs": obs[None]})[0][0]
             if through_pwm:
                 action = as_commanded(action)
             obs, _, terminated, truncated, info = env.step(action)
             path.append(info["position_m"][:2])
-            if terminated or truncated:
+            if steps is None and (terminated or truncated):
                 assert info["is_success"], info
                 break
         return np.array(path)
@@ -124,3 +130,28 @@ def test_lockstep_trajectory_matches_the_env(
     print(f"parity: replay {replay_error:.3g} m, plain env {plain_error:.3g} m, idle {first - 1}")
     assert replay_error < 1e-6
     assert math.dist(stack_path[len(replay) - 1], waypoints[-1]) < 0.75
+
+
+def test_the_runtime_keeps_the_stall_clock_as_the_env_does(tmp_path: Path) -> None:
+    """An ego-21 policy that acts on nothing but the stall clock: the stack's path equals the
+    env's only if the runtime's clock is the env's, step for step."""
+    from tests.policy_fixture import write_stall_escape_onnx
+
+    model = write_stall_escape_onnx(tmp_path / "stall.onnx")
+    log = tmp_path / "path.csv"
+    with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
+        assert gcs.upload([(8.0, 8.0)]) == ACCEPTED
+        assert gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+        assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED
+        gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
+    rows = _read_log(log)
+    driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
+    first = driving[0]
+    assert driving == list(range(first, first + len(driving)))
+    stack_path = np.array([(r["x_m"], r["y_m"]) for r in rows[first : first + len(driving)]])
+    replay = _env_trajectory(
+        model, [(8.0, 8.0)], (0.0, 0.0, 0.0), first - 1, through_pwm=True, steps=len(driving)
+    )
+    # The clock mattered: a rover always fed 0 would pivot in place (0.5, 0) and stay put.
+    assert len(driving) > 300 and math.dist(stack_path[0], stack_path[-1]) > 0.3
+    assert np.abs(stack_path - replay).max() < 1e-6
