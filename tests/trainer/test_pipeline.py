@@ -113,6 +113,39 @@ def test_fine_tuning_runs_with_the_action_std_it_is_given(tiny_run: Path, tmp_pa
     assert torch.allclose(std, torch.full_like(std, 0.1), rtol=0.05)
 
 
+def test_fine_tuning_from_onnx_trains_the_critic_first(tmp_path: Path) -> None:
+    """The shipped ego-20 actor starts an ego-21 run; during the critic warm-up only the value
+    function moves."""
+    import torch
+    from stable_baselines3 import PPO
+
+    onnx_model = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+    tuned = {
+        **TINY,
+        "total_timesteps": 512,
+        "init_from": str(onnx_model),
+        "critic_warmup_steps": 1024,
+        "env": {**TINY["env"], "layout": "ego-21"},
+    }
+    config = tmp_path / "from_onnx.yaml"
+    config.write_text(yaml.safe_dump(tuned))
+    out = tmp_path / "from_onnx"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    trained = PPO.load(out / "final_model.zip", device="cpu").policy.state_dict()
+    started = PPO.load(out / "checkpoints" / "model_512_steps.zip", device="cpu")
+    graph = onnx.load(str(onnx_model)).graph
+    weights = {i.name: onnx.numpy_helper.to_array(i) for i in graph.initializer}
+    first = trained["mlp_extractor.policy_net.0.weight"].numpy()
+    assert np.array_equal(first[:, :20], weights["policy.mlp_extractor.policy_net.0.weight"])
+    assert not first[:, 20].any()
+    assert np.array_equal(trained["action_net.weight"].numpy(), weights["policy.action_net.weight"])
+    # The checkpoint at 512 steps is taken before the run's one update: the critic moved.
+    before = started.policy.state_dict()
+    assert not torch.equal(trained["value_net.weight"], before["value_net.weight"])
+    assert torch.equal(trained["log_std"], before["log_std"])
+
+
 def test_training_logs_how_its_episodes_end(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
