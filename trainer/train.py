@@ -29,6 +29,7 @@ import yaml
 from sim_vehicle.terrain import map_params
 from trainer.env import FAILURES, CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import PAPER_CASES, run_trial
+from trainer.reflex import StallReflex
 
 ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
 
@@ -62,6 +63,9 @@ class TrainConfig:
     """Steps at the start during which only the value function learns (PPO, A2C, ACKTR): a
     policy started from ONNX has a fresh critic, whose first advantages are noise that would
     otherwise push a good policy around."""
+    stall_reflex: StallReflex | None = None
+    """Fine-tuning an ``ego-21`` policy: fit a stall reflex into its weights before training
+    (``trainer.reflex``; a mapping of :class:`StallReflex` fields in YAML)."""
     train_maps: tuple[str, ...] = ()
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
@@ -80,6 +84,10 @@ class TrainConfig:
         onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
         if onnx_init and self.algo not in ("ppo", "a2c", "acktr"):
             raise ValueError("init_from an ONNX policy needs algo ppo, a2c or acktr")
+        if self.stall_reflex is not None and (
+            self.init_from is None or self.algo not in ("ppo", "a2c", "acktr")
+        ):
+            raise ValueError("stall_reflex needs init_from and algo ppo, a2c or acktr")
         for name in ("total_timesteps", "checkpoint_every_steps", "eval_every_steps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
@@ -115,6 +123,14 @@ class TrainConfig:
         if unknown:
             raise ValueError(f"config {path}: unknown key(s) {', '.join(sorted(unknown))}")
         raw["env"] = PpmcSettings.from_kwargs(**(raw.get("env") or {}))
+        if isinstance(raw.get("stall_reflex"), dict):
+            reflex = raw["stall_reflex"]
+            if "action" in reflex:
+                reflex["action"] = tuple(float(a) for a in reflex["action"])
+            try:
+                raw["stall_reflex"] = StallReflex(**reflex)
+            except TypeError as exc:
+                raise ValueError(f"config {path}: stall_reflex: {exc}") from None
         for key in ("net_arch", "eval_cases", "train_maps", "eval_maps"):
             if key in raw:
                 raw[key] = tuple(int(v) if key == "net_arch" else str(v) for v in raw[key])
@@ -126,6 +142,8 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["env"] = self.env.to_dict()
+        if self.stall_reflex is not None:
+            d["stall_reflex"]["action"] = list(self.stall_reflex.action)
         d["net_arch"] = list(self.net_arch)
         for key in ("eval_cases", "train_maps", "eval_maps"):
             d[key] = list(getattr(self, key))
@@ -262,6 +280,12 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             if config.init_action_std is not None:
                 with torch.no_grad():
                     model.policy.log_std.fill_(math.log(config.init_action_std))
+            if config.stall_reflex is not None:
+                from trainer.reflex import fit_stall_reflex, visited_observations
+
+                obs = visited_observations(model.policy, config.env, 4000, seed=config.seed)
+                fit = fit_stall_reflex(model.policy, config.env.layout, obs, config.stall_reflex)
+                print("stall reflex fitted: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
 
     evaluator = _PeriodicEval(config, out, BaseCallback, resumed=last is not None)
     callbacks = CallbackList(
