@@ -41,6 +41,7 @@ class TrainConfig:
     algo: str = "ppo"
     seed: int = 1
     total_timesteps: int = 1_000_000
+    """0: no training, only the model as initialized (``init_from``, ``stall_reflex``) saved."""
     n_envs: int = 0  # 0: two envs per CPU core
     env: PpmcSettings = field(default_factory=PpmcSettings)
     hyperparams: dict[str, Any] = field(default_factory=dict)
@@ -88,7 +89,9 @@ class TrainConfig:
             self.init_from is None or self.algo not in ("ppo", "a2c", "acktr")
         ):
             raise ValueError("stall_reflex needs init_from and algo ppo, a2c or acktr")
-        for name in ("total_timesteps", "checkpoint_every_steps", "eval_every_steps"):
+        if self.total_timesteps < 0:
+            raise ValueError(f"total_timesteps must be >= 0, got {self.total_timesteps}")
+        for name in ("checkpoint_every_steps", "eval_every_steps"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.n_envs < 0:

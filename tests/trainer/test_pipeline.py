@@ -146,6 +146,41 @@ def test_fine_tuning_from_onnx_trains_the_critic_first(tmp_path: Path) -> None:
     assert torch.equal(trained["log_std"], before["log_std"])
 
 
+def test_a_run_of_zero_steps_saves_the_policy_with_its_fitted_reflex(tmp_path: Path) -> None:
+    """total_timesteps 0: the ego-20 actor, widened to ego-21 and given a reverse reflex, is
+    saved as it is; exported, it drives as before until stalled and backs up after 1 s."""
+    from runtime.policy import Policy
+    from trainer.env import PpmcSettings
+    from trainer.reflex import visited_observations
+
+    onnx_model = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+    reflex = {"action": [-1.0, -1.0], "after_s": 1.0, "keep_below_s": 0.3, "steps": 1000}
+    config = tmp_path / "reflex.yaml"
+    raw = {**TINY, "total_timesteps": 0, "init_from": str(onnx_model), "stall_reflex": reflex}
+    raw["env"] = {**TINY["env"], "layout": "ego-21"}
+    config.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "reflex"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    assert "stall reflex fitted" in done.stdout
+    assert not (out / "checkpoints").exists() or not any((out / "checkpoints").iterdir())
+    exported = tmp_path / "reflex.onnx"
+    done = run("ppmc-export", str(out), "--out", str(exported), "--parity-samples", "200")
+    assert done.returncode == 0, done.stderr
+    from stable_baselines3 import PPO
+
+    policy = PPO.load(out / "final_model.zip", device="cpu").policy
+    obs = visited_observations(policy, PpmcSettings.from_kwargs(**raw["env"]), 200)
+    obs[:, 20] = 0.0
+    new, old = Policy(exported), Policy(onnx_model)
+    for o in obs[:50]:
+        assert np.allclose(new.act(o), old.act(o[:20]), atol=1e-5)  # not stalled: as before
+    stalled = obs.copy()
+    stalled[:, 20] = 0.5  # 1 s
+    backing = np.array([new.act(o) for o in stalled])
+    assert np.abs(backing + 1.0).mean() < 0.1
+
+
 def test_training_logs_how_its_episodes_end(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
