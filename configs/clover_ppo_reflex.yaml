@@ -1,7 +1,8 @@
 # Stage 7: stage 6 (configs/clover_ppo_stallclock.yaml, ego-21) with a stall reflex fitted into
 # its weights before training (trainer/reflex.py): once the stall clock reads 1 s the action goes
-# to (1, 1), driving straight, which gets the rover out of the pivot stalls it still drives into;
-# only the clock's first-layer column is fitted, so nothing changes while the rover moves. Then
+# to (-1, -1), backing up, which gets the rover out of most stalls it still drives into (pivots
+# on two wheels, and driving straight into a bump); only the clock's first-layer column is
+# fitted, so nothing changes while the rover moves. Then
 # RL as in stage 6 (std 0.1, same maps, reward, friction), from stage 6's weights and critic.
 # `ppmc-train --config configs/clover_ppo_reflex.yaml --out runs/clover_ppo_reflex`
 algo: ppo
@@ -9,7 +10,7 @@ seed: 7
 total_timesteps: 300000
 init_from: runs/clover_ppo_stallclock/final_model.zip
 init_action_std: 0.1
-stall_reflex: {action: [1.0, 1.0], after_s: 1.0, keep_below_s: 0.3, steps: 2000}
+stall_reflex: {action: [-1.0, -1.0], after_s: 1.0, keep_below_s: 0.3, steps: 2000}
 n_envs: 8
 train_maps: ["1", "1", "random:195", "random:186", "random:134", "random:197", "random:148", "random:156"]
 eval_maps: ["1", "random:189"]
