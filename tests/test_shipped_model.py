@@ -18,8 +18,10 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
     assert path.stat().st_size < 1_000_000
     onnx.checker.check_model(onnx.load(str(path)))
     policy = Policy(path)
-    assert policy.contract.layout_name == "ego-20"
+    assert policy.contract.layout_name == "ego-21"
     assert policy.contract.robot == "CLOVER"
+    before = Policy(MODELS / "clover_ppmc_ego20.onnx")  # the policy shipped before, kept
+    assert before.contract.layout_name == "ego-20"
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["ppmc.algo"] == "ppo" and meta["ppmc.training_run"]
     card = (MODELS / "clover_ppmc.md").read_text()
@@ -27,9 +29,8 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
 
 
 def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
-    """Ten start headings, not one: the policy stalls in about one trial in ten (the model
-    card's 317/360), so one trial would test luck. Both the shipped policy and the one before
-    it drive 9 of these 10."""
+    """Ten start headings, not one: policies of this project have failed up to one trial in
+    ten (stage 3: 317/360 in the model card), so one trial would test luck."""
     policy = Policy(MODELS / "clover_ppmc.onnx")
     env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=policy.contract.layout_name))
     trials = [
