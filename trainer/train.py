@@ -29,7 +29,7 @@ import yaml
 from sim_vehicle.terrain import map_params
 from trainer.env import FAILURES, CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import PAPER_CASES, run_trial
-from trainer.reflex import StallReflex
+from trainer.reflex import FIRST_LAYER, StallReflex
 
 ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
 
@@ -80,15 +80,6 @@ class TrainConfig:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
         if self.critic_warmup_steps < 0:
             raise ValueError(f"critic_warmup_steps must be >= 0, got {self.critic_warmup_steps}")
-        if self.critic_warmup_steps and self.algo not in ("ppo", "a2c", "acktr"):
-            raise ValueError("critic_warmup_steps needs algo ppo, a2c or acktr")
-        onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
-        if onnx_init and self.algo not in ("ppo", "a2c", "acktr"):
-            raise ValueError("init_from an ONNX policy needs algo ppo, a2c or acktr")
-        if self.stall_reflex is not None and (
-            self.init_from is None or self.algo not in ("ppo", "a2c", "acktr")
-        ):
-            raise ValueError("stall_reflex needs init_from and algo ppo, a2c or acktr")
         if self.total_timesteps < 0:
             raise ValueError(f"total_timesteps must be >= 0, got {self.total_timesteps}")
         for name in ("checkpoint_every_steps", "eval_every_steps"):
@@ -103,12 +94,23 @@ class TrainConfig:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
         for name in (*self.train_maps, *self.eval_maps):
             map_params(name)  # raises for an unknown map
-        if self.init_action_std is not None:
-            std = self.init_action_std
-            if not (isinstance(std, int | float) and math.isfinite(std) and std > 0):
-                raise ValueError(f"init_action_std must be a positive number, got {std!r}")
-            if self.init_from is None or self.algo not in ("ppo", "a2c", "acktr"):
-                raise ValueError("init_action_std needs init_from and algo ppo, a2c or acktr")
+        std = self.init_action_std
+        if std is not None and not (
+            isinstance(std, int | float) and math.isfinite(std) and std > 0
+        ):
+            raise ValueError(f"init_action_std must be a positive number, got {std!r}")
+        # Settings of the Gaussian actor-critic policies only; (name, in use, needs init_from).
+        onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
+        for name, used, needs_init in (
+            ("init_action_std", std is not None, True),
+            ("stall_reflex", self.stall_reflex is not None, True),
+            ("critic_warmup_steps", self.critic_warmup_steps > 0, False),
+            ("init_from an ONNX policy", onnx_init, False),
+        ):
+            no_init = needs_init and self.init_from is None
+            if used and (no_init or self.algo not in ("ppo", "a2c", "acktr")):
+                needs = "init_from and " if needs_init else ""
+                raise ValueError(f"{name} needs {needs}algo ppo, a2c or acktr")
 
     @property
     def num_envs(self) -> int:
@@ -360,7 +362,6 @@ def init_actor_from_onnx(policy: Any, path: str | Path, env: PpmcSettings) -> No
         raise ValueError(f"init_from {path}: observation normalization is not supported")
     state = policy.state_dict()
     actor = [k for k in state if k.startswith(ACTOR_PREFIXES)]
-    first = "mlp_extractor.policy_net.0.weight"
     old = [f.name for f in source.layout.fields]
     new = [f.name for f in get_layout(env.layout).fields]
     dropped = sorted(set(old) - set(new))
@@ -371,7 +372,7 @@ def init_actor_from_onnx(policy: Any, path: str | Path, env: PpmcSettings) -> No
         if key not in weights:
             raise ValueError(f"init_from {path}: no {key!r}; not an SB3 policy of this net_arch")
         value = torch.as_tensor(weights[key].copy())
-        if key == first and value.shape[1:] == (len(old),):
+        if key == FIRST_LAYER and value.shape[1:] == (len(old),):
             columns = torch.zeros(value.shape[0], len(new))
             for i, name in enumerate(old):
                 columns[:, new.index(name)] = value[:, i]
