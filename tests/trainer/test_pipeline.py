@@ -12,6 +12,7 @@ import onnx
 import pytest
 import yaml
 
+from tests.trainer.helpers import EGO20_MODEL
 from trainer.export import parity, parity_observations
 
 BIN = Path(sys.executable).parent
@@ -119,7 +120,7 @@ def test_fine_tuning_from_onnx_trains_the_critic_first(tmp_path: Path) -> None:
     import torch
     from stable_baselines3 import PPO
 
-    onnx_model = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+    onnx_model = EGO20_MODEL
     tuned = {
         **TINY,
         "total_timesteps": 512,
@@ -153,7 +154,7 @@ def test_a_run_of_zero_steps_saves_the_policy_with_its_fitted_reflex(tmp_path: P
     from trainer.env import PpmcSettings
     from trainer.reflex import visited_observations
 
-    onnx_model = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+    onnx_model = EGO20_MODEL
     reflex = {"action": [-1.0, -1.0], "after_s": 1.0, "keep_below_s": 0.3, "steps": 1000}
     config = tmp_path / "reflex.yaml"
     raw = {**TINY, "total_timesteps": 0, "init_from": str(onnx_model), "stall_reflex": reflex}

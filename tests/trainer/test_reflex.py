@@ -6,17 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from tests.trainer.helpers import fresh_policy
 from trainer.reflex import StallReflex, fit_stall_reflex
 
 
 def _policy(layout: str) -> object:
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from trainer.env import CloverPpmcEnv, PpmcSettings
-    from trainer.train import TrainConfig, new_model
-
-    config = TrainConfig(env=PpmcSettings(map="flat", layout=layout))
-    policy = new_model(config, DummyVecEnv([lambda: CloverPpmcEnv(config.env)])).policy
+    policy = fresh_policy(layout)
     with torch.no_grad():  # SB3 starts the action layer near 0; a trained one reaches +-1
         policy.action_net.weight.mul_(100.0)
     return policy

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
+from tests.trainer.helpers import EGO20_MODEL, fresh_policy
 from trainer.train import TrainConfig
 
 
@@ -80,20 +81,6 @@ def test_bad_warm_start_settings_are_refused(
         _load(tmp_path, **raw)
 
 
-SHIPPED = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
-
-
-def _fresh_policy(layout: str, net_arch: tuple[int, ...] = (80,) * 5) -> object:
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    from trainer.env import CloverPpmcEnv, PpmcSettings
-    from trainer.train import new_model
-
-    config = TrainConfig(env=PpmcSettings(map="flat", layout=layout), net_arch=net_arch)
-    venv = DummyVecEnv([lambda: CloverPpmcEnv(config.env)])
-    return new_model(config, venv).policy
-
-
 def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> None:
     import torch
 
@@ -101,12 +88,13 @@ def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> No
     from trainer.env import PpmcSettings
     from trainer.train import init_actor_from_onnx
 
-    policy = _fresh_policy("ego-21")
-    init_actor_from_onnx(policy, SHIPPED, PpmcSettings(map="flat", layout="ego-21"))
+    policy = fresh_policy("ego-21")
+    init_actor_from_onnx(policy, EGO20_MODEL, PpmcSettings(map="flat", layout="ego-21"))
     obs = np.random.default_rng(0).uniform(-1, 1, (500, 21)).astype(np.float32)
     with torch.no_grad():
         ours = policy._predict(torch.as_tensor(obs), deterministic=True).clamp(-1, 1).numpy()
-    theirs = np.stack([Policy(SHIPPED).act(o[:20]) for o in obs])
+    before = Policy(EGO20_MODEL)
+    theirs = np.stack([before.act(o[:20]) for o in obs])
     assert np.max(np.abs(ours - theirs)) < 1e-5  # the stall clock's column starts at zero
     first = policy.state_dict()["mlp_extractor.policy_net.0.weight"]
     assert torch.count_nonzero(first[:, 20]) == 0 and torch.count_nonzero(first[:, :20]) > 0
@@ -125,8 +113,8 @@ def test_an_onnx_actor_that_does_not_fit_is_refused(
     from trainer.env import PpmcSettings
     from trainer.train import init_actor_from_onnx
 
-    policy = _fresh_policy(layout, net_arch)
+    policy = fresh_policy(layout, net_arch)
     before = {k: v.clone() for k, v in policy.state_dict().items()}
     with pytest.raises(ValueError, match=message):
-        init_actor_from_onnx(policy, SHIPPED, PpmcSettings(map="flat", layout=layout))
+        init_actor_from_onnx(policy, EGO20_MODEL, PpmcSettings(map="flat", layout=layout))
     assert all((before[k] == v).all() for k, v in policy.state_dict().items())  # untouched
