@@ -326,8 +326,10 @@ def test_an_interrupted_evaluation_resumes_from_its_journal(tmp_path: Path) -> N
     args = ("ppmc-eval", "scripted", "--maps", "flat", "--cases", str(cases), "--no-progress")
     full, part = tmp_path / "full", tmp_path / "part"
     assert run(*args, "--trials", "3", "--out", str(full)).returncode == 0
-    header, *records = (full / "trials.jsonl").read_text().splitlines()
-    assert len(records) == 3
+    header, *lines = (full / "trials.jsonl").read_text().splitlines()
+    assert len(lines) == 3
+    # The journal is in the order trials finished, which two workers may swap: go by seed.
+    records = sorted(lines, key=lambda line: json.loads(line)["seed"])
     kept = json.loads(records[1]) | {"time_s": 99.0}  # marked: it must come from the journal
     part.mkdir()  # as a killed run leaves it: two trials, the last one cut off mid-line
     (part / "trials.jsonl").write_text(f"{header}\n{json.dumps(kept)}\n{records[2][:50]}")
