@@ -10,7 +10,9 @@
    of ``learn``, PPO updates included), read from the run's TensorBoard log. Starting the env
    processes (about 10 s for 8 envs: pybullet import and the heightfield) comes before ``learn``
    and is reported apart.
-Prints both and the ratio (target >= 0.75).
+Prints both and the ratio (target >= 0.75), and where training's time goes: the mean wall time
+of a rollout (the env workers stepping, the policy choosing actions) and of a PPO update, as the
+run logged them (``time/rollout_s``, ``time/update_s``).
 """
 
 from __future__ import annotations
@@ -43,13 +45,13 @@ def _raw_worker(args: tuple[str, dict[str, float], float]) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def _last_scalar(tb_dir: Path, tag: str) -> float:
+def _scalars(tb_dir: Path, tag: str) -> list[float]:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     (run,) = [p for p in tb_dir.iterdir() if p.is_dir()]
     events = EventAccumulator(str(run))
     events.Reload()
-    return float(events.Scalars(tag)[-1].value)
+    return [float(e.value) for e in events.Scalars(tag)]
 
 
 def main() -> None:
@@ -75,7 +77,10 @@ def main() -> None:
         start = time.perf_counter()
         train(config, Path(tmp) / "run", progress=False)
         wall = time.perf_counter() - start
-        rate = _last_scalar(Path(tmp) / "run" / "tb", "time/fps")
+        tb = Path(tmp) / "run" / "tb"
+        rate = _scalars(tb, "time/fps")[-1]
+        rollout_s = float(np.mean(_scalars(tb, "time/rollout_s")))
+        update_s = float(np.mean(_scalars(tb, "time/update_s")))
     print(
         f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
         f"solver iterations {config.env.physics.solver_iterations}"
@@ -89,6 +94,10 @@ def main() -> None:
         f"{args.steps} steps in {wall:.0f} s with env start-up)"
     )
     print(f"training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
+    print(
+        f"per iteration: rollout {rollout_s:.2f} s, update {update_s:.2f} s "
+        f"({update_s / (rollout_s + update_s):.0%} of the time)"
+    )
 
 
 if __name__ == "__main__":

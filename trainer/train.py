@@ -304,6 +304,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             evaluator,
             _EpisodeOutcomes(BaseCallback),
             _CriticWarmup(BaseCallback, config.critic_warmup_steps),
+            _TimeSplit(BaseCallback),
         ]
     )
     remaining = config.total_timesteps - model.num_timesteps
@@ -440,6 +441,32 @@ def _EpisodeOutcomes(base: Any, window: int = 100) -> Any:
                     self.logger.record(f"rollout/outcome_{name}", share)
 
     return EpisodeOutcomes()
+
+
+def _TimeSplit(base: Any) -> Any:
+    """A callback that logs the wall time of each rollout (``time/rollout_s``: stepping the envs
+    and the policy, periodic evaluations included) and of the update before it
+    (``time/update_s``), so a run's log says whether the env workers or the algorithm set the
+    pace (benchmarks/training_throughput.py reads them)."""
+
+    class TimeSplit(base):  # type: ignore[misc]
+        def _on_training_start(self) -> None:
+            self.started = 0.0
+            self.ended: float | None = None
+
+        def _on_rollout_start(self) -> None:
+            self.started = time.perf_counter()
+            if self.ended is not None:
+                self.logger.record("time/update_s", self.started - self.ended)
+
+        def _on_rollout_end(self) -> None:
+            self.ended = time.perf_counter()
+            self.logger.record("time/rollout_s", self.ended - self.started)
+
+        def _on_step(self) -> bool:
+            return True
+
+    return TimeSplit()
 
 
 def _PeriodicEval(config: TrainConfig, out: Path, base: Any, resumed: bool = False) -> Any:

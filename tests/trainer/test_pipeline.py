@@ -182,12 +182,12 @@ def test_a_run_of_zero_steps_saves_the_policy_with_its_fitted_reflex(tmp_path: P
     assert np.abs(backing + 1.0).mean() < 0.1
 
 
-def test_training_logs_how_its_episodes_end(tmp_path: Path) -> None:
+def test_training_logs_how_its_episodes_end_and_where_its_time_goes(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from trainer.train import OUTCOMES
 
-    short = {**TINY, "total_timesteps": 256, "hyperparams": {"n_steps": 128, "batch_size": 64}}
+    short = {**TINY, "total_timesteps": 512, "hyperparams": {"n_steps": 128, "batch_size": 64}}
     short["env"] = {**TINY["env"], "time_limit_s": 2.0}  # episodes of 20 steps
     config = tmp_path / "short.yaml"
     config.write_text(yaml.safe_dump(short))
@@ -200,6 +200,11 @@ def test_training_logs_how_its_episodes_end(tmp_path: Path) -> None:
     shares = {name: logged.Scalars(f"rollout/outcome_{name}")[-1].value for name in OUTCOMES}
     assert sum(shares.values()) == pytest.approx(1.0)
     assert shares["timeout"] > 0.5  # 2 s is seldom enough to reach two random waypoints
+    # two rollouts of 256 steps: both timed, and the update between them
+    assert [e.step for e in logged.Scalars("time/rollout_s")] == [256, 512]
+    assert all(e.value > 0 for e in logged.Scalars("time/rollout_s"))
+    (update,) = logged.Scalars("time/update_s")
+    assert update.step == 512 and update.value > 0
 
 
 def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
