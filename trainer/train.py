@@ -67,6 +67,11 @@ class TrainConfig:
     stall_reflex: StallReflex | None = None
     """Fine-tuning an ``ego-21`` policy: fit a stall reflex into its weights before training
     (``trainer.reflex``; a mapping of :class:`StallReflex` fields in YAML)."""
+    desaturate_steps: int = 0
+    """Fine-tuning: fit the actor for this many steps (on states its deterministic policy visits)
+    so that its means lie inside the action bounds, acting as before; done after
+    ``stall_reflex``. RL's noise cannot move an action whose mean lies far beyond the clip
+    (``trainer.saturation``)."""
     train_maps: tuple[str, ...] = ()
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
@@ -78,8 +83,9 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
-        if self.critic_warmup_steps < 0:
-            raise ValueError(f"critic_warmup_steps must be >= 0, got {self.critic_warmup_steps}")
+        for name in ("critic_warmup_steps", "desaturate_steps"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.total_timesteps < 0:
             raise ValueError(f"total_timesteps must be >= 0, got {self.total_timesteps}")
         for name in ("checkpoint_every_steps", "eval_every_steps"):
@@ -104,6 +110,7 @@ class TrainConfig:
         for name, used, needs_init in (
             ("init_action_std", std is not None, True),
             ("stall_reflex", self.stall_reflex is not None, True),
+            ("desaturate_steps", self.desaturate_steps > 0, True),
             ("critic_warmup_steps", self.critic_warmup_steps > 0, False),
             ("init_from an ONNX policy", onnx_init, False),
         ):
@@ -291,6 +298,14 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                 obs = visited_observations(model.policy, config.env, 4000, seed=config.seed)
                 fit = fit_stall_reflex(model.policy, config.env.layout, obs, config.stall_reflex)
                 print("stall reflex fitted: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
+            if config.desaturate_steps:
+                from trainer.reflex import visited_observations
+                from trainer.saturation import desaturate_actor
+
+                obs = visited_observations(model.policy, config.env, 10000, seed=config.seed + 1)
+                steps = config.desaturate_steps
+                fit = desaturate_actor(model.policy, config.env.layout, obs, steps)
+                print("actor desaturated: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
 
     evaluator = _PeriodicEval(config, out, BaseCallback, resumed=last is not None)
     callbacks = CallbackList(

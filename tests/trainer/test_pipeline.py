@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -180,6 +181,36 @@ def test_a_run_of_zero_steps_saves_the_policy_with_its_fitted_reflex(tmp_path: P
     stalled[:, 20] = 0.5  # 1 s
     backing = np.array([new.act(o) for o in stalled])
     assert np.abs(backing + 1.0).mean() < 0.1
+
+
+def test_a_desaturated_start_keeps_the_actions_with_its_means_inside_the_bounds(
+    tmp_path: Path,
+) -> None:
+    import torch
+
+    from runtime.policy import Policy
+    from trainer.env import PpmcSettings
+    from trainer.reflex import visited_observations
+
+    raw = {**TINY, "total_timesteps": 0, "init_from": str(EGO20_MODEL), "desaturate_steps": 300}
+    raw["env"] = {**TINY["env"], "layout": "ego-20"}
+    config = tmp_path / "desaturate.yaml"
+    config.write_text(yaml.safe_dump(raw))
+    out = tmp_path / "desaturate"
+    done = run("ppmc-train", "--config", str(config), "--out", str(out), "--no-progress")
+    assert done.returncode == 0, done.stderr
+    fit = dict(re.findall(r"(\w+) ([\d.e-]+)", done.stdout.split("actor desaturated:")[1]))
+    assert float(fit["saturated_before"]) > 0.3 and float(fit["saturated_after"]) < 0.05
+
+    from stable_baselines3 import PPO
+
+    policy = PPO.load(out / "final_model.zip", device="cpu").policy
+    obs = visited_observations(policy, PpmcSettings.from_kwargs(**raw["env"]), 300, seed=5)
+    with torch.no_grad():
+        means = policy._predict(torch.as_tensor(obs), deterministic=True).numpy()
+    old = np.array([Policy(EGO20_MODEL).act(o) for o in obs])
+    assert (np.abs(means) > 1.1).mean() < 0.1
+    assert np.abs(np.clip(means, -1, 1) - old).mean() < 0.1
 
 
 def test_training_logs_how_its_episodes_end_and_where_its_time_goes(tmp_path: Path) -> None:

@@ -70,6 +70,8 @@ def test_a_bad_init_action_std_is_refused(tmp_path: Path, raw: dict[str, object]
         ({"critic_warmup_steps": 10, "algo": "sac"}, "critic_warmup_steps needs"),
         ({"init_from": "m.onnx", "algo": "td3"}, "ONNX policy needs"),
         ({"stall_reflex": {"after_s": 1.0}}, "stall_reflex needs init_from"),
+        ({"desaturate_steps": 100}, "desaturate_steps needs init_from"),
+        ({"desaturate_steps": -1, "init_from": "m.zip"}, "desaturate_steps must be >= 0"),
         ({"stall_reflex": {"after": 1.0}, "init_from": "m.zip"}, "stall_reflex: .*unexpected"),
         ({"stall_reflex": {"after_s": 0.1}, "init_from": "m.zip"}, "keep_below_s < after_s"),
     ],
