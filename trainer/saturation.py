@@ -36,7 +36,7 @@ def desaturate_actor(
     """Fit ``policy``'s actor (an SB3 ActorCriticPolicy) so its means on ``observations``
     [n, size] equal their clipped values; the critic and the std stay as they are. With an
     ``ego-21`` layout, copies of the observations with the stall clock anywhere in its range
-    keep the stall reflex too. Returns the share of means outside [-1, 1] before and after
+    keep the stall reflex too. Returns the share of means beyond +-1.1 before and after
     (``saturated_before``, ``saturated_after``) and the mean and largest change of the clipped
     action (``change_mean``, ``change_max``)."""
     import torch

@@ -29,7 +29,8 @@ import yaml
 from sim_vehicle.terrain import map_params
 from trainer.env import FAILURES, CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import PAPER_CASES, run_trial
-from trainer.reflex import FIRST_LAYER, StallReflex
+from trainer.reflex import FIRST_LAYER, StallReflex, fit_stall_reflex, visited_observations
+from trainer.saturation import desaturate_actor
 
 ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
 
@@ -293,15 +294,10 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                 with torch.no_grad():
                     model.policy.log_std.fill_(math.log(config.init_action_std))
             if config.stall_reflex is not None:
-                from trainer.reflex import fit_stall_reflex, visited_observations
-
                 obs = visited_observations(model.policy, config.env, 4000, seed=config.seed)
                 fit = fit_stall_reflex(model.policy, config.env.layout, obs, config.stall_reflex)
                 print("stall reflex fitted: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
             if config.desaturate_steps:
-                from trainer.reflex import visited_observations
-                from trainer.saturation import desaturate_actor
-
                 obs = visited_observations(model.policy, config.env, 10000, seed=config.seed + 1)
                 steps = config.desaturate_steps
                 fit = desaturate_actor(model.policy, config.env.layout, obs, steps)
