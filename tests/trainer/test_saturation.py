@@ -22,8 +22,8 @@ def test_means_come_inside_the_bounds_and_the_clipped_actions_stay() -> None:
     obs = np.random.default_rng(2).uniform(-1, 1, (400, 21)).astype(np.float32)
     obs[:, -1] = 0.0
     before = _means(policy, obs)
-    kept = {k: v.clone() for k, v in policy.state_dict().items() if k.startswith(("value", "log"))}
-    kept.update((k, v.clone()) for k, v in policy.state_dict().items() if ".value_net." in k)
+    state = policy.state_dict()
+    kept = {k: v.clone() for k, v in state.items() if "value_net" in k or k == "log_std"}
     assert (before[:, 0] > 1.1).all()  # the left pair's noise would never leave +1
 
     fit = desaturate_actor(policy, "ego-21", obs, steps=600)
