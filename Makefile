@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy protocols runtime ground_station sim_vehicle trainer
+	$(BIN)/mypy protocols runtime ground_station sim_vehicle trainer benchmarks
 	$(BIN)/pytest -q
 
 demo: $(STAMP)
@@ -27,7 +27,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy protocols runtime sim_vehicle trainer ground_station
+	$(BIN)/mypy protocols runtime sim_vehicle trainer ground_station benchmarks
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env_throughput.py

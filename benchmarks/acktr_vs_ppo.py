@@ -194,7 +194,7 @@ def write_summary(path: Path, results: Results, window: int) -> None:
             mean = np.nanmean(table, axis=0)
             std = np.nanstd(table[:, 0])
         hit = np.isfinite(table[:, 3::2])  # run x level: did it get there
-        reached = [  # a mean over the runs that got there would flatter: count them instead
+        cells = [  # a mean over the runs that got there would flatter: count them instead
             cell((mean[3 + 2 * i], mean[4 + 2 * i]))
             if hit[:, i].all()
             else f"{hit[:, i].sum()} of {len(rows)} runs"
@@ -202,7 +202,7 @@ def write_summary(path: Path, results: Results, window: int) -> None:
         ]
         lines.append(
             f"| {algo} | {len(rows)} | {mean[0]:.2f} ± {std:.2f} | "
-            + " | ".join(reached)
+            + " | ".join(cells)
             + f" | {mean[1]:.0f} | {mean[2]:.0f} |"
         )
     lines += protocol_table(path.parent)

@@ -88,7 +88,7 @@ def _is_done(msg: Any, last_seq: int) -> bool:
     kind = msg.get_type()
     if kind == "MISSION_ITEM_REACHED":
         return bool(msg.seq == last_seq)
-    return kind == "MISSION_CURRENT" and msg.mission_state == MISSION_STATE_COMPLETE
+    return bool(kind == "MISSION_CURRENT" and msg.mission_state == MISSION_STATE_COMPLETE)
 
 
 def _wait_heartbeat(gcs: Gcs, procs: list[Any], timeout_s: float = 60.0) -> None:
@@ -108,7 +108,7 @@ def _wait_heartbeat(gcs: Gcs, procs: list[Any], timeout_s: float = 60.0) -> None
 
 def stack_lockstep(
     model: Path, map_name: str, waypoints: list[tuple[float, float]], busy_poll_ms: float
-) -> dict:
+) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "path.csv"
         gcs = Gcs()
@@ -158,7 +158,7 @@ def stack_lockstep(
 
 def in_process(
     model: Path, map_name: str, waypoints: list[tuple[float, float]], idle_steps: int
-) -> dict:
+) -> dict[str, Any]:
     from runtime.policy import Policy
     from trainer.env import CloverPpmcEnv
 
@@ -172,7 +172,8 @@ def in_process(
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))
         steps, start = 0, time.perf_counter()
         while True:
-            obs, _, terminated, truncated, info = env.step(as_commanded(policy.act(obs)))
+            action = as_commanded(policy.act(obs))  # float64 on purpose: see as_commanded
+            obs, _, terminated, truncated, info = env.step(action)  # type: ignore[arg-type]
             steps += 1
             if terminated or truncated:
                 break
@@ -192,7 +193,7 @@ def in_process(
 # -- 3. policy latency ---------------------------------------------------------------------------
 
 
-def policy_latency(model: Path, calls: int = 10_000, warmup: int = 1_000) -> dict:
+def policy_latency(model: Path, calls: int = 10_000, warmup: int = 1_000) -> dict[str, Any]:
     from runtime.policy import Policy
 
     policy = Policy(model)
@@ -249,7 +250,7 @@ def _relay(sim_port: int, conn: Any) -> None:
 
 def realtime_jitter(
     model: Path, map_name: str, waypoints: list[tuple[float, float]], seconds: float
-) -> dict:
+) -> dict[str, Any]:
     period_s = 0.1
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe()
@@ -302,7 +303,7 @@ def realtime_jitter(
 # -- report --------------------------------------------------------------------------------------
 
 
-def _median_run(runs: list[dict]) -> dict:
+def _median_run(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """The run of median real-time factor (a whole run, so its other figures go with it)."""
     return sorted(runs, key=lambda r: r["rtf"])[len(runs) // 2]
 

@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "clover_ppmc.onnx"
 
 
-def fly(policy: Any, base: Any, threshold: float, seeds: list[int]) -> tuple[list, float]:
+def fly(policy: Any, base: Any, threshold: float, seeds: list[int]) -> tuple[list[Any], float]:
     """Every (map, case, seed) trial at ``threshold``: their results and the wall s per step."""
     from sim_vehicle.settings import SimSettings
     from trainer.env import CloverPpmcEnv
@@ -53,7 +53,7 @@ def fly(policy: Any, base: Any, threshold: float, seeds: list[int]) -> tuple[lis
     return trials, wall_s / steps
 
 
-def deviation_m(path: list, reference: list) -> float:
+def deviation_m(path: list[Any], reference: list[Any]) -> float:
     """Max distance between two paths' positions at the same step, over their common steps."""
     a, b = np.asarray(path)[:, :2], np.asarray(reference)[:, :2]
     n = min(len(a), len(b))
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     from trainer.run_eval import load_policy
 
     policy, base, _ = load_policy(args.model)
-    reference: list | None = None
+    reference: list[Any] | None = None
     rows = []
     for threshold in args.thresholds:
         print(f"threshold {threshold:g} ...", flush=True)

@@ -24,11 +24,12 @@ import time
 from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
-def _raw_worker(args: tuple[str, dict[str, float], float]) -> float:
+def _raw_worker(args: tuple[str, dict[str, Any], float]) -> float:
     from sim_vehicle.settings import SimSettings
     from sim_vehicle.world import CloverWorld
 
