@@ -22,8 +22,7 @@ from protocols.contract import get_layout
 
 
 def _mean(policy: Any, obs: Any) -> Any:
-    features = policy.extract_features(obs, policy.pi_features_extractor)
-    return policy.action_net(policy.mlp_extractor.forward_actor(features))
+    return policy.get_distribution(obs).distribution.mean
 
 
 def desaturate_actor(

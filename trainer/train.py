@@ -42,7 +42,8 @@ class TrainConfig:
     algo: str = "ppo"
     seed: int = 1
     total_timesteps: int = 1_000_000
-    """0: no training, only the model as initialized (``init_from``, ``stall_reflex``) saved."""
+    """0: no training, only the model as initialized (``init_from``, ``stall_reflex``,
+    ``desaturate_steps``) saved."""
     n_envs: int = 0  # 0: two envs per CPU core
     env: PpmcSettings = field(default_factory=PpmcSettings)
     hyperparams: dict[str, Any] = field(default_factory=dict)
