@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from protocols.recovery import RecoverySettings
+
 # Every observation value lies strictly inside (-1, 1): scaled values are clipped to this bound.
 OBS_BOUND = np.float32(1.0 - 1e-6)
 
@@ -349,6 +351,8 @@ class PolicyContract:
     action: ActionMapping = ActionMapping()
     control_period_s: float = 0.1
     robot: str = "CLOVER"
+    # Whoever runs the policy also runs this stall recovery (protocols.recovery); None: none.
+    recovery: RecoverySettings | None = None
 
     def __post_init__(self) -> None:
         layout = get_layout(self.layout_name)
@@ -375,7 +379,7 @@ class PolicyContract:
             "ppmc.max_wheel_speed_rad_s": f"{self.action.max_wheel_speed_rad_s:g}",
             "ppmc.control_period_s": f"{self.control_period_s:g}",
             "ppmc.robot": self.robot,
-        }
+        } | ({"ppmc.recovery": self.recovery.to_json()} if self.recovery else {})
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str]) -> PolicyContract:
@@ -395,6 +399,9 @@ class PolicyContract:
             action=ActionMapping(max_speed),
             control_period_s=period,
             robot=meta["ppmc.robot"],
+            recovery=RecoverySettings.from_json(meta["ppmc.recovery"])
+            if "ppmc.recovery" in meta
+            else None,
         )
         size = meta.get("ppmc.obs_size")
         if size is not None and size != str(contract.layout.size):

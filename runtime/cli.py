@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols.contract import ActionMapping, StallClock, observe
+from protocols.contract import ActionMapping, StallClock, VehicleState, observe
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
@@ -56,6 +56,7 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     read_signing_key,
 )
 from protocols.mission import MissionResult
+from protocols.recovery import StallRecovery
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning
@@ -169,6 +170,8 @@ class Runtime:
         self.command: tuple[float, float] = (0.0, 0.0)
         # The policy's StallClock (ego-21 observes it), on the simulator's or sensors' clock.
         self.stall = StallClock()
+        recovery = policy.contract.recovery
+        self.recovery = StallRecovery(recovery) if recovery else None
         self._state_time_s: float | None = None
         self._startup_notes = self._restore()
         self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
@@ -281,6 +284,8 @@ class Runtime:
         self._state_time_s = state.time_s
         if guidance is None:
             self.stall.reset()
+            if self.recovery:
+                self.recovery.reset()
         else:
             stalled_s = self.stall.update(state, throttle, dt_s)
             obs = observe(
@@ -294,11 +299,12 @@ class Runtime:
             if not np.all(np.isfinite(obs)):
                 self._send(self.vehicle.policy_fault("input", now))
             else:
-                command = wheel_command(self.policy.act(obs), self.mapping)
+                action = self.policy.act(obs)
+                command = wheel_command(action, self.mapping)
                 if command is None:
                     self._send(self.vehicle.policy_fault("output", now))
                 else:
-                    self.command = command
+                    self.command = self._recover(state, action, command)
         if self.settings.realtime or guidance is None:
             start = frame_wall_s if self._deadline_s is None else self._deadline_s
             self._deadline_s = max(start + self.period_s, time.monotonic() - self.period_s)
@@ -307,6 +313,20 @@ class Runtime:
                 time.sleep(delay)
         else:
             self._deadline_s = None
+
+    def _recover(
+        self, state: VehicleState, action: Any, command: tuple[float, float]
+    ) -> tuple[float, float]:
+        """The wheel command after the contract's stall recovery, which may replace the
+        policy's (finite) action with its maneuver; the ground station hears of each one."""
+        if self.recovery is None:
+            return command
+        started = self.recovery.maneuvers
+        left, right = self.recovery.act(state, (float(action[0]), float(action[1])))
+        if self.recovery.maneuvers > started:
+            text = f"Stalled: recovery maneuver {self.recovery.maneuvers}"
+            self._send([_statustext(SEVERITY_INFO, text)])
+        return self.mapping.to_wheel_speeds((left, right))
 
     def run(self) -> None:
         try:

@@ -23,6 +23,7 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 from protocols.contract import EGO_20, ONNX_INPUT, ONNX_OUTPUT, PolicyContract
+from protocols.recovery import RecoverySettings
 
 COS_INDEX = 12
 SIN_INDEX = 13
@@ -95,12 +96,13 @@ def write_p_controller_onnx(path: str | Path, **kwargs: object) -> Path:
     return path
 
 
-def write_stall_escape_onnx(path: str | Path) -> Path:
+def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None = None) -> Path:
     """An ``ego-21`` policy whose action hangs on the stall clock (index 20), no goal seeking:
     (left, right) = clip((0.5, 0) + clock x (0.5, 1), -1, 1). A pivot on a stopped side stalls
     this chassis; as the clock rises the command straightens until the rover moves, the clock
-    drops to 0 and it stalls again. Its path is only right if the clock is."""
-    contract = PolicyContract(layout_name="ego-21")
+    drops to 0 and it stalls again. Its path is only right if the clock is. ``recovery``: the
+    stall recovery its contract names."""
+    contract = PolicyContract(layout_name="ego-21", recovery=recovery)
     w = np.zeros((contract.layout.size, 2), dtype=np.float32)
     w[20] = (0.5, 1.0)
     node = helper.make_node

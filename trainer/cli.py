@@ -70,12 +70,20 @@ def export_main(argv: list[str] | None = None) -> int:
         default=10_000,
         help="observations for the parity check (half random, half rollout)",
     )
+    parser.add_argument(
+        "--recovery",
+        action="store_true",
+        help="name the default stall recovery (protocols.recovery) in the contract, for a run "
+        "that trained without one; a run whose config has `env: recovery:` names its own",
+    )
     args = parser.parse_args(argv)
 
+    from protocols.recovery import RecoverySettings
     from trainer.export import export_onnx, parity, parity_observations
 
     try:
-        out, contract = export_onnx(args.run, args.out)
+        recovery = RecoverySettings() if args.recovery else None
+        out, contract = export_onnx(args.run, args.out, recovery)
         n = args.parity_samples
         obs = parity_observations(args.run, n - n // 2, n // 2)
         err = parity(args.run, out, obs)
@@ -83,7 +91,8 @@ def export_main(argv: list[str] | None = None) -> int:
         return _fail(str(exc))
     print(
         f"wrote {out} ({out.stat().st_size} bytes), layout {contract.layout_name} "
-        f"v{contract.layout_version}; max |ONNX - torch| over {len(obs)} observations: {err:.2e}"
+        f"v{contract.layout_version}{', stall recovery' if contract.recovery else ''}; "
+        f"max |ONNX - torch| over {len(obs)} observations: {err:.2e}"
     )
     if err > 1e-5:
         return _fail(f"ONNX and torch disagree by {err:.2e} (> 1e-5)")

@@ -25,7 +25,9 @@ or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the las
 commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
 runtime's stuck failsafe; ``protocols.contract.StallClock``). ``truncated`` when the time
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
-``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step.
+``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step, and after a step
+``recovering``: whether the stall recovery (``recovery``, ``protocols.recovery``) drove it
+instead of the action given.
 
 Time limits: random waypoints get ``time_limit_s`` plus ``time_extension_s`` per reached
 intermediate waypoint (the paper's 100 s + 100 s). Fixed waypoints follow the evaluation protocol
@@ -52,6 +54,7 @@ from protocols.contract import (
     get_layout,
     observe,
 )
+from protocols.recovery import RecoverySettings, StallRecovery
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
@@ -103,6 +106,9 @@ class PpmcSettings:
     # (low, high): each episode draws the wheels' friction uniformly from it (domain
     # randomization; rl-anchors.md: 0.5-1.25); empty: always physics.wheel_friction.
     wheel_friction_range: tuple[float, ...] = ()
+    # The stall recovery (protocols.recovery) between the policy and the wheels; None: none.
+    # A policy exported from this run carries it in its contract.
+    recovery: RecoverySettings | None = None
 
     def __post_init__(self) -> None:
         map_params(self.map)  # raises for an unknown map
@@ -132,6 +138,8 @@ class PpmcSettings:
             kwargs["reward"] = RewardWeights(**kwargs["reward"])
         if isinstance(kwargs.get("physics"), dict):
             kwargs["physics"] = SimSettings(**kwargs["physics"])
+        if isinstance(kwargs.get("recovery"), dict):
+            kwargs["recovery"] = RecoverySettings.from_dict(kwargs["recovery"])
         if "map" in kwargs:
             kwargs["map"] = str(kwargs["map"])
         for key in ("reach_box_m", "wheel_friction_range"):
@@ -146,6 +154,7 @@ class PpmcSettings:
         d = asdict(self)
         d["reach_box_m"] = list(self.reach_box_m)
         d["wheel_friction_range"] = list(self.wheel_friction_range)
+        d["recovery"] = self.recovery.to_dict() if self.recovery else None
         return d
 
 
@@ -181,6 +190,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.waypoints: list[Waypoint] = []
         self._state: VehicleState | None = None
         self._stall = StallClock()
+        self._recovery = StallRecovery(s.recovery) if s.recovery else None
 
     # -- episode bookkeeping -------------------------------------------------------------------
 
@@ -242,6 +252,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
         self._stall.reset()
+        if self._recovery:
+            self._recovery.reset()
         if s.wheel_friction_range:
             low, high = s.wheel_friction_range
             self.world.set_wheel_friction(float(rng.uniform(low, high)))
@@ -254,6 +266,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         s, w = self.settings, self.settings.reward
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        if self._recovery:
+            action = np.asarray(self._recovery.act(self._state, (action[0], action[1])))
         left, right = self.action_mapping.to_wheel_speeds(action)
         self.world.command(left, right)
         self.world.step()
@@ -306,6 +320,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         truncated = not terminated and self.elapsed_s >= self.time_limit_s - 1e-9
         info["failure"] = failure
         info["reward_terms"] = terms
+        info["recovering"] = bool(self._recovery and self._recovery.active)
         return self._obs(), float(sum(terms.values())), terminated, truncated, info
 
     def close(self) -> None:

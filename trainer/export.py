@@ -20,6 +20,7 @@ import torch
 import yaml
 
 from protocols.contract import ONNX_INPUT, ONNX_OUTPUT, ActionMapping, PolicyContract
+from protocols.recovery import RecoverySettings
 from trainer.env import PpmcSettings
 
 OPSET = 17
@@ -120,8 +121,12 @@ def deterministic_module(trained: TrainedModel) -> torch.nn.Module:
     return module
 
 
-def export_onnx(source: str | Path, out: str | Path) -> tuple[Path, PolicyContract]:
-    """Write the ONNX file for the model at ``source``; returns its path and contract."""
+def export_onnx(
+    source: str | Path, out: str | Path, recovery: RecoverySettings | None = None
+) -> tuple[Path, PolicyContract]:
+    """Write the ONNX file for the model at ``source``; returns its path and contract. The
+    contract names the stall recovery of the run's env, or ``recovery`` where given (to ship
+    a policy trained without one together with one)."""
     import onnx
 
     trained = find_trained_model(source)
@@ -131,6 +136,7 @@ def export_onnx(source: str | Path, out: str | Path) -> tuple[Path, PolicyContra
         layout_name=s.layout,
         action=ActionMapping(s.physics.max_wheel_speed_rad_s),
         control_period_s=s.physics.control_period_s,
+        recovery=recovery or s.recovery,
     )
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -53,6 +53,7 @@ class EvalSpec:
     seed: int = 0
     cases: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = tuple(PAPER_CASES.items())
     stuck_time_s: float = STUCK_TIME_S
+    recovery: bool = True  # run the stall recovery the model names; False: the policy alone
 
     def __post_init__(self) -> None:
         if self.trials < 1:
@@ -85,8 +86,19 @@ def load_cases(path: Path) -> Cases:
     return cases
 
 
-def load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
-    """(policy, env settings it expects, a description) for any MODEL form."""
+def load_policy(model: str, recovery: bool = True) -> tuple[Policy, PpmcSettings, str]:
+    """(policy, env settings it expects, a description) for any MODEL form. The settings hold
+    the stall recovery the model was made with (its contract's, or its run's), unless
+    ``recovery`` is False."""
+    policy, settings, description = _load_policy(model)
+    if settings.recovery and not recovery:
+        return policy, replace(settings, recovery=None), description + " without its recovery"
+    if settings.recovery:
+        return policy, settings, description + " with its stall recovery"
+    return policy, settings, description
+
+
+def _load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
     if model == "scripted":
         from trainer.scripted import ego20_policy
 
@@ -97,7 +109,8 @@ def load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
 
         onnx_policy = OnnxPolicy(path)
         c = onnx_policy.contract
-        return onnx_policy.act, PpmcSettings(layout=c.layout_name), f"ONNX {path.name}"
+        settings = PpmcSettings(layout=c.layout_name, recovery=c.recovery)
+        return onnx_policy.act, settings, f"ONNX {path.name}"
     import torch
 
     from trainer.export import deterministic_module, find_trained_model
@@ -117,8 +130,8 @@ def load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
 _worker: dict[str, Any] = {}
 
 
-def _init_worker(model: str, stuck_time_s: float) -> None:
-    _worker["policy"], _worker["settings"], _ = load_policy(model)
+def _init_worker(model: str, stuck_time_s: float, recovery: bool) -> None:
+    _worker["policy"], _worker["settings"], _ = load_policy(model, recovery)
     _worker["stuck_time_s"] = stuck_time_s
     _worker["envs"] = {}
 
@@ -150,8 +163,8 @@ def _read_journal(journal: Path, header: dict[str, Any]) -> list[TrialResult]:
     if not lines or json.loads(lines[0]) != header:
         raise ValueError(
             f"{journal} holds the trials of another evaluation (model, maps, cases, trials, seed, "
-            "stuck time or physics differ); use another --out, or leave out --resume to start "
-            "afresh"
+            "stuck time, recovery or physics differ); use another --out, or leave out --resume "
+            "to start afresh"
         )
     done = []
     for i, line in enumerate(lines[1:], start=2):
@@ -192,7 +205,7 @@ def evaluate(
         bar = tqdm(
             total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress
         )
-        init_args = (spec.model, spec.stuck_time_s)
+        init_args = (spec.model, spec.stuck_time_s, spec.recovery)
         with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
             for result in pool.imap_unordered(_run_task, todo):
                 results.append(result)
@@ -433,6 +446,12 @@ def main(argv: list[str] | None = None) -> int:
         help="a trial stalled for S seconds fails, as the runtime's stuck failsafe would stop "
         f"the vehicle (default: {STUCK_TIME_S:g}; 0: off, DESIGN.md's protocol exactly)",
     )
+    parser.add_argument(
+        "--no-recovery",
+        action="store_true",
+        help="evaluate the policy alone, without the stall recovery (protocols.recovery) that "
+        "its contract or run names",
+    )
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument(
@@ -450,10 +469,11 @@ def main(argv: list[str] | None = None) -> int:
             trials=args.trials,
             seed=args.seed,
             stuck_time_s=args.stuck_time,
+            recovery=not args.no_recovery,
         )
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
-        _, settings, description = load_policy(spec.model)
+        _, settings, description = load_policy(spec.model, spec.recovery)
         results = evaluate(
             spec,
             args.workers,

@@ -74,16 +74,19 @@ def _env_trajectory(
     if through_pwm:
         waypoints = [as_flown(x, y) for x, y in waypoints]
     session = ort.InferenceSession(str(model), providers=["CPUExecutionProvider"])
-    meta = session.get_modelmeta().custom_metadata_map
-    layout = PolicyContract.from_metadata(meta).layout_name
+    contract = PolicyContract.from_metadata(session.get_modelmeta().custom_metadata_map)
     fails_off = {"stuck_time_s": 0.0, "max_turn_rad": 1e9} if steps is not None else {}
-    env = CloverPpmcEnv(map="1", layout=layout, **fails_off)
+    env = CloverPpmcEnv(
+        map="1", layout=contract.layout_name, recovery=contract.recovery, **fails_off
+    )
     try:
         obs, _ = env.reset(
             options={"waypoints": waypoints, "yaw_rad": start[2], "start_xy_m": start[:2]}
         )
         for _ in range(idle_steps):
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))
+        if env._recovery:  # the runtime's starts afresh with the mission, not with the sim
+            env._recovery.reset()
         path = []
         for _ in range(steps or 3000):
             action = session.run(None, {"obs": obs[None]})[0][0]
@@ -132,18 +135,25 @@ def test_lockstep_trajectory_matches_the_env(
     assert math.dist(stack_path[len(replay) - 1], waypoints[-1]) < 0.75
 
 
-def test_the_runtime_keeps_the_stall_clock_as_the_env_does(tmp_path: Path) -> None:
+@pytest.mark.parametrize("recovery", [False, True], ids=["policy", "policy+recovery"])
+def test_the_runtime_keeps_the_stall_clock_as_the_env_does(tmp_path: Path, recovery: bool) -> None:
     """An ego-21 policy that acts on nothing but the stall clock: the stack's path equals the
-    env's only if the runtime's clock is the env's, step for step."""
+    env's only if the runtime's clock is the env's, step for step. With a stall recovery in
+    its contract, only if the runtime also runs the recovery as the env does."""
+    from protocols.recovery import RecoverySettings
     from tests.policy_fixture import write_stall_escape_onnx
 
-    model = write_stall_escape_onnx(tmp_path / "stall.onnx")
+    settings = RecoverySettings() if recovery else None
+    model = write_stall_escape_onnx(tmp_path / "stall.onnx", settings)
     log = tmp_path / "path.csv"
     with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
         assert gcs.upload([(8.0, 8.0)]) == ACCEPTED
         assert gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
+    texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
+    maneuvers = [t for t in texts if t.startswith("Stalled: recovery maneuver")]
+    assert bool(maneuvers) == recovery, texts
     rows = _read_log(log)
     driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
     first = driving[0]

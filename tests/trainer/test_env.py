@@ -10,6 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import trainer
+from protocols.recovery import RecoverySettings
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.world import CloverWorld
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
@@ -201,6 +202,24 @@ def test_stuck_fails_with_the_fail_penalty() -> None:
     assert terminated and info["failure"] == "stuck"
     assert steps == 10  # 1.0 s of 0.1 s control steps
     assert info["reward_terms"]["fail"] == -50.0
+    env.close()
+
+
+def test_the_stall_recovery_drives_a_stalled_rover_and_says_so() -> None:
+    """Pinned, the rover goes nowhere: the recovery takes over after 1.4 s and commands its
+    maneuver (back up, then pivot counter-clockwise), which the wheels show."""
+    env = CloverPpmcEnv(map="flat", stuck_time_s=0.0, recovery=RecoverySettings())
+    env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
+    world = env.world
+    world._client.changeDynamics(world._rover, -1, mass=0)
+    recovering, wheels = [], []
+    for _ in range(30):
+        *_, info = env.step(FORWARD)
+        recovering.append(info["recovering"])
+        wheels.append(env._state.wheel_speeds_rad_s)
+    assert recovering == [False] * 14 + [True] * 15 + [False]
+    assert all(w < -1.5 for w in wheels[22])  # backing up
+    assert wheels[28][0] < -1.5 and wheels[28][2] > 1.5  # pivoting counter-clockwise
     env.close()
 
 

@@ -284,6 +284,32 @@ def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
     assert "| short | (1,0.5) -> (0,1.5) |" in (out / "table.md").read_text()
 
 
+def test_a_policy_ships_with_a_stall_recovery_and_is_evaluated_with_or_without_it(
+    tiny_run: Path, tmp_path: Path
+) -> None:
+    from protocols.recovery import RecoverySettings
+
+    onnx_path = tmp_path / "recovering.onnx"
+    args = ("--out", str(onnx_path), "--recovery", "--parity-samples", "200")
+    done = run("ppmc-export", str(tiny_run), *args)
+    assert done.returncode == 0 and "stall recovery" in done.stdout, done.stderr
+    meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
+    assert RecoverySettings.from_json(meta["ppmc.recovery"]) == RecoverySettings()
+
+    cases = tmp_path / "cases.json"
+    cases.write_text(json.dumps({"short": [[1.0, 0.5]]}))
+    for flags, recovery in (((), RecoverySettings().to_dict()), (("--no-recovery",), None)):
+        out = tmp_path / f"eval{len(flags)}"
+        done = run(
+            "ppmc-eval", str(onnx_path), "--maps", "flat", "--trials", "1", "--cases", str(cases),
+            "--out", str(out), "--no-progress", *flags,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        protocol = json.loads((out / "results.json").read_text())["protocol"]
+        assert protocol["env"]["recovery"] == recovery
+        assert ("with its stall recovery" in protocol["policy"]) == (recovery is not None)
+
+
 def test_onnx_matches_torch_over_10k_observations(tiny_run: Path, tmp_path: Path) -> None:
     from trainer.export import export_onnx
 

@@ -1,0 +1,173 @@
+"""Stall recovery: a scripted way out of the stalls the policy drives into and cannot leave.
+
+The shipped policies' remaining failures are stalls that last until the time runs out: a pivot
+on two wheels that do not grip, or the action chattering from one step to the next so the
+rover rocks in place at a few cm/s. :class:`~protocols.contract.StallClock` measures
+instantaneous speed, so it misses the rocking, and one step of the stage-7 reflex moves the
+rover enough to reset it, so the policy goes back to the same pivot (models/clover_ppmc.md).
+
+This watches net displacement instead. When the rover is driven but has moved less than
+``min_travel_m`` and turned less than ``min_turn_rad`` over the last ``window_s``, for
+``trigger_s``, it replaces the policy's action with a fixed maneuver. The default is to back
+up for 1 s, then pivot counter-clockwise for 0.5 s. After that the policy drives again. Real
+rover stacks do the same (the "recovery behaviours" of a navigation stack). Replayed with the
+shipped policy, the maneuver got 10 of the 14 failed test and held-out trials to their goals
+(models/clover_ppmc.md).
+
+The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
+trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:
+it takes the vehicle state, whose ``time_s`` is its clock, and the policy's action, and returns
+the action to command.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # contract.py imports this module for PolicyContract.recovery
+    from protocols.contract import VehicleState
+
+Step = tuple[float, float, float]
+"""One leg of the maneuver: (left action, right action, duration in s)."""
+
+_EPS_S = 1e-6
+
+
+@dataclass(frozen=True)
+class RecoverySettings:
+    """When a stall counts as one, and what to do about it. Actions are in the contract's
+    [-1, 1] units (``ActionMapping``)."""
+
+    window_s: float = 1.0
+    min_travel_m: float = 0.05
+    min_turn_rad: float = 0.1
+    trigger_s: float = 0.5
+    command_fraction: float = 0.2
+    maneuver: tuple[Step, ...] = ((-1.0, -1.0, 1.0), (-1.0, 1.0, 0.5))
+
+    def __post_init__(self) -> None:
+        for name in ("window_s", "min_travel_m", "min_turn_rad", "trigger_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"recovery {name} must be > 0, got {value!r}")
+        if not 0 < self.command_fraction <= 1:
+            raise ValueError(
+                f"recovery command_fraction must be in (0, 1], got {self.command_fraction!r}"
+            )
+        if not self.maneuver:
+            raise ValueError("recovery maneuver must have at least one step")
+        for step in self.maneuver:
+            if not (
+                len(step) == 3
+                and all(math.isfinite(v) for v in step)
+                and all(-1.0 <= v <= 1.0 for v in step[:2])
+                and step[2] > 0
+            ):
+                raise ValueError(
+                    "recovery maneuver steps must be (left, right, seconds) with left and right "
+                    f"in [-1, 1] and seconds > 0, got {step!r}"
+                )
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RecoverySettings:
+        """From a config mapping or the metadata's JSON; ValueError naming what is wrong."""
+        if not isinstance(d, dict):
+            raise ValueError(f"recovery must be a mapping, got {d!r}")
+        known = set(cls.__dataclass_fields__)
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown recovery setting(s): {', '.join(sorted(unknown))}")
+        kwargs = dict(d)
+        try:
+            if "maneuver" in kwargs:
+                kwargs["maneuver"] = tuple(tuple(float(v) for v in s) for s in kwargs["maneuver"])
+            for name in known - {"maneuver"}:
+                if name in kwargs:
+                    kwargs[name] = float(kwargs[name])
+        except (TypeError, ValueError):
+            raise ValueError(f"recovery settings must be numbers, got {d!r}") from None
+        return cls(**kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["maneuver"] = [list(s) for s in self.maneuver]
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> RecoverySettings:
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"recovery metadata is not JSON: {exc}") from None
+        return cls.from_dict(d)
+
+
+class StallRecovery:
+    """One per vehicle (or env). Call :meth:`act` once per control step with the state the
+    policy's observation was made from; :meth:`reset` when a new mission or episode starts."""
+
+    def __init__(self, settings: RecoverySettings | None = None) -> None:
+        self.settings = settings or RecoverySettings()
+        self._poses: deque[tuple[float, float, float, float]] = deque()
+        self.reset()
+
+    def reset(self) -> None:
+        self._poses.clear()
+        self._last_fraction = 0.0
+        self._last_time_s: float | None = None
+        self._maneuver_start_s: float | None = None
+        self.still_s = 0.0
+        self.maneuvers = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether the last :meth:`act` returned the maneuver rather than the policy's action."""
+        return self._maneuver_start_s is not None
+
+    def act(self, state: VehicleState, action: tuple[float, float]) -> tuple[float, float]:
+        """The action to command now: the maneuver's while one runs, else the policy's."""
+        s, now = self.settings, state.time_s
+        x, y, _ = state.position_m
+        self._poses.append((now, x, y, state.yaw_rad))
+        while len(self._poses) > 1 and self._poses[1][0] <= now - s.window_s + _EPS_S:
+            self._poses.popleft()
+        dt_s = 0.0 if self._last_time_s is None else max(0.0, now - self._last_time_s)
+        self._last_time_s = now
+
+        out = self._maneuver_action(now)
+        if out is None:
+            t0, x0, y0, yaw0 = self._poses[0]
+            full = now - t0 >= s.window_s - _EPS_S
+            still = (
+                full
+                and math.hypot(x - x0, y - y0) < s.min_travel_m
+                and abs(math.remainder(state.yaw_rad - yaw0, math.tau)) < s.min_turn_rad
+            )
+            driven = self._last_fraction >= s.command_fraction
+            self.still_s = self.still_s + dt_s if still and driven else 0.0
+            if self.still_s >= s.trigger_s - _EPS_S:
+                self.still_s = 0.0
+                self.maneuvers += 1
+                self._maneuver_start_s = now
+                out = self._maneuver_action(now)
+        result = out if out is not None else (float(action[0]), float(action[1]))
+        self._last_fraction = max(abs(min(max(v, -1.0), 1.0)) for v in result)
+        return result
+
+    def _maneuver_action(self, now: float) -> tuple[float, float] | None:
+        if self._maneuver_start_s is None:
+            return None
+        elapsed = now - self._maneuver_start_s
+        for left, right, duration_s in self.settings.maneuver:
+            if elapsed < duration_s - _EPS_S:
+                return (left, right)
+            elapsed -= duration_s
+        self._maneuver_start_s = None
+        return None

@@ -1,0 +1,105 @@
+"""The stall recovery: when it takes over, what it commands, and how it travels in a contract."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from protocols.contract import PolicyContract, VehicleState
+from protocols.recovery import RecoverySettings, StallRecovery
+
+BACK, SPIN = (-1.0, -1.0), (-1.0, 1.0)
+POLICY = (1.0, 0.1)
+
+
+def at(t_s: float, x_m: float = 0.0, yaw_rad: float = 0.0, speed_m_s: float = 0.0) -> VehicleState:
+    zero3 = (0.0, 0.0, 0.0)
+    return VehicleState(
+        t_s, (x_m, 0.0, 0.1), (speed_m_s, 0.0, 0.0), zero3, zero3,
+        0.0, 0.0, yaw_rad, (0.0,) * 4, (0.0,) * 4,
+    )  # fmt: skip
+
+
+def drive(recovery: StallRecovery, poses: list[tuple[float, float]], action=POLICY) -> list:
+    """Feed (x, yaw) poses at 10 Hz; the commanded actions."""
+    return [recovery.act(at(0.1 * i, x, yaw), action) for i, (x, yaw) in enumerate(poses)]
+
+
+def test_a_rover_that_does_not_get_anywhere_backs_up_then_pivots_then_drives_again() -> None:
+    recovery = StallRecovery()
+    # Rocking +-3 cm at 3 cm/s: StallClock sees motion, net displacement is nil.
+    rocking = [(0.03 * (i % 2), 0.0) for i in range(40)]
+    out = drive(recovery, rocking)
+    # The window is full from 1.0 s (step 10); its fifth still step triggers the maneuver.
+    assert out[:14] == [POLICY] * 14
+    assert out[14:24] == [BACK] * 10
+    assert out[24:29] == [SPIN] * 5
+    # Still going nowhere: the policy gets four more steps, and the fifth brings the maneuver.
+    assert out[29:33] == [POLICY] * 4 and out[33] == BACK
+    assert recovery.maneuvers == 2 and recovery.active
+
+
+def test_driving_turning_or_standing_still_unpowered_never_triggers_it() -> None:
+    for poses, action in (
+        ([(0.02 * i, 0.0) for i in range(60)], POLICY),  # 20 cm/s
+        ([(0.0, 0.02 * i) for i in range(60)], POLICY),  # pivoting at 0.2 rad/s
+        ([(0.0, 0.0)] * 60, (0.1, -0.1)),  # commanded below 20 %: holding still on purpose
+    ):
+        recovery = StallRecovery()
+        assert drive(recovery, poses, action) == [action] * 60
+        assert recovery.maneuvers == 0
+
+
+def test_the_yaw_window_wraps_at_pi() -> None:
+    recovery = StallRecovery()
+    poses = [(0.0, math.pi - 0.01 if i % 2 else -math.pi + 0.01) for i in range(20)]
+    assert BACK in drive(recovery, poses)
+
+
+def test_the_maneuver_follows_the_state_clock_and_reset_forgets_a_stall() -> None:
+    recovery = StallRecovery(RecoverySettings(trigger_s=0.2, maneuver=((0.5, 0.5, 0.3),)))
+    # 20 Hz: the window and trigger are in seconds, not steps.
+    out = [recovery.act(at(0.05 * i), POLICY) for i in range(40)]
+    start = out.index((0.5, 0.5))
+    assert start == 23  # the window is full at step 20, the fourth still step triggers
+    assert out[start : start + 6] == [(0.5, 0.5)] * 6 and out[start + 6] == POLICY
+    recovery = StallRecovery()
+    drive(recovery, [(0.0, 0.0)] * 13)
+    recovery.reset()
+    assert drive(recovery, [(0.0, 0.0)] * 14) == [POLICY] * 14
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("window_s", 0.0),
+        ("min_travel_m", -1.0),
+        ("trigger_s", math.nan),
+        ("command_fraction", 1.5),
+        ("maneuver", ()),
+        ("maneuver", ((2.0, 0.0, 1.0),)),
+        ("maneuver", ((0.0, 0.0, 0.0),)),
+    ],
+)
+def test_settings_refuse_bad_values(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match="recovery"):
+        RecoverySettings(**{field: value})  # type: ignore[arg-type]
+
+
+def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> None:
+    custom = RecoverySettings(trigger_s=0.7, maneuver=((-0.5, -1.0, 2.0),))
+    contract = PolicyContract(layout_name="ego-21", recovery=custom)
+    meta = contract.to_metadata()
+    assert PolicyContract.from_metadata(meta) == contract
+    assert "ppmc.recovery" not in PolicyContract().to_metadata()
+    assert PolicyContract.from_metadata(PolicyContract().to_metadata()).recovery is None
+    for bad, message in (
+        ("{", "not JSON"),
+        ('{"trigger": 1}', "unknown recovery setting"),
+        ('{"trigger_s": "soon"}', "must be numbers"),
+        ('{"maneuver": [[0, 0]]}', "maneuver steps"),
+        ("[]", "must be a mapping"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            PolicyContract.from_metadata(meta | {"ppmc.recovery": bad})
