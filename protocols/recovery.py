@@ -43,11 +43,13 @@ class RecoverySettings:
     [-1, 1] units (``ActionMapping``)."""
 
     window_s: float = 1.0
-    min_travel_m: float = 0.05
-    min_turn_rad: float = 0.1
+    min_travel_m: float = 0.02
+    min_turn_rad: float = 0.03
     trigger_s: float = 0.5
     command_fraction: float = 0.2
-    maneuver: tuple[Step, ...] = ((-1.0, -1.0, 1.0), (-1.0, 1.0, 0.5))
+    # Tried in turn, one per stall, then from the first again: where one maneuver leaves the
+    # rover stuck, the next may not.
+    maneuvers: tuple[tuple[Step, ...], ...] = (((-1.0, -1.0, 1.0), (-1.0, 1.0, 0.5)),)
 
     def __post_init__(self) -> None:
         for name in ("window_s", "min_travel_m", "min_turn_rad", "trigger_s"):
@@ -58,9 +60,9 @@ class RecoverySettings:
             raise ValueError(
                 f"recovery command_fraction must be in (0, 1], got {self.command_fraction!r}"
             )
-        if not self.maneuver:
-            raise ValueError("recovery maneuver must have at least one step")
-        for step in self.maneuver:
+        if not self.maneuvers or not all(self.maneuvers):
+            raise ValueError("recovery maneuvers must be at least one, each of at least one step")
+        for step in (step for maneuver in self.maneuvers for step in maneuver):
             if not (
                 len(step) == 3
                 and all(math.isfinite(v) for v in step)
@@ -68,7 +70,7 @@ class RecoverySettings:
                 and step[2] > 0
             ):
                 raise ValueError(
-                    "recovery maneuver steps must be (left, right, seconds) with left and right "
+                    "recovery maneuvers' steps must be (left, right, seconds) with left and right "
                     f"in [-1, 1] and seconds > 0, got {step!r}"
                 )
 
@@ -83,9 +85,12 @@ class RecoverySettings:
             raise ValueError(f"unknown recovery setting(s): {', '.join(sorted(unknown))}")
         kwargs = dict(d)
         try:
-            if "maneuver" in kwargs:
-                kwargs["maneuver"] = tuple(tuple(float(v) for v in s) for s in kwargs["maneuver"])
-            for name in known - {"maneuver"}:
+            if "maneuvers" in kwargs:
+                kwargs["maneuvers"] = tuple(
+                    tuple(tuple(float(v) for v in step) for step in maneuver)
+                    for maneuver in kwargs["maneuvers"]
+                )
+            for name in known - {"maneuvers"}:
                 if name in kwargs:
                     kwargs[name] = float(kwargs[name])
         except (TypeError, ValueError):
@@ -94,7 +99,7 @@ class RecoverySettings:
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
-        d["maneuver"] = [list(s) for s in self.maneuver]
+        d["maneuvers"] = [[list(step) for step in maneuver] for maneuver in self.maneuvers]
         return d
 
     def to_json(self) -> str:
@@ -124,7 +129,7 @@ class StallRecovery:
         self._last_time_s: float | None = None
         self._maneuver_start_s: float | None = None
         self.still_s = 0.0
-        self.maneuvers = 0
+        self.started = 0
 
     @property
     def active(self) -> bool:
@@ -154,7 +159,7 @@ class StallRecovery:
             self.still_s = self.still_s + dt_s if still and driven else 0.0
             if self.still_s >= s.trigger_s - _EPS_S:
                 self.still_s = 0.0
-                self.maneuvers += 1
+                self.started += 1
                 self._maneuver_start_s = now
                 out = self._maneuver_action(now)
         result = out if out is not None else (float(action[0]), float(action[1]))
@@ -165,7 +170,8 @@ class StallRecovery:
         if self._maneuver_start_s is None:
             return None
         elapsed = now - self._maneuver_start_s
-        for left, right, duration_s in self.settings.maneuver:
+        maneuvers = self.settings.maneuvers
+        for left, right, duration_s in maneuvers[(self.started - 1) % len(maneuvers)]:
             if elapsed < duration_s - _EPS_S:
                 return (left, right)
             elapsed -= duration_s

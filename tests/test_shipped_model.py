@@ -6,6 +6,7 @@ from pathlib import Path
 
 import onnx
 
+from protocols.recovery import RecoverySettings
 from runtime.policy import Policy
 from trainer.env import CloverPpmcEnv, PpmcSettings
 from trainer.evaluate import run_trial
@@ -20,6 +21,7 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
     policy = Policy(path)
     assert policy.contract.layout_name == "ego-21"
     assert policy.contract.robot == "CLOVER"
+    assert policy.contract.recovery == RecoverySettings()  # run by whoever flies it
     before = Policy(MODELS / "clover_ppmc_ego20.onnx")  # the policy shipped before, kept
     assert before.contract.layout_name == "ego-20"
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
@@ -32,7 +34,8 @@ def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
     """Ten start headings, not one: policies of this project have failed up to one trial in
     ten (stage 3: 317/360 in the model card), so one trial would test luck."""
     policy = Policy(MODELS / "clover_ppmc.onnx")
-    env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=policy.contract.layout_name))
+    c = policy.contract
+    env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=c.layout_name, recovery=c.recovery))
     trials = [
         run_trial(env, policy.act, "short", [(2.0, 1.0), (-1.0, 3.0)], seed=seed)
         for seed in range(10)

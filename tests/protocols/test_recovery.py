@@ -37,7 +37,7 @@ def test_a_rover_that_does_not_get_anywhere_backs_up_then_pivots_then_drives_aga
     assert out[24:29] == [SPIN] * 5
     # Still going nowhere: the policy gets four more steps, and the fifth brings the maneuver.
     assert out[29:33] == [POLICY] * 4 and out[33] == BACK
-    assert recovery.maneuvers == 2 and recovery.active
+    assert recovery.started == 2 and recovery.active
 
 
 def test_driving_turning_or_standing_still_unpowered_never_triggers_it() -> None:
@@ -48,7 +48,7 @@ def test_driving_turning_or_standing_still_unpowered_never_triggers_it() -> None
     ):
         recovery = StallRecovery()
         assert drive(recovery, poses, action) == [action] * 60
-        assert recovery.maneuvers == 0
+        assert recovery.started == 0
 
 
 def test_the_yaw_window_wraps_at_pi() -> None:
@@ -58,7 +58,7 @@ def test_the_yaw_window_wraps_at_pi() -> None:
 
 
 def test_the_maneuver_follows_the_state_clock_and_reset_forgets_a_stall() -> None:
-    recovery = StallRecovery(RecoverySettings(trigger_s=0.2, maneuver=((0.5, 0.5, 0.3),)))
+    recovery = StallRecovery(RecoverySettings(trigger_s=0.2, maneuvers=(((0.5, 0.5, 0.3),),)))
     # 20 Hz: the window and trigger are in seconds, not steps.
     out = [recovery.act(at(0.05 * i), POLICY) for i in range(40)]
     start = out.index((0.5, 0.5))
@@ -77,9 +77,9 @@ def test_the_maneuver_follows_the_state_clock_and_reset_forgets_a_stall() -> Non
         ("min_travel_m", -1.0),
         ("trigger_s", math.nan),
         ("command_fraction", 1.5),
-        ("maneuver", ()),
-        ("maneuver", ((2.0, 0.0, 1.0),)),
-        ("maneuver", ((0.0, 0.0, 0.0),)),
+        ("maneuvers", ()),
+        ("maneuvers", (((2.0, 0.0, 1.0),),)),
+        ("maneuvers", (((0.0, 0.0, 0.0),),)),
     ],
 )
 def test_settings_refuse_bad_values(field: str, value: object) -> None:
@@ -88,7 +88,7 @@ def test_settings_refuse_bad_values(field: str, value: object) -> None:
 
 
 def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> None:
-    custom = RecoverySettings(trigger_s=0.7, maneuver=((-0.5, -1.0, 2.0),))
+    custom = RecoverySettings(trigger_s=0.7, maneuvers=(((-0.5, -1.0, 2.0),),))
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
     assert PolicyContract.from_metadata(meta) == contract
@@ -98,7 +98,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         ("{", "not JSON"),
         ('{"trigger": 1}', "unknown recovery setting"),
         ('{"trigger_s": "soon"}', "must be numbers"),
-        ('{"maneuver": [[0, 0]]}', "maneuver steps"),
+        ('{"maneuvers": [[[0, 0]]]}', "steps must be"),
         ("[]", "must be a mapping"),
     ):
         with pytest.raises(ValueError, match=message):

@@ -205,6 +205,15 @@ def test_stuck_fails_with_the_fail_penalty() -> None:
     env.close()
 
 
+def test_a_config_names_the_stall_recovery_and_it_survives_the_run_folder() -> None:
+    settings = PpmcSettings.from_kwargs(recovery={"trigger_s": 1.0})
+    assert settings.recovery == RecoverySettings(trigger_s=1.0)
+    assert PpmcSettings.from_kwargs(**settings.to_dict()) == settings
+    assert PpmcSettings.from_kwargs(**PpmcSettings().to_dict()).recovery is None
+    with pytest.raises(ValueError, match="unknown recovery setting"):
+        PpmcSettings.from_kwargs(recovery={"after_s": 1.0})
+
+
 def test_the_stall_recovery_drives_a_stalled_rover_and_says_so() -> None:
     """Pinned, the rover goes nowhere: the recovery takes over after 1.4 s and commands its
     maneuver (back up, then pivot counter-clockwise), which the wheels show."""
