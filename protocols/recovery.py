@@ -8,11 +8,12 @@ rover enough to reset it, so the policy goes back to the same pivot (models/clov
 
 This watches net displacement instead. When the rover is driven but has moved less than
 ``min_travel_m`` and turned less than ``min_turn_rad`` over the last ``window_s``, for
-``trigger_s``, it replaces the policy's action with a fixed maneuver. The default is to back
-up for 1 s, then pivot counter-clockwise for 0.5 s. After that the policy drives again. Real
-rover stacks do the same (the "recovery behaviours" of a navigation stack). Replayed with the
-shipped policy, the maneuver got 10 of the 14 failed test and held-out trials to their goals
-(models/clover_ppmc.md).
+``trigger_s``, it replaces the policy's action with a fixed maneuver: by default it backs up
+for 1 s, then pivots counter-clockwise for 0.5 s, and then the policy drives again. Real rover
+stacks do the same (the "recovery behaviours" of a navigation stack). The thresholds are tight
+(2 cm and 0.03 rad in 1 s) because looser ones (5 cm, 0.1 rad) also caught slow pivots that
+the policy finishes by itself, and the maneuver then undid them over and over
+(models/clover_ppmc.md, "Stall recovery").
 
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:

@@ -47,6 +47,7 @@ class TrialResult:
     shortest_m: float
     waypoints_reached: int
     path_xyz_m: list[tuple[float, float, float]] = field(repr=False)
+    recoveries: int = 0  # stall recovery maneuvers (protocols.recovery) the trial needed
 
     @property
     def spl(self) -> float:
@@ -75,9 +76,12 @@ def run_trial(
         seed=seed, options={"waypoints": list(waypoints), "yaw_rad": yaw, "start_xy_m": start}
     )
     path = [info["position_m"]]
+    recoveries, recovering = 0, False
     while True:
         obs, _, terminated, truncated, info = env.step(policy(obs))
         path.append(info["position_m"])
+        recoveries += info["recovering"] and not recovering
+        recovering = info["recovering"]
         if terminated or truncated:
             break
     xy = np.asarray(path)[:, :2]
@@ -95,6 +99,7 @@ def run_trial(
         shortest_m=shortest,
         waypoints_reached=int(info["goal_index"]),
         path_xyz_m=[tuple(p) for p in path],
+        recoveries=recoveries,
     )
 
 
@@ -110,6 +115,7 @@ def summarize(trials: Sequence[TrialResult]) -> dict[str, Any]:
         "spl": float(np.mean([t.spl for t in trials])),
         "mean_time_s": float(np.mean([t.time_s for t in ok])) if ok else None,
         "failures": sorted({t.failure for t in trials if t.failure}),
+        "recoveries": sum(t.recoveries for t in trials),
     }
 
 

@@ -277,6 +277,8 @@ def write_outputs(
         "trials": len(results),
         "successes": sum(r.success for r in results),
         "spl": float(np.mean([r.spl for r in results])),
+        "recoveries": sum(r.recoveries for r in results),
+        "trials_with_recoveries": sum(r.recoveries > 0 for r in results),
     }
     trials = [
         {k: v for k, v in asdict(r).items() if k != "path_xyz_m"} | {"spl": r.spl} for r in results
@@ -316,6 +318,12 @@ def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]], total: dict[s
         f"mean SPL {total['spl']:.3f}.",
         "",
     ]
+    if total["recoveries"]:
+        lines += [
+            f"Stall recovery: {total['recoveries']} maneuvers in "
+            f"{total['trials_with_recoveries']} of the {total['trials']} trials.",
+            "",
+        ]
     return "\n".join(lines)
 
 

@@ -14,7 +14,7 @@ from protocols.recovery import RecoverySettings
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.world import CloverWorld
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
-from trainer.evaluate import evaluation_settings
+from trainer.evaluate import evaluation_settings, run_trial
 
 FORWARD = np.array([1.0, 1.0], dtype=np.float32)
 STOP = np.zeros(2, dtype=np.float32)
@@ -217,7 +217,7 @@ def test_a_config_names_the_stall_recovery_and_it_survives_the_run_folder() -> N
 def test_the_stall_recovery_drives_a_stalled_rover_and_says_so() -> None:
     """Pinned, the rover goes nowhere: the recovery takes over after 1.4 s and commands its
     maneuver (back up, then pivot counter-clockwise), which the wheels show."""
-    env = CloverPpmcEnv(map="flat", stuck_time_s=0.0, recovery=RecoverySettings())
+    env = CloverPpmcEnv(map="flat", stuck_time_s=0.0, time_limit_s=1.0, recovery=RecoverySettings())
     env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
     world = env.world
     world._client.changeDynamics(world._rover, -1, mass=0)
@@ -229,6 +229,10 @@ def test_the_stall_recovery_drives_a_stalled_rover_and_says_so() -> None:
     assert recovering == [False] * 14 + [True] * 15 + [False]
     assert all(w < -1.5 for w in wheels[22])  # backing up
     assert wheels[28][0] < -1.5 and wheels[28][2] > 1.5  # pivoting counter-clockwise
+    # An evaluation trial counts the maneuvers: one per 1.9 s (1.5 s of maneuver, 0.4 s of
+    # policy), over the 10 s budget of a 1 m leg.
+    trial = run_trial(env, lambda obs: FORWARD, "pinned", [(1.0, 0.0)], seed=0)
+    assert not trial.success and trial.recoveries == 5
     env.close()
 
 

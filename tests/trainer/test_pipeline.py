@@ -305,9 +305,11 @@ def test_a_policy_ships_with_a_stall_recovery_and_is_evaluated_with_or_without_i
             "--out", str(out), "--no-progress", *flags,
         )  # fmt: skip
         assert done.returncode == 0, done.stderr
-        protocol = json.loads((out / "results.json").read_text())["protocol"]
-        assert protocol["env"]["recovery"] == recovery
-        assert ("with its stall recovery" in protocol["policy"]) == (recovery is not None)
+        doc = json.loads((out / "results.json").read_text())
+        assert doc["protocol"]["env"]["recovery"] == recovery
+        assert ("with its stall recovery" in doc["protocol"]["policy"]) == (recovery is not None)
+        assert doc["total"]["recoveries"] == sum(t["recoveries"] for t in doc["trials"])
+        assert doc["rows"][0]["recoveries"] == doc["total"]["recoveries"]
 
 
 def test_onnx_matches_torch_over_10k_observations(tiny_run: Path, tmp_path: Path) -> None:
