@@ -321,10 +321,10 @@ class Runtime:
         policy's (finite) action with its maneuver; the ground station hears of each one."""
         if self.recovery is None:
             return command
-        started = self.recovery.maneuvers
+        started = self.recovery.started
         left, right = self.recovery.act(state, (float(action[0]), float(action[1])))
-        if self.recovery.maneuvers > started:
-            text = f"Stalled: recovery maneuver {self.recovery.maneuvers}"
+        if self.recovery.started > started:
+            text = f"Stalled: recovery maneuver {self.recovery.started}"
             self._send([_statustext(SEVERITY_INFO, text)])
         return self.mapping.to_wheel_speeds((left, right))
 
