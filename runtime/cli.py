@@ -382,7 +382,8 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         type=Path,
         help="exported PPMC ONNX policy; refused before arming if its contract, version or "
-        "input shape is not one this runtime knows",
+        "input shape is not one this runtime knows. A stall recovery its contract names "
+        "(protocols/recovery.py) runs between the policy and the wheels",
     )
     parser.add_argument(
         "--gcs",
