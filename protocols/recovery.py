@@ -40,8 +40,11 @@ _EPS_S = 1e-6
 
 @dataclass(frozen=True)
 class RecoverySettings:
-    """When a stall counts as one, and what to do about it. Actions are in the contract's
-    [-1, 1] units (``ActionMapping``)."""
+    """When a stall counts as one, and what to do about it. The rover is *still* when over the
+    last ``window_s`` it moved less than ``min_travel_m`` and turned less than
+    ``min_turn_rad``; a stall is ``trigger_s`` of still while a wheel is commanded at
+    ``command_fraction`` of top speed or more. Actions are in the contract's [-1, 1] units
+    (``ActionMapping``)."""
 
     window_s: float = 1.0
     min_travel_m: float = 0.02
