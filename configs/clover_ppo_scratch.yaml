@@ -3,6 +3,7 @@
 # wheel contact) in one run from random weights, to measure how far 30 minutes of training on
 # the 2-core machine get (the issue's target: 360/360 within 30 minutes).
 # `ppmc-train --config configs/clover_ppo_scratch.yaml --out runs/clover_ppo_scratch`
+# Measured (models/clover_ppmc.md, "From scratch in 30 minutes"): 24.4 min, 320/360 on the test.
 algo: ppo
 seed: 12
 total_timesteps: 700000
