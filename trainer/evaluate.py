@@ -76,12 +76,9 @@ def run_trial(
         seed=seed, options={"waypoints": list(waypoints), "yaw_rad": yaw, "start_xy_m": start}
     )
     path = [info["position_m"]]
-    recoveries, recovering = 0, False
     while True:
         obs, _, terminated, truncated, info = env.step(policy(obs))
         path.append(info["position_m"])
-        recoveries += info["recovering"] and not recovering
-        recovering = info["recovering"]
         if terminated or truncated:
             break
     xy = np.asarray(path)[:, :2]
@@ -99,7 +96,7 @@ def run_trial(
         shortest_m=shortest,
         waypoints_reached=int(info["goal_index"]),
         path_xyz_m=[tuple(p) for p in path],
-        recoveries=recoveries,
+        recoveries=info["recoveries"],
     )
 
 
