@@ -6,13 +6,15 @@
    same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
    machine could do if training cost nothing but physics.
 2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
-   for ``--steps`` env steps; env steps/s = SB3's own ``time/fps`` at the end (steps / wall time
+   for ``--steps`` env steps, twice for an on-policy algorithm: with SB3's lockstep
+   ``SubprocVecEnv`` (``rollout_workers: 0``) and with one rollout worker per core
+   (``trainer.rollouts``); env steps/s = SB3's own ``time/fps`` at the end (steps / wall time
    of ``learn``, PPO updates included), read from the run's TensorBoard log. Starting the env
    processes (about 10 s for 8 envs: pybullet import and the heightfield) comes before ``learn``
    and is reported apart.
-Prints both and the ratio (target >= 0.75), and where training's time goes: the mean wall time
-of a rollout (the env workers stepping, the policy choosing actions) and of a PPO update, as the
-run logged them (``time/rollout_s``, ``time/update_s``).
+Prints each and its ratio to the limit (target >= 0.75), and where training's time goes: the
+mean wall time of a rollout (the env workers stepping, the policy choosing actions) and of an
+update, as the run logged them (``time/rollout_s``, ``time/update_s``).
 """
 
 from __future__ import annotations
@@ -71,17 +73,6 @@ def main() -> None:
         rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
     limit = sum(rates)
 
-    config = replace(
-        config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
-    )
-    with tempfile.TemporaryDirectory() as tmp:
-        start = time.perf_counter()
-        train(config, Path(tmp) / "run", progress=False)
-        wall = time.perf_counter() - start
-        tb = Path(tmp) / "run" / "tb"
-        rate = _scalars(tb, "time/fps")[-1]
-        rollout_s = float(np.mean(_scalars(tb, "time/rollout_s")))
-        update_s = float(np.mean(_scalars(tb, "time/update_s")))
     print(
         f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
         f"solver iterations {config.env.physics.solver_iterations}"
@@ -90,15 +81,28 @@ def main() -> None:
         f"physics limit, {cores} processes  {limit:8.1f} control steps/s "
         f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
     )
-    print(
-        f"training                   {rate:8.1f} env steps/s (SB3 fps, PPO updates included; "
-        f"{args.steps} steps in {wall:.0f} s with env start-up)"
+    config = replace(
+        config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
     )
-    print(f"training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
-    print(
-        f"per iteration: rollout {rollout_s:.2f} s, update {update_s:.2f} s "
-        f"({update_s / (rollout_s + update_s):.0%} of the time)"
-    )
+    for workers in (0, cores) if config.algo in ("ppo", "a2c", "acktr") else (0,):
+        how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
+        with tempfile.TemporaryDirectory() as tmp:
+            start = time.perf_counter()
+            train(replace(config, rollout_workers=workers), Path(tmp) / "run", progress=False)
+            wall = time.perf_counter() - start
+            tb = Path(tmp) / "run" / "tb"
+            rate = _scalars(tb, "time/fps")[-1]
+            rollout_s = float(np.mean(_scalars(tb, "time/rollout_s")))
+            update_s = float(np.mean(_scalars(tb, "time/update_s")))
+        print(
+            f"training, {how:24s} {rate:8.1f} env steps/s (SB3 fps, updates included; "
+            f"{args.steps} steps in {wall:.0f} s with env start-up)"
+        )
+        print(f"  training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
+        print(
+            f"  per iteration: rollout {rollout_s:.2f} s, update {update_s:.2f} s "
+            f"({update_s / (rollout_s + update_s):.0%} of the time)"
+        )
 
 
 if __name__ == "__main__":

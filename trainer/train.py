@@ -45,6 +45,11 @@ class TrainConfig:
     """0: no training, only the model as initialized (``init_from``, ``stall_reflex``,
     ``desaturate_steps``) saved."""
     n_envs: int = 0  # 0: two envs per CPU core
+    rollout_workers: int = 0
+    """0: SB3's ``SubprocVecEnv``, one process per env, stepping in lockstep with the policy in
+    the main process. N (PPO, A2C, ACKTR): N processes that share the envs and each run whole
+    rollouts with a copy of the actor (``trainer.rollouts``), the same algorithm without a
+    message per step; 2x the training throughput on the 2-core machine (README)."""
     env: PpmcSettings = field(default_factory=PpmcSettings)
     hyperparams: dict[str, Any] = field(default_factory=dict)
     net_arch: tuple[int, ...] = (80, 80, 80, 80, 80)
@@ -95,6 +100,13 @@ class TrainConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.n_envs < 0:
             raise ValueError(f"n_envs must be >= 0, got {self.n_envs}")
+        if not 0 <= self.rollout_workers <= self.num_envs:
+            raise ValueError(
+                f"rollout_workers must be in 0..{self.num_envs} (the envs), "
+                f"got {self.rollout_workers}"
+            )
+        if self.rollout_workers and self.algo not in ("ppo", "a2c", "acktr"):
+            raise ValueError("rollout_workers needs an on-policy algo: ppo, a2c or acktr")
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be tanh or relu, got {self.activation!r}")
         unknown = [c for c in self.eval_cases if c not in PAPER_CASES]
@@ -185,13 +197,17 @@ def git_revision() -> str:
 
 
 def _algo_class(name: str) -> Any:
+    """The algorithm; the on-policy ones collect from ``RolloutWorkers`` when given them."""
+    import stable_baselines3 as sb3
+
+    from trainer.rollouts import with_worker_rollouts
+
     if name == "acktr":
         from trainer.acktr import ACKTR
 
-        return ACKTR
-    import stable_baselines3 as sb3
-
-    return getattr(sb3, name.upper())
+        return with_worker_rollouts(ACKTR)
+    cls = getattr(sb3, name.upper())
+    return with_worker_rollouts(cls) if name in ("ppo", "a2c") else cls
 
 
 def _schedule(value: Any) -> Any:
@@ -202,10 +218,13 @@ def _schedule(value: Any) -> Any:
     return value
 
 
-def make_vec_env(settings: list[PpmcSettings], seed: int) -> Any:
-    """One monitored env per entry of ``settings``, env i seeded ``seed + i``."""
+def make_vec_env(settings: list[PpmcSettings], seed: int, rollout_workers: int = 0) -> Any:
+    """One monitored env per entry of ``settings``, env i seeded ``seed + i``; in
+    ``rollout_workers`` processes (``TrainConfig.rollout_workers``) or SB3's usual way (0)."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from trainer.rollouts import RolloutWorkers
 
     def thunk(rank: int) -> Any:
         def make() -> Any:
@@ -216,6 +235,8 @@ def make_vec_env(settings: list[PpmcSettings], seed: int) -> Any:
         return make
 
     fns = [thunk(i) for i in range(len(settings))]
+    if rollout_workers:
+        return RolloutWorkers(fns, rollout_workers, seed=seed)
     if len(fns) == 1:
         return DummyVecEnv(fns)
     return SubprocVecEnv(fns, start_method="forkserver")
@@ -270,7 +291,8 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     (out / "git_rev.txt").write_text(git_revision() + "\n")
     n_envs = config.num_envs
-    venv = make_vec_env([config.env_settings(i) for i in range(n_envs)], config.seed)
+    settings = [config.env_settings(i) for i in range(n_envs)]
+    venv = make_vec_env(settings, config.seed, config.rollout_workers)
     cls = _algo_class(config.algo)
     last = _last_checkpoint(out) if resume else None
     if resume and last is None:

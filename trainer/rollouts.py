@@ -1,0 +1,332 @@
+"""Whole rollouts collected in the env workers, for SB3's on-policy algorithms (PPO, A2C, ACKTR).
+
+SB3's ``SubprocVecEnv`` steps in lockstep with the policy: at every step the main process runs
+the policy and sends each worker one action, and each worker blocks until it comes. On the
+2-core training machine that block-and-wake costs about as much as the physics (README,
+"Training throughput"). Here each worker process holds a share of the envs and a copy of the
+actor, and runs a whole rollout of ``n_steps`` on its own: no message crosses a process
+boundary until the rollout is done.
+
+The algorithm is unchanged. The actor's weights go to the workers at the start of each rollout,
+so every action still comes from the current policy's Gaussian (mean + std * noise, clipped to
+the action bounds by the worker as SB3 clips it). The main process then computes the values
+and log-probabilities of the whole rollout in one batch, and replays it step by step through
+the same wrappers (``VecNormalize``), callbacks and buffer code as SB3's own
+``collect_rollouts``. Only the noise comes from the workers' generators instead of torch's.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+
+
+@dataclass(frozen=True)
+class Actor:
+    """The deterministic part of an SB3 ``ActorCriticPolicy``'s actor, as numpy arrays: the
+    hidden layers, their activation, the action layer, and the Gaussian's log std."""
+
+    hidden: tuple[tuple[np.ndarray, np.ndarray], ...]
+    activation: str
+    out: tuple[np.ndarray, np.ndarray]
+    log_std: np.ndarray
+
+    @classmethod
+    def of(cls, policy: Any) -> Actor:
+        """Refuses a policy whose actor is not a plain MLP on the raw observation, which the
+        workers could not reproduce."""
+        import torch
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        if not isinstance(policy.action_dist, DiagGaussianDistribution) or not isinstance(
+            policy.pi_features_extractor, FlattenExtractor
+        ):
+            raise ValueError("worker rollouts need a Gaussian MLP policy (MlpPolicy, no gSDE)")
+        hidden, activation = [], ""
+        for module in policy.mlp_extractor.policy_net:
+            if isinstance(module, torch.nn.Linear):
+                hidden.append(_arrays(module))
+            elif isinstance(module, torch.nn.Tanh | torch.nn.ReLU):
+                name = "tanh" if isinstance(module, torch.nn.Tanh) else "relu"
+                if activation not in ("", name):
+                    raise ValueError("worker rollouts need one activation in the actor")
+                activation = name
+            else:
+                raise ValueError(f"worker rollouts cannot run a {type(module).__name__} layer")
+        log_std = policy.log_std.detach().cpu().numpy().astype(np.float32)
+        return cls(tuple(hidden), activation or "tanh", _arrays(policy.action_net), log_std)
+
+    def mean(self, obs: np.ndarray) -> np.ndarray:
+        h = obs.astype(np.float32)
+        for weight, bias in self.hidden:
+            h = h @ weight.T + bias
+            h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
+        weight, bias = self.out
+        return h @ weight.T + bias  # type: ignore[no-any-return]
+
+    def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        mean = self.mean(obs)
+        noise = rng.standard_normal(mean.shape, dtype=np.float32)
+        return mean + np.exp(self.log_std) * noise  # type: ignore[no-any-return]
+
+
+def _arrays(layer: Any) -> tuple[np.ndarray, np.ndarray]:
+    return (
+        layer.weight.detach().cpu().numpy().astype(np.float32),
+        layer.bias.detach().cpu().numpy().astype(np.float32),
+    )
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """``n_steps`` of every env: the observations the actions were chosen at
+    (``[n_steps, n_envs, obs]``) and the sampled actions before clipping."""
+
+    obs: np.ndarray
+    actions: np.ndarray
+
+
+def _worker(remote: Any, env_fns: CloudpickleWrapper, seed: int) -> None:
+    """A worker's loop: a ``DummyVecEnv`` of its envs (SB3's own auto-reset and info
+    conventions), driven per step or for a whole rollout."""
+    envs = DummyVecEnv(env_fns.var)
+    rng = np.random.default_rng(seed)
+    obs: Any = None
+    low, high = envs.action_space.low, envs.action_space.high  # type: ignore[attr-defined]
+    while True:
+        try:
+            cmd, data = remote.recv()
+        except EOFError:
+            break
+        if cmd == "reset":
+            envs._seeds, envs._options = data
+            obs = envs.reset()
+            remote.send((obs, envs.reset_infos))
+        elif cmd == "step":
+            obs, rewards, dones, infos = envs.step(data)
+            remote.send((obs, rewards, dones, infos, list(envs.reset_infos)))
+        elif cmd == "collect":
+            actor, n_steps = data
+            seen, sampled, steps = [], [], []
+            for _ in range(n_steps):
+                actions = actor.sample(obs, rng)
+                seen.append(obs)
+                sampled.append(actions)
+                obs, rewards, dones, infos = envs.step(np.clip(actions, low, high))
+                steps.append((obs, rewards, dones, infos, list(envs.reset_infos)))
+            remote.send((np.stack(seen), np.stack(sampled), steps))
+        elif cmd == "call":
+            name, args, kwargs, indices = data
+            remote.send(getattr(envs, name)(*args, indices=indices, **kwargs))
+        elif cmd == "spaces":
+            remote.send((envs.observation_space, envs.action_space))
+        elif cmd == "close":
+            envs.close()
+            remote.close()
+            break
+
+
+class RolloutWorkers(VecEnv):
+    """A ``VecEnv`` of ``len(env_fns)`` envs in ``n_workers`` processes (env i in worker
+    ``i * n_workers // len(env_fns)``) that can also collect whole rollouts (:meth:`collect`).
+
+    Per-step use (``reset``, ``step``) behaves as ``SubprocVecEnv`` does. After
+    :meth:`collect`, the next ``n_steps`` calls of ``step`` replay the rollout's steps instead
+    of stepping (each must pass the rollout's clipped actions), so that wrappers such as
+    ``VecNormalize`` see every step as they would have.
+    """
+
+    def __init__(self, env_fns: list[Any], n_workers: int, seed: int = 0) -> None:
+        if not 1 <= n_workers <= len(env_fns):
+            raise ValueError(f"n_workers must be in 1..{len(env_fns)} (the envs), got {n_workers}")
+        ctx = mp.get_context("forkserver")
+        owner = [i * n_workers // len(env_fns) for i in range(len(env_fns))]
+        self.shares = [[i for i, w in enumerate(owner) if w == k] for k in range(n_workers)]
+        self.remotes, self.processes = [], []
+        for k, share in enumerate(self.shares):
+            remote, work_remote = ctx.Pipe()
+            fns = CloudpickleWrapper([env_fns[i] for i in share])
+            process = ctx.Process(target=_worker, args=(work_remote, fns, seed + k), daemon=True)
+            process.start()
+            work_remote.close()
+            self.remotes.append(remote)
+            self.processes.append(process)
+        self.remotes[0].send(("spaces", None))
+        observation_space, action_space = self.remotes[0].recv()
+        super().__init__(len(env_fns), observation_space, action_space)
+        self.replay: deque[tuple[np.ndarray, Any]] = deque()
+        self.actions: np.ndarray | None = None
+
+    def collect(self, actor: Actor, n_steps: int) -> Rollout:
+        """Every worker runs ``n_steps`` of its envs with ``actor``; the steps are then
+        replayed by ``step``."""
+        for remote in self.remotes:
+            remote.send(("collect", (actor, n_steps)))
+        parts = [remote.recv() for remote in self.remotes]
+        obs = np.concatenate([p[0] for p in parts], axis=1)
+        actions = np.concatenate([p[1] for p in parts], axis=1)
+        low, high = self.action_space.low, self.action_space.high  # type: ignore[attr-defined]
+        self.replay = deque(
+            (np.clip(actions[t], low, high), self._join([p[2][t] for p in parts]))
+            for t in range(n_steps)
+        )
+        return Rollout(obs, actions)
+
+    def _join(self, parts: list[Any]) -> Any:
+        obs, rewards, dones, infos, reset_infos = zip(*parts, strict=True)
+        return (
+            np.concatenate(obs),
+            np.concatenate(rewards),
+            np.concatenate(dones),
+            [i for part in infos for i in part],
+            [i for part in reset_infos for i in part],
+        )
+
+    def reset(self) -> Any:
+        self.replay.clear()
+        for remote, share in zip(self.remotes, self.shares, strict=True):
+            seeds = [self._seeds[i] for i in share]
+            remote.send(("reset", (seeds, [self._options[i] for i in share])))
+        parts = [remote.recv() for remote in self.remotes]
+        self.reset_infos = [i for _, infos in parts for i in infos]
+        self._reset_seeds()
+        self._reset_options()
+        return np.concatenate([obs for obs, _ in parts])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        if self.replay:
+            expected, _ = self.replay[0]
+            if not np.array_equal(actions, expected):
+                self.replay.clear()
+                raise RuntimeError("a replayed step got other actions than its rollout's")
+        else:
+            for remote, share in zip(self.remotes, self.shares, strict=True):
+                remote.send(("step", actions[share]))
+        self.actions = actions
+
+    def step_wait(self) -> Any:
+        if self.replay:
+            _, step = self.replay.popleft()
+        else:
+            step = self._join([remote.recv() for remote in self.remotes])
+        obs, rewards, dones, infos, self.reset_infos = step
+        return obs, rewards, dones, infos
+
+    def _call(
+        self, name: str, args: tuple[Any, ...], kwargs: dict[str, Any], indices: Any
+    ) -> list[Any]:
+        wanted = set(self._get_indices(indices))
+        asked = []
+        for remote, share in zip(self.remotes, self.shares, strict=True):
+            local = [j for j, i in enumerate(share) if i in wanted]
+            if local:
+                remote.send(("call", (name, args, kwargs, local)))
+                asked.append(remote)
+        return [value for remote in asked for value in remote.recv()]
+
+    def get_attr(self, attr_name: str, indices: Any = None) -> list[Any]:
+        return self._call("get_attr", (attr_name,), {}, indices)
+
+    def set_attr(self, attr_name: str, value: Any, indices: Any = None) -> None:
+        self._call("set_attr", (attr_name, value), {}, indices)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: Any = None, **method_kwargs: Any
+    ) -> list[Any]:
+        return self._call("env_method", (method_name, *method_args), method_kwargs, indices)
+
+    def env_is_wrapped(self, wrapper_class: type, indices: Any = None) -> list[bool]:
+        return self._call("env_is_wrapped", (wrapper_class,), {}, indices)
+
+    def close(self) -> None:
+        for remote in self.remotes:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                remote.send(("close", None))
+        for process in self.processes:
+            process.join(timeout=10)
+        self.closed = True
+
+
+def with_worker_rollouts(cls: Any) -> Any:
+    """``cls`` (an SB3 on-policy algorithm) that collects its rollouts with
+    :meth:`RolloutWorkers.collect` when its env is (wrappers around) ``RolloutWorkers``, and
+    SB3's own way otherwise."""
+
+    class WorkerRollouts(cls):  # type: ignore[misc]
+        def collect_rollouts(
+            self, env: Any, callback: Any, rollout_buffer: Any, n_rollout_steps: int
+        ) -> bool:
+            workers = env.unwrapped
+            if not isinstance(workers, RolloutWorkers):
+                return bool(
+                    super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+                )
+            return _collect(self, env, workers, callback, rollout_buffer, n_rollout_steps)
+
+    WorkerRollouts.__name__ = WorkerRollouts.__qualname__ = cls.__name__
+    return WorkerRollouts
+
+
+def _collect(
+    model: Any, env: Any, workers: RolloutWorkers, callback: Any, buffer: Any, n_steps: int
+) -> bool:
+    """SB3's ``OnPolicyAlgorithm.collect_rollouts`` with the actions, values and
+    log-probabilities of a rollout the workers ran."""
+    import torch as th
+    from stable_baselines3.common.utils import obs_as_tensor
+
+    policy = model.policy
+    policy.set_training_mode(False)
+    buffer.reset()
+    callback.on_rollout_start()
+    rollout = workers.collect(Actor.of(policy), n_steps)
+    if not np.array_equal(rollout.obs[0], model._last_obs):
+        workers.replay.clear()
+        raise RuntimeError(
+            "worker rollouts need the policy to see the envs' observations unchanged "
+            "(no observation normalization)"
+        )
+    n_envs = workers.num_envs
+    with th.no_grad():
+        values, log_probs, _ = policy.evaluate_actions(
+            obs_as_tensor(rollout.obs.reshape(n_steps * n_envs, -1), model.device),
+            th.as_tensor(rollout.actions.reshape(n_steps * n_envs, -1), device=model.device),
+        )
+    values = values.reshape(n_steps, n_envs)
+    log_probs = log_probs.reshape(n_steps, n_envs)
+    low, high = model.action_space.low, model.action_space.high
+    for t in range(n_steps):
+        actions = rollout.actions[t]
+        new_obs, rewards, dones, infos = env.step(np.clip(actions, low, high))
+        model.num_timesteps += n_envs
+        callback.update_locals(locals())
+        if not callback.on_step():
+            workers.replay.clear()
+            return False
+        model._update_info_buffer(infos, dones)
+        # Timeouts bootstrap from the value of the last observation (SB3 issue #633).
+        for idx, done in enumerate(dones):
+            info = infos[idx]
+            last = info.get("terminal_observation")
+            if done and last is not None and info.get("TimeLimit.truncated", False):
+                terminal_obs = policy.obs_to_tensor(last)[0]
+                with th.no_grad():
+                    rewards[idx] += model.gamma * policy.predict_values(terminal_obs)[0]
+        starts = model._last_episode_starts
+        buffer.add(model._last_obs, actions, rewards, starts, values[t], log_probs[t])
+        model._last_obs = new_obs
+        model._last_episode_starts = dones
+    with th.no_grad():
+        last_values = policy.predict_values(obs_as_tensor(new_obs, model.device))
+    buffer.compute_returns_and_advantage(last_values=last_values, dones=dones)
+    callback.update_locals(locals())
+    callback.on_rollout_end()
+    return True
