@@ -67,6 +67,11 @@ class TrainConfig:
     ACKTR; it goes on being learned). A std learned early (about 0.5) hides the stalls the
     deterministic policy drives into: such noise breaks them, so training hardly ever meets
     them (models/clover_ppmc.md, "Why the deterministic policy stalls")."""
+    low_noise_from_steps: int = 0
+    """From this many steps on (0: never), the Gaussian policy's action std is ``low_noise_std``
+    (set once; it goes on being learned): the low-noise phase that the shipped weights got in
+    fine-tuning runs (stages 5-7, ``init_action_std``), in the same run (PPO, A2C, ACKTR)."""
+    low_noise_std: float = 0.1
     critic_warmup_steps: int = 0
     """Steps at the start during which only the value function learns (PPO, A2C, ACKTR): a
     policy started from ONNX has a fresh critic, whose first advantages are noise that would
@@ -90,7 +95,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
             raise ValueError(f"algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
-        for name in ("critic_warmup_steps", "desaturate_steps"):
+        for name in ("critic_warmup_steps", "desaturate_steps", "low_noise_from_steps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.total_timesteps < 0:
@@ -114,11 +119,13 @@ class TrainConfig:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
         for name in (*self.train_maps, *self.eval_maps):
             map_params(name)  # raises for an unknown map
+        for name in ("init_action_std", "low_noise_std"):
+            std = getattr(self, name)
+            if std is not None and not (
+                isinstance(std, int | float) and math.isfinite(std) and std > 0
+            ):
+                raise ValueError(f"{name} must be a positive number, got {std!r}")
         std = self.init_action_std
-        if std is not None and not (
-            isinstance(std, int | float) and math.isfinite(std) and std > 0
-        ):
-            raise ValueError(f"init_action_std must be a positive number, got {std!r}")
         # Settings of the Gaussian actor-critic policies only; (name, in use, needs init_from).
         onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
         for name, used, needs_init in (
@@ -126,6 +133,7 @@ class TrainConfig:
             ("stall_reflex", self.stall_reflex is not None, True),
             ("desaturate_steps", self.desaturate_steps > 0, True),
             ("critic_warmup_steps", self.critic_warmup_steps > 0, False),
+            ("low_noise_from_steps", self.low_noise_from_steps > 0, False),
             ("init_from an ONNX policy", onnx_init, False),
         ):
             no_init = needs_init and self.init_from is None
@@ -338,6 +346,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             evaluator,
             _EpisodeOutcomes(BaseCallback),
             _CriticWarmup(BaseCallback, config.critic_warmup_steps),
+            _LowNoise(BaseCallback, config.low_noise_from_steps, config.low_noise_std),
             _TimeSplit(BaseCallback),
         ]
     )
@@ -444,6 +453,30 @@ def _CriticWarmup(base: Any, steps: int) -> Any:
             return True
 
     return CriticWarmup()
+
+
+def _LowNoise(base: Any, steps: int, std: float) -> Any:
+    """A callback that sets the policy's action std to ``std`` at the first rollout after
+    ``steps`` steps (``TrainConfig.low_noise_from_steps``; never for 0): a whole rollout and its
+    log-probabilities come from one std. A run resumed past ``steps`` has it in its checkpoint
+    already."""
+
+    class LowNoise(base):  # type: ignore[misc]
+        def _on_training_start(self) -> None:
+            self.done = steps == 0 or self.num_timesteps >= steps
+
+        def _on_rollout_start(self) -> None:
+            if not self.done and self.num_timesteps >= steps:
+                import torch
+
+                with torch.no_grad():
+                    self.model.policy.log_std.fill_(math.log(std))
+                self.done = True
+
+        def _on_step(self) -> bool:
+            return True
+
+    return LowNoise()
 
 
 OUTCOMES = ("success", "timeout", *FAILURES)
