@@ -163,7 +163,6 @@ class RolloutWorkers(VecEnv):
         observation_space, action_space = self.remotes[0].recv()
         super().__init__(len(env_fns), observation_space, action_space)
         self.replay: deque[tuple[np.ndarray, Any]] = deque()
-        self.actions: np.ndarray | None = None
 
     def collect(self, actor: Actor, n_steps: int) -> Rollout:
         """Every worker runs ``n_steps`` of its envs with ``actor``; the steps are then
@@ -210,7 +209,6 @@ class RolloutWorkers(VecEnv):
         else:
             for remote, share in zip(self.remotes, self.shares, strict=True):
                 remote.send(("step", actions[share]))
-        self.actions = actions
 
     def step_wait(self) -> Any:
         if self.replay:

@@ -22,6 +22,7 @@ TINY = {
     "seed": 3,
     "total_timesteps": 1024,
     "n_envs": 2,
+    "rollout_workers": 2,  # the recommended way (trainer.rollouts), through the real CLIs
     "checkpoint_every_steps": 512,
     "eval_every_steps": 1024,
     "eval_cases": ["4"],

@@ -120,3 +120,33 @@ def test_an_onnx_actor_that_does_not_fit_is_refused(
     with pytest.raises(ValueError, match=message):
         init_actor_from_onnx(policy, EGO20_MODEL, PpmcSettings(map="flat", layout=layout))
     assert all((before[k] == v).all() for k, v in policy.state_dict().items())  # untouched
+
+
+@pytest.mark.parametrize(("low_noise_from_steps", "std"), [(0, 1.0), (128, 0.1)])
+def test_the_low_noise_phase_sets_the_action_std(
+    tmp_path: Path, low_noise_from_steps: int, std: float
+) -> None:
+    """Three rollouts of 128 steps: the std is 0.1 from the second on; learning moves it by
+    much less than 1 % in four small Adam steps, so what the run ends with is what was set."""
+    from stable_baselines3 import PPO
+
+    from trainer.env import PpmcSettings
+    from trainer.train import train
+
+    config = TrainConfig(
+        env=PpmcSettings(map="flat", layout="ego-21"),
+        total_timesteps=384,
+        n_envs=2,
+        eval_every_steps=10**6,
+        low_noise_from_steps=low_noise_from_steps,
+        hyperparams={"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-5},
+    )
+    model = PPO.load(train(config, tmp_path / "run", progress=False), device="cpu")
+    np.testing.assert_allclose(model.policy.log_std.exp().detach().numpy(), std, rtol=0.01)
+
+
+def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="low_noise_std must be a positive number"):
+        _load(tmp_path, low_noise_from_steps=1000, low_noise_std=-0.1)
+    with pytest.raises(ValueError, match="low_noise_from_steps needs algo"):
+        _load(tmp_path, algo="td3", low_noise_from_steps=1000)
