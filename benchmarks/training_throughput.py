@@ -6,10 +6,11 @@
    same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
    machine could do if training cost nothing but physics.
 2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
-   for ``--steps`` env steps, twice for an on-policy algorithm: with SB3's lockstep
+   for ``--steps`` env steps, by default twice for an on-policy algorithm: with SB3's lockstep
    ``SubprocVecEnv`` (``rollout_workers: 0``) and with one rollout worker per core
-   (``trainer.rollouts``); env steps/s = SB3's own ``time/fps`` at the end (steps / wall time
-   of ``learn``, PPO updates included), read from the run's TensorBoard log. Starting the env
+   (``trainer.rollouts``; ``--rollout-workers 0 2 4`` for others); env steps/s = SB3's own
+   ``time/fps`` at the end (steps / wall time of ``learn``, PPO updates included), read from
+   the run's TensorBoard log. Starting the env
    processes (about 10 s for 8 envs: pybullet import and the heightfield) comes before ``learn``
    and is reported apart.
 Prints each and its ratio to the limit (target >= 0.75), and where training's time goes: the
@@ -62,6 +63,13 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
     parser.add_argument("--steps", type=int, default=40_000)
     parser.add_argument("--seconds", type=float, default=15.0)
+    parser.add_argument(
+        "--rollout-workers",
+        type=int,
+        nargs="+",
+        default=None,
+        help="the rollout_workers settings to train with (default: 0 and one per core)",
+    )
     args = parser.parse_args()
 
     from trainer.train import TrainConfig, train
@@ -84,7 +92,8 @@ def main() -> None:
     config = replace(
         config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
     )
-    for workers in (0, cores) if config.algo in ("ppo", "a2c", "acktr") else (0,):
+    on_policy = config.algo in ("ppo", "a2c", "acktr")
+    for workers in args.rollout_workers or ((0, cores) if on_policy else (0,)):
         how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
