@@ -4,7 +4,9 @@
 
 1. The physics limit: one process per core steps the config's world (its physics settings, the
    same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
-   machine could do if training cost nothing but physics.
+   machine could do if training cost nothing but physics. It is measured before and after each
+   training, and each ratio uses the mean of the two: this VM's speed drifts by 20 % within
+   minutes, as much as the difference to measure.
 2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
    for ``--steps`` env steps, by default twice for an on-policy algorithm: with SB3's lockstep
    ``SubprocVecEnv`` (``rollout_workers: 0``) and with one rollout worker per core
@@ -77,22 +79,25 @@ def main() -> None:
     config = TrainConfig.load(args.config)
     cores = os.cpu_count() or 1
     physics = {k: v for k, v in vars(config.env.physics).items()}
-    with get_context("forkserver").Pool(cores) as pool:
-        rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
-    limit = sum(rates)
+
+    def physics_limit() -> float:
+        with get_context("forkserver").Pool(cores) as pool:
+            rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
+        print(
+            f"physics limit, {cores} processes  {sum(rates):8.1f} control steps/s "
+            f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
+        )
+        return sum(rates)
 
     print(
         f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
         f"solver iterations {config.env.physics.solver_iterations}"
     )
-    print(
-        f"physics limit, {cores} processes  {limit:8.1f} control steps/s "
-        f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
-    )
     config = replace(
         config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
     )
     on_policy = config.algo in ("ppo", "a2c", "acktr")
+    before = physics_limit()
     for workers in args.rollout_workers or ((0, cores) if on_policy else (0,)):
         how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
         with tempfile.TemporaryDirectory() as tmp:
@@ -107,11 +112,17 @@ def main() -> None:
             f"training, {how:24s} {rate:8.1f} env steps/s (SB3 fps, updates included; "
             f"{args.steps} steps in {wall:.0f} s with env start-up)"
         )
-        print(f"  training / physics limit   {rate / limit:8.3f} (target >= 0.75)")
         print(
             f"  per iteration: rollout {rollout_s:.2f} s, update {update_s:.2f} s "
             f"({update_s / (rollout_s + update_s):.0%} of the time)"
         )
+        after = physics_limit()
+        limit = (before + after) / 2
+        print(
+            f"  training / physics limit   {rate / limit:8.3f} (target >= 0.75; the mean of "
+            f"the limits before and after, {limit:.1f})"
+        )
+        before = after
 
 
 if __name__ == "__main__":

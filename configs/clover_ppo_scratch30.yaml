@@ -1,7 +1,9 @@
 # From scratch in 30 minutes, second try: the recipe of clover_ppo_scratch.yaml with the rollout
-# workers (1.5x the training throughput, so 1 400 000 steps in the budget) and, from 1 000 000
-# steps on, the low-noise phase (action std 0.1) that the shipped weights got in stages 5-7.
+# workers (about 1.5x the training throughput, so 1 400 000 steps in the budget) and, from
+# 1 000 000 steps on, the low-noise phase (action std 0.1) that the shipped weights got in
+# stages 5-7.
 # `ppmc-train --config configs/clover_ppo_scratch30.yaml --out runs/clover_ppo_scratch30`
+# Measured (models/clover_ppmc.md, "Second try"): 25.2 min, 355/360 on the test.
 algo: ppo
 seed: 12
 total_timesteps: 1400000

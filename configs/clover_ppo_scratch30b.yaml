@@ -1,7 +1,8 @@
-# From scratch in 30 minutes, second try: the recipe of clover_ppo_scratch.yaml with the rollout
-# workers (1.5x the training throughput, so 1 400 000 steps in the budget) and, from 600 000
-# steps on, the low-noise phase (action std 0.1) that the shipped weights got in stages 5-7.
-# `ppmc-train --config configs/clover_ppo_scratch30.yaml --out runs/clover_ppo_scratch30b`
+# From scratch in 30 minutes, a variant of clover_ppo_scratch30.yaml that differs in one line:
+# the low-noise phase (action std 0.1) from 600 000 steps on instead of 1 000 000.
+# `ppmc-train --config configs/clover_ppo_scratch30b.yaml --out runs/clover_ppo_scratch30b`
+# Measured (models/clover_ppmc.md, "Second try"): 26.8 min; worse than std 0.1 from 1 000 000
+# steps on: 155 of the 178 test trials before the evaluation was stopped.
 algo: ppo
 seed: 12
 total_timesteps: 1400000

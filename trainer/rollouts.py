@@ -3,7 +3,7 @@
 SB3's ``SubprocVecEnv`` steps in lockstep with the policy: at every step the main process runs
 the policy and sends each worker one action, and each worker blocks until it comes. On the
 2-core training machine that block-and-wake costs about as much as the physics (README,
-"Training throughput"). Here each worker process holds a share of the envs and a copy of the
+"Benchmarks"). Here each worker process holds a share of the envs and a copy of the
 actor, and runs a whole rollout of ``n_steps`` on its own: no message crosses a process
 boundary until the rollout is done.
 
@@ -12,7 +12,8 @@ so every action still comes from the current policy's Gaussian (mean + std * noi
 the action bounds by the worker as SB3 clips it). The main process then computes the values
 and log-probabilities of the whole rollout in one batch, and replays it step by step through
 the same wrappers (``VecNormalize``), callbacks and buffer code as SB3's own
-``collect_rollouts``. Only the noise comes from the workers' generators instead of torch's.
+``collect_rollouts``. Only the noise comes from the workers' generators instead of torch's, and
+the rewards pass through the workers' ``DummyVecEnv``, which keeps them in float32.
 """
 
 from __future__ import annotations

@@ -49,7 +49,8 @@ class TrainConfig:
     """0: SB3's ``SubprocVecEnv``, one process per env, stepping in lockstep with the policy in
     the main process. N (PPO, A2C, ACKTR): N processes that share the envs and each run whole
     rollouts with a copy of the actor (``trainer.rollouts``), the same algorithm without a
-    message per step; 2x the training throughput on the 2-core machine (README)."""
+    message per step; 1.4-1.8x the training throughput of 0 on the 2-core machine (README,
+    Benchmarks)."""
     env: PpmcSettings = field(default_factory=PpmcSettings)
     hyperparams: dict[str, Any] = field(default_factory=dict)
     net_arch: tuple[int, ...] = (80, 80, 80, 80, 80)
