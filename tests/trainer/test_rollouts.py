@@ -148,3 +148,24 @@ def test_a_seed_gives_the_same_training_run(tmp_path: Path) -> None:
     assert torch.equal(params[0], params[1])
     start = new_model(config, DummyVecEnv([lambda: CloverPpmcEnv(ENV)])).policy.parameters()
     assert not torch.equal(params[0], torch.cat([p.flatten() for p in start]))
+
+
+@pytest.mark.parametrize("algo", ["a2c", "acktr"])
+def test_the_other_on_policy_algorithms_learn_from_worker_rollouts(workers: Any, algo: str) -> None:
+    config = replace(CONFIG, algo=algo, hyperparams={"n_steps": 16})
+    model = new_model(config, workers)
+    before = Actor.of(model.policy).mean(np.zeros((1, 21), np.float32))
+    collected: list[int] = []
+    collect = workers.collect
+
+    def counted(actor: Actor, n_steps: int) -> Any:
+        collected.append(n_steps)
+        return collect(actor, n_steps)
+
+    workers.collect = counted
+    try:
+        model.learn(96)
+    finally:
+        del workers.collect
+    assert collected == [16, 16] and model.num_timesteps == 96
+    assert not np.array_equal(Actor.of(model.policy).mean(np.zeros((1, 21), np.float32)), before)
