@@ -308,7 +308,9 @@ def _collect(
         model.num_timesteps += n_envs
         callback.update_locals(locals())
         if not callback.on_step():
+            # The workers' envs are steps ahead: a later learn() starts from a reset instead.
             workers.replay.clear()
+            model._last_obs = None
             return False
         model._update_info_buffer(infos, dones)
         # Timeouts bootstrap from the value of the last observation (SB3 issue #633).

@@ -169,3 +169,17 @@ def test_the_other_on_policy_algorithms_learn_from_worker_rollouts(workers: Any,
         del workers.collect
     assert collected == [16, 16] and model.num_timesteps == 96
     assert not np.array_equal(Actor.of(model.policy).mean(np.zeros((1, 21), np.float32)), before)
+
+
+def test_a_run_stopped_inside_a_rollout_goes_on_from_a_reset(workers: Any) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class StopAtTen(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.n_calls < 10
+
+    model = new_model(CONFIG, workers)
+    model.learn(192, callback=StopAtTen())
+    assert model.num_timesteps == 10 * 3 and not workers.replay
+    model.learn(192, reset_num_timesteps=False)  # the workers' envs are 54 steps ahead
+    assert model.num_timesteps == 10 * 3 + 192
