@@ -1,6 +1,8 @@
 # From scratch in 30 minutes, a variant of clover_ppo_scratch30.yaml that differs in one line:
 # the low-noise phase (action std 0.1) from 1 200 000 steps on instead of 1 000 000.
 # `ppmc-train --config configs/clover_ppo_scratch30c.yaml --out runs/clover_ppo_scratch30c`
+# Measured (models/clover_ppmc.md, "Second try"): 23.6 min, 340/360 on the test (Map 3 case 3
+# 14/30): worse than std 0.1 from 1 000 000 steps on.
 algo: ppo
 seed: 12
 total_timesteps: 1400000
