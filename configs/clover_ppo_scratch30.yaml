@@ -3,7 +3,8 @@
 # 1 000 000 steps on, the low-noise phase (action std 0.1) that the shipped weights got in
 # stages 5-7.
 # `ppmc-train --config configs/clover_ppo_scratch30.yaml --out runs/clover_ppo_scratch30`
-# Measured (models/clover_ppmc.md, "Second try"): 25.2 min, 355/360 on the test.
+# Measured (models/clover_ppmc.md, "Second try"): 25.2 min, 355/360 on the test; with the
+# phase from 600 000 or 1 200 000 steps instead, worse (155 of 178 trials; 340/360).
 algo: ppo
 seed: 12
 total_timesteps: 1400000
