@@ -4,16 +4,17 @@ SB3's ``SubprocVecEnv`` steps in lockstep with the policy: at every step the mai
 the policy and sends each worker one action, and each worker blocks until it comes. On the
 2-core training machine that block-and-wake costs about as much as the physics (README,
 "Benchmarks"). Here each worker process holds a share of the envs and a copy of the
-actor, and runs a whole rollout of ``n_steps`` on its own: no message crosses a process
-boundary until the rollout is done.
+actor, and runs a whole rollout of ``n_steps`` on its own, sending its steps back in chunks of
+``CHUNK_STEPS``: a message per chunk instead of two per step.
 
 The algorithm is unchanged. The actor's weights go to the workers at the start of each rollout,
 so every action still comes from the current policy's Gaussian (mean + std * noise, clipped to
-the action bounds by the worker as SB3 clips it). The main process then computes the values
-and log-probabilities of the whole rollout in one batch, and replays it step by step through
-the same wrappers (``VecNormalize``), callbacks and buffer code as SB3's own
-``collect_rollouts``. Only the noise comes from the workers' generators instead of torch's, and
-the rewards pass through the workers' ``DummyVecEnv``, which keeps them in float32.
+the action bounds by the worker as SB3 clips it). As each chunk comes, the main process
+computes its values and log-probabilities in one batch and replays it step by step, while the
+workers step the next chunk, through the same wrappers (``VecNormalize``), callbacks and buffer
+code as SB3's own ``collect_rollouts``. Only the noise comes from the workers' generators
+instead of torch's, and the rewards pass through the workers' ``DummyVecEnv``, which keeps them
+in float32.
 """
 
 from __future__ import annotations
@@ -21,12 +22,17 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 from collections import deque
+from collections.abc import Generator
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+
+CHUNK_STEPS = 64
+"""Steps per message from a worker during a rollout: the main process replays a chunk while the
+workers step the next, so that only the last chunk's replay leaves the workers idle."""
 
 
 @dataclass(frozen=True)
@@ -88,8 +94,8 @@ def _arrays(layer: Any) -> tuple[np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Rollout:
-    """``n_steps`` of every env: the observations the actions were chosen at
-    (``[n_steps, n_envs, obs]``) and the sampled actions before clipping."""
+    """Steps of every env: the observations the actions were chosen at
+    (``[steps, n_envs, obs]``) and the sampled actions before clipping."""
 
     obs: np.ndarray
     actions: np.ndarray
@@ -115,15 +121,16 @@ def _worker(remote: Any, env_fns: CloudpickleWrapper, seed: int) -> None:
             obs, rewards, dones, infos = envs.step(data)
             remote.send((obs, rewards, dones, infos, list(envs.reset_infos)))
         elif cmd == "collect":
-            actor, n_steps = data
-            seen, sampled, steps = [], [], []
-            for _ in range(n_steps):
-                actions = actor.sample(obs, rng)
-                seen.append(obs)
-                sampled.append(actions)
-                obs, rewards, dones, infos = envs.step(np.clip(actions, low, high))
-                steps.append((obs, rewards, dones, infos, list(envs.reset_infos)))
-            remote.send((np.stack(seen), np.stack(sampled), steps))
+            actor, n_steps, chunk_steps = data
+            for start in range(0, n_steps, chunk_steps):
+                seen, sampled, steps = [], [], []
+                for _ in range(min(chunk_steps, n_steps - start)):
+                    actions = actor.sample(obs, rng)
+                    seen.append(obs)
+                    sampled.append(actions)
+                    obs, rewards, dones, infos = envs.step(np.clip(actions, low, high))
+                    steps.append((obs, rewards, dones, infos, list(envs.reset_infos)))
+                remote.send((np.stack(seen), np.stack(sampled), steps))
         elif cmd == "call":
             name, args, kwargs, indices = data
             remote.send(getattr(envs, name)(*args, indices=indices, **kwargs))
@@ -139,9 +146,9 @@ class RolloutWorkers(VecEnv):
     """A ``VecEnv`` of ``len(env_fns)`` envs in ``n_workers`` processes (env i in worker
     ``i * n_workers // len(env_fns)``) that can also collect whole rollouts (:meth:`collect`).
 
-    Per-step use (``reset``, ``step``) behaves as ``SubprocVecEnv`` does. After
-    :meth:`collect`, the next ``n_steps`` calls of ``step`` replay the rollout's steps instead
-    of stepping (each must pass the rollout's clipped actions), so that wrappers such as
+    Per-step use (``reset``, ``step``) behaves as ``SubprocVecEnv`` does. Each chunk that
+    :meth:`collect` yields queues its steps: the next calls of ``step`` replay them instead of
+    stepping (each must pass the rollout's clipped actions), so that wrappers such as
     ``VecNormalize`` see every step as they would have.
     """
 
@@ -165,20 +172,34 @@ class RolloutWorkers(VecEnv):
         super().__init__(len(env_fns), observation_space, action_space)
         self.replay: deque[tuple[np.ndarray, Any]] = deque()
 
-    def collect(self, actor: Actor, n_steps: int) -> Rollout:
-        """Every worker runs ``n_steps`` of its envs with ``actor``; the steps are then
-        replayed by ``step``."""
+    def collect(
+        self, actor: Actor, n_steps: int, chunk_steps: int = CHUNK_STEPS
+    ) -> Generator[Rollout, None, None]:
+        """Every worker runs ``n_steps`` of its envs with ``actor``, sending them ``chunk_steps``
+        at a time: yields each chunk as it comes, with its steps queued for ``step`` to replay.
+        A caller that stops early leaves the rest unqueued (the generator drains the pipes)."""
+        if n_steps < 1 or chunk_steps < 1:
+            raise ValueError(f"n_steps and chunk_steps must be >= 1, got {n_steps}, {chunk_steps}")
         for remote in self.remotes:
-            remote.send(("collect", (actor, n_steps)))
-        parts = [remote.recv() for remote in self.remotes]
-        obs = np.concatenate([p[0] for p in parts], axis=1)
-        actions = np.concatenate([p[1] for p in parts], axis=1)
+            remote.send(("collect", (actor, n_steps, chunk_steps)))
         low, high = self.action_space.low, self.action_space.high  # type: ignore[attr-defined]
-        self.replay = deque(
-            (np.clip(actions[t], low, high), self._join([p[2][t] for p in parts]))
-            for t in range(n_steps)
-        )
-        return Rollout(obs, actions)
+        chunks = range(0, n_steps, chunk_steps)
+        received = 0
+        try:
+            for _ in chunks:
+                parts = [remote.recv() for remote in self.remotes]
+                received += 1
+                obs = np.concatenate([p[0] for p in parts], axis=1)
+                actions = np.concatenate([p[1] for p in parts], axis=1)
+                self.replay.extend(
+                    (np.clip(actions[t], low, high), self._join([p[2][t] for p in parts]))
+                    for t in range(len(actions))
+                )
+                yield Rollout(obs, actions)
+        finally:
+            for _ in range(len(chunks) - received):
+                for remote in self.remotes:
+                    remote.recv()
 
     def _join(self, parts: list[Any]) -> Any:
         obs, rewards, dones, infos, reset_infos = zip(*parts, strict=True)
@@ -286,45 +307,46 @@ def _collect(
     policy.set_training_mode(False)
     buffer.reset()
     callback.on_rollout_start()
-    rollout = workers.collect(Actor.of(policy), n_steps)
-    if not np.array_equal(rollout.obs[0], model._last_obs):
-        workers.replay.clear()
-        raise RuntimeError(
-            "worker rollouts need the policy to see the envs' observations unchanged "
-            "(no observation normalization)"
-        )
-    n_envs = workers.num_envs
-    with th.no_grad():
-        values, log_probs, _ = policy.evaluate_actions(
-            obs_as_tensor(rollout.obs.reshape(n_steps * n_envs, -1), model.device),
-            th.as_tensor(rollout.actions.reshape(n_steps * n_envs, -1), device=model.device),
-        )
-    values = values.reshape(n_steps, n_envs)
-    log_probs = log_probs.reshape(n_steps, n_envs)
     low, high = model.action_space.low, model.action_space.high
-    for t in range(n_steps):
-        actions = rollout.actions[t]
-        new_obs, rewards, dones, infos = env.step(np.clip(actions, low, high))
-        model.num_timesteps += n_envs
-        callback.update_locals(locals())
-        if not callback.on_step():
-            # The workers' envs are steps ahead: a later learn() starts from a reset instead.
-            workers.replay.clear()
-            model._last_obs = None
-            return False
-        model._update_info_buffer(infos, dones)
-        # Timeouts bootstrap from the value of the last observation (SB3 issue #633).
-        for idx, done in enumerate(dones):
-            info = infos[idx]
-            last = info.get("terminal_observation")
-            if done and last is not None and info.get("TimeLimit.truncated", False):
-                terminal_obs = policy.obs_to_tensor(last)[0]
-                with th.no_grad():
-                    rewards[idx] += model.gamma * policy.predict_values(terminal_obs)[0]
-        starts = model._last_episode_starts
-        buffer.add(model._last_obs, actions, rewards, starts, values[t], log_probs[t])
-        model._last_obs = new_obs
-        model._last_episode_starts = dones
+    with contextlib.closing(workers.collect(Actor.of(policy), n_steps)) as chunks:
+        for chunk in chunks:
+            if not np.array_equal(chunk.obs[0], model._last_obs):
+                workers.replay.clear()
+                raise RuntimeError(
+                    "worker rollouts need the policy to see the envs' observations unchanged "
+                    "(no observation normalization)"
+                )
+            steps, n_envs = chunk.actions.shape[:2]
+            with th.no_grad():
+                values, log_probs, _ = policy.evaluate_actions(
+                    obs_as_tensor(chunk.obs.reshape(steps * n_envs, -1), model.device),
+                    th.as_tensor(chunk.actions.reshape(steps * n_envs, -1), device=model.device),
+                )
+            values = values.reshape(steps, n_envs)
+            log_probs = log_probs.reshape(steps, n_envs)
+            for t in range(steps):
+                actions = chunk.actions[t]
+                new_obs, rewards, dones, infos = env.step(np.clip(actions, low, high))
+                model.num_timesteps += n_envs
+                callback.update_locals(locals())
+                if not callback.on_step():
+                    # The workers' envs are steps ahead: a later learn() starts from a reset.
+                    workers.replay.clear()
+                    model._last_obs = None
+                    return False
+                model._update_info_buffer(infos, dones)
+                # Timeouts bootstrap from the value of the last observation (SB3 issue #633).
+                for idx, done in enumerate(dones):
+                    info = infos[idx]
+                    last = info.get("terminal_observation")
+                    if done and last is not None and info.get("TimeLimit.truncated", False):
+                        terminal_obs = policy.obs_to_tensor(last)[0]
+                        with th.no_grad():
+                            rewards[idx] += model.gamma * policy.predict_values(terminal_obs)[0]
+                starts = model._last_episode_starts
+                buffer.add(model._last_obs, actions, rewards, starts, values[t], log_probs[t])
+                model._last_obs = new_obs
+                model._last_episode_starts = dones
     with th.no_grad():
         last_values = policy.predict_values(obs_as_tensor(new_obs, model.device))
     buffer.compute_returns_and_advantage(last_values=last_values, dones=dones)

@@ -89,12 +89,29 @@ def test_a_collected_rollout_fills_the_buffer_as_the_policy_would(workers: Any) 
 def test_a_replayed_step_refuses_other_actions(workers: Any) -> None:
     model = new_model(CONFIG, workers)
     workers.reset()
-    workers.collect(Actor.of(model.policy), 4)
+    assert len(list(workers.collect(Actor.of(model.policy), 4))) == 1
     with pytest.raises(RuntimeError, match="other actions"):
         workers.step(np.full((3, 2), 2.0, dtype=np.float32))
     assert not workers.replay
     obs, *_ = workers.step(np.zeros((3, 2), dtype=np.float32))  # steps the envs again
     assert obs.shape == (3, 21)
+
+
+def test_a_rollout_comes_in_chunks_and_one_left_early_is_drained(workers: Any) -> None:
+    actor = Actor.of(new_model(CONFIG, workers).policy)
+    workers.reset()
+    chunks = list(workers.collect(actor, 12, chunk_steps=5))
+    assert [len(c.actions) for c in chunks] == [5, 5, 2] and len(workers.replay) == 12
+    for chunk in chunks:
+        for actions in np.clip(chunk.actions, -1, 1):
+            workers.step(actions)
+    assert not workers.replay
+    chunk_iter = workers.collect(actor, 12, chunk_steps=5)
+    first = next(chunk_iter)
+    chunk_iter.close()  # the two chunks still on their way are drained
+    workers.replay.clear()
+    obs = workers.reset()  # the pipes answer the next command, not the rollout's rest
+    assert obs.shape == (3, 21) and first.obs.shape == (5, 3, 21)
 
 
 @pytest.mark.parametrize("activation", ["tanh", "relu"])
@@ -160,7 +177,7 @@ def test_the_other_on_policy_algorithms_learn_from_worker_rollouts(workers: Any,
 
     def counted(actor: Actor, n_steps: int) -> Any:
         collected.append(n_steps)
-        return collect(actor, n_steps)
+        yield from collect(actor, n_steps)
 
     workers.collect = counted
     try:
