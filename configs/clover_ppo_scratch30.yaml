@@ -7,7 +7,7 @@
 # phase from 600 000 or 1 200 000 steps instead, worse (155 of 178 trials; 340/360).
 algo: ppo
 seed: 12
-total_timesteps: 1400000
+total_timesteps: 1600000
 n_envs: 8
 rollout_workers: 2     # whole rollouts in 2 worker processes (trainer.rollouts)
 low_noise_from_steps: 1000000   # then the action std is 0.1: the low-noise phase of stages 5-7
