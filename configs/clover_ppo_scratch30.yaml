@@ -7,12 +7,13 @@
 # phase from 600 000 or 1 200 000 steps instead, worse (155 of 178 trials; 340/360).
 algo: ppo
 seed: 12
-total_timesteps: 1600000
+total_timesteps: 1400000
 n_envs: 8
 rollout_workers: 2     # whole rollouts in 2 worker processes (trainer.rollouts)
 low_noise_from_steps: 1000000   # then the action std is 0.1: the low-noise phase of stages 5-7
 low_noise_std: 0.1
-train_maps: ["1", "1", "random:195", "random:186", "random:134", "random:197", "random:148", "random:156"]
+# the six roughest random maps of seeds 200-19999 (RMS slope 0.2155-0.2174; Map 3 is 0.22)
+train_maps: ["1", "1", "random:1988", "random:8061", "random:16878", "random:4024", "random:13399", "random:11892"]
 eval_maps: ["1", "random:189"]
 net_arch: [80, 80, 80, 80, 80]   # the paper's 5 x 80 network
 activation: tanh
