@@ -1,10 +1,11 @@
-# From scratch in 30 minutes, second try: the recipe of clover_ppo_scratch.yaml with the rollout
-# workers (about 1.5x the training throughput, so 1 400 000 steps in the budget) and, from
-# 1 000 000 steps on, the low-noise phase (action std 0.1) that the shipped weights got in
-# stages 5-7.
+# From scratch in 30 minutes: the recipe of clover_ppo_scratch.yaml with the rollout workers
+# (about 1.5-2x the training throughput, so 1 400 000 steps in the budget), from 1 000 000 steps
+# on the low-noise phase (action std 0.1) that the shipped weights got in stages 5-7, and the
+# roughest random maps to train on.
 # `ppmc-train --config configs/clover_ppo_scratch30.yaml --out runs/clover_ppo_scratch30`
-# Measured (models/clover_ppmc.md, "Second try"): 25.2 min, 355/360 on the test; with the
-# phase from 600 000 or 1 200 000 steps instead, worse (155 of 178 trials; 340/360).
+# Measured (models/clover_ppmc.md, "From scratch in 30 minutes"): 20.8 min, 356/360 on the
+# test. On the earlier maps (random:134-197): 25.2 min, 355/360; with the phase from 600 000 or
+# 1 200 000 steps, or 1 600 000 steps in all, worse (155 of 178 trials; 340/360; 335/360).
 algo: ppo
 seed: 12
 total_timesteps: 1400000
