@@ -62,25 +62,26 @@ def test_per_step_use_steps_as_subprocvecenv_does(workers: Any) -> None:
 
 
 def test_a_collected_rollout_fills_the_buffer_as_the_policy_would(workers: Any) -> None:
-    model = new_model(CONFIG, workers)
-    model._setup_learn(64, callback=None)
+    n = 160  # three chunks of CHUNK_STEPS = 64: 64, 64 and 32
+    model = new_model(replace(CONFIG, hyperparams={"n_steps": n, "batch_size": 96}), workers)
+    model._setup_learn(n, callback=None)
     from stable_baselines3.common.callbacks import CallbackList
 
     callback = CallbackList([])
     callback.init_callback(model)
-    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=64)
+    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, n_rollout_steps=n)
     buffer = model.rollout_buffer
-    obs = torch.as_tensor(buffer.observations.reshape(64 * 3, -1))
-    actions = torch.as_tensor(buffer.actions.reshape(64 * 3, -1))
+    obs = torch.as_tensor(buffer.observations.reshape(n * 3, -1))
+    actions = torch.as_tensor(buffer.actions.reshape(n * 3, -1))
     with torch.no_grad():
         values, log_probs, _ = model.policy.evaluate_actions(obs, actions)
         mean = model.policy.get_distribution(obs).distribution.mean.numpy()
     np.testing.assert_allclose(buffer.log_probs.ravel(), log_probs.numpy(), atol=1e-5)
     np.testing.assert_allclose(buffer.values.ravel(), values.numpy().ravel(), atol=1e-5)
     # The noise around the mean is the policy's: std exp(log_std) = 1 at the start.
-    noise = buffer.actions.reshape(64 * 3, -1) - mean
+    noise = buffer.actions.reshape(n * 3, -1) - mean
     assert abs(noise.std() - 1.0) < 0.15 and abs(noise.mean()) < 0.15
-    assert model.num_timesteps == 64 * 3
+    assert model.num_timesteps == n * 3
     assert buffer.episode_starts[1:].any()  # episodes ended inside the rollout
     # The replay is used up: the next step steps the envs.
     assert not workers.replay
