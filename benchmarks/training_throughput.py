@@ -2,11 +2,12 @@
 
     python benchmarks/training_throughput.py [--config configs/clover_ppo.yaml] [--steps 40000]
 
-1. The physics limit: one process per core steps the config's world (its physics settings, the
-   same random-command workload) for ``--seconds``; the sum of their control steps/s is what the
-   machine could do if training cost nothing but physics. It is measured before and after each
-   training, and each ratio uses the mean of the two: this VM's speed drifts by 20 % within
-   minutes, as much as the difference to measure.
+1. The physics limit: one process per core steps the worlds of the config's training envs (its
+   physics settings and training maps; core k those of envs k, k + cores, ..., switching every
+   1000 steps; the same random-command workload) for ``--seconds``; the sum of their control
+   steps/s is what the machine could do if training cost nothing but physics. It is measured
+   before and after each training, and each ratio uses the mean of the two: this VM's speed
+   drifts by 20 % within minutes, as much as the difference to measure.
 2. Training: ``ppmc-train``'s own machinery (the config's algorithm, envs and hyperparameters)
    for ``--steps`` env steps, by default twice for an on-policy algorithm: with SB3's lockstep
    ``SubprocVecEnv`` (``rollout_workers: 0``) and with one rollout worker per core
@@ -34,19 +35,21 @@ from typing import Any
 import numpy as np
 
 
-def _raw_worker(args: tuple[str, dict[str, Any], float]) -> float:
+def _raw_worker(args: tuple[list[str], dict[str, Any], float]) -> float:
     from sim_vehicle.settings import SimSettings
     from sim_vehicle.world import CloverWorld
 
-    map_name, physics, seconds = args
-    world = CloverWorld(map_name, SimSettings(**physics))
+    map_names, physics, seconds = args
+    worlds = [CloverWorld(name, SimSettings(**physics)) for name in map_names]
     rng = np.random.default_rng(os.getpid())
     steps, start = 0, time.perf_counter()
+    world = worlds[0]
     while time.perf_counter() - start < seconds:
         world.command(*rng.uniform(-2, 2, 2))
         world.step()
         steps += 1
         if steps % 1000 == 0:
+            world = worlds[steps // 1000 % len(worlds)]
             world.reset(0.0, 0.0, float(rng.uniform(-3, 3)))
     return steps / (time.perf_counter() - start)
 
@@ -79,10 +82,13 @@ def main() -> None:
     config = TrainConfig.load(args.config)
     cores = os.cpu_count() or 1
     physics = {k: v for k, v in vars(config.env.physics).items()}
+    maps = [config.env_settings(i).map for i in range(config.num_envs)]
 
     def physics_limit() -> float:
         with get_context("forkserver").Pool(cores) as pool:
-            rates = pool.map(_raw_worker, [(config.env.map, physics, args.seconds)] * cores)
+            rates = pool.map(
+                _raw_worker, [(maps[k::cores], physics, args.seconds) for k in range(cores)]
+            )
         print(
             f"physics limit, {cores} processes  {sum(rates):8.1f} control steps/s "
             f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
@@ -91,7 +97,7 @@ def main() -> None:
 
     print(
         f"config {args.config}: {config.algo}, {config.num_envs} envs, {cores} cores, "
-        f"solver iterations {config.env.physics.solver_iterations}"
+        f"solver iterations {config.env.physics.solver_iterations}, maps {' '.join(maps)}"
     )
     config = replace(
         config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12

@@ -177,7 +177,8 @@ class RolloutWorkers(VecEnv):
     ) -> Generator[Rollout, None, None]:
         """Every worker runs ``n_steps`` of its envs with ``actor``, sending them ``chunk_steps``
         at a time: yields each chunk as it comes, with its steps queued for ``step`` to replay.
-        A caller that stops early leaves the rest unqueued (the generator drains the pipes)."""
+        A caller that stops early (closes the generator) leaves nothing queued: the generator
+        drops the steps not yet replayed and drains the chunks still in the pipes."""
         if n_steps < 1 or chunk_steps < 1:
             raise ValueError(f"n_steps and chunk_steps must be >= 1, got {n_steps}, {chunk_steps}")
         for remote in self.remotes:
@@ -196,6 +197,9 @@ class RolloutWorkers(VecEnv):
                     for t in range(len(actions))
                 )
                 yield Rollout(obs, actions)
+        except GeneratorExit:
+            self.replay.clear()
+            raise
         finally:
             for _ in range(len(chunks) - received):
                 for remote in self.remotes:
@@ -311,7 +315,6 @@ def _collect(
     with contextlib.closing(workers.collect(Actor.of(policy), n_steps)) as chunks:
         for chunk in chunks:
             if not np.array_equal(chunk.obs[0], model._last_obs):
-                workers.replay.clear()
                 raise RuntimeError(
                     "worker rollouts need the policy to see the envs' observations unchanged "
                     "(no observation normalization)"
@@ -331,7 +334,6 @@ def _collect(
                 callback.update_locals(locals())
                 if not callback.on_step():
                     # The workers' envs are steps ahead: a later learn() starts from a reset.
-                    workers.replay.clear()
                     model._last_obs = None
                     return False
                 model._update_info_buffer(infos, dones)

@@ -109,8 +109,8 @@ def test_a_rollout_comes_in_chunks_and_one_left_early_is_drained(workers: Any) -
     assert not workers.replay
     chunk_iter = workers.collect(actor, 12, chunk_steps=5)
     first = next(chunk_iter)
-    chunk_iter.close()  # the two chunks still on their way are drained
-    workers.replay.clear()
+    chunk_iter.close()  # the first chunk's steps are dropped, the two on their way drained
+    assert not workers.replay
     obs = workers.reset()  # the pipes answer the next command, not the rollout's rest
     assert obs.shape == (3, 21) and first.obs.shape == (5, 3, 21)
 
