@@ -4,8 +4,9 @@
 # roughest random maps to train on.
 # `ppmc-train --config configs/clover_ppo_scratch30.yaml --out runs/clover_ppo_scratch30`
 # Measured (models/clover_ppmc.md, "From scratch in 30 minutes"): 20.8 min, 356/360 on the
-# test. On the earlier maps (random:134-197): 25.2 min, 355/360; with the phase from 600 000 or
-# 1 200 000 steps, or 1 600 000 steps in all, worse (155 of 178 trials; 340/360; 335/360).
+# test; repeated on a 2x slower VM, 50.8 min, and no checkpoint from 1 050 000 steps on scored
+# 360/360. On the earlier maps (random:134-197): 25.2 min, 355/360; with the phase from 600 000
+# or 1 200 000 steps, or 1 600 000 steps in all, worse (155 of 178 trials; 340/360; 335/360).
 algo: ppo
 seed: 12
 total_timesteps: 1400000
