@@ -46,6 +46,7 @@ env:
   wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
   physics:
     solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
+    physics_dt_s: 0.01      # 10 physics steps per control step, not 20: ~1.9x faster again
 hyperparams:
   learning_rate: lin_3e-4
   n_steps: 512
