@@ -7,6 +7,8 @@
 # test; repeated on a 2x slower VM, 50.8 min, and no checkpoint from 1 050 000 steps on scored
 # 360/360. On the earlier maps (random:134-197): 25.2 min, 355/360; with the phase from 600 000
 # or 1 200 000 steps, or 1 600 000 steps in all, worse (155 of 178 trials; 340/360; 335/360).
+# A 10 ms physics step in training (physics_dt_s: 0.01, revision 8c5dfae): 1.55x faster, and no
+# checkpoint 360/360 in two runs either (model card, "Fifth try").
 algo: ppo
 seed: 12
 total_timesteps: 1400000
@@ -46,7 +48,6 @@ env:
   wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
   physics:
     solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
-    physics_dt_s: 0.01      # 10 physics steps per control step, not 20: ~1.9x faster again
 hyperparams:
   learning_rate: lin_3e-4
   n_steps: 512
