@@ -81,14 +81,14 @@ def main() -> None:
 
     config = TrainConfig.load(args.config)
     cores = os.cpu_count() or 1
-    physics = {k: v for k, v in vars(config.env.physics).items()}
+    physics = dict(vars(config.env.physics))
     maps = [config.env_settings(i).map for i in range(config.num_envs)]
+    # core k steps the maps of envs k, k + cores, ...; with more cores than envs, env k mod n's
+    maps_per_core = [maps[k::cores] or [maps[k % len(maps)]] for k in range(cores)]
 
     def physics_limit() -> float:
         with get_context("forkserver").Pool(cores) as pool:
-            rates = pool.map(
-                _raw_worker, [(maps[k::cores], physics, args.seconds) for k in range(cores)]
-            )
+            rates = pool.map(_raw_worker, [(m, physics, args.seconds) for m in maps_per_core])
         print(
             f"physics limit, {cores} processes  {sum(rates):8.1f} control steps/s "
             f"({', '.join(f'{r:.0f}' for r in rates)} per core)"
@@ -103,6 +103,10 @@ def main() -> None:
         config, total_timesteps=args.steps, eval_every_steps=10**12, checkpoint_every_steps=10**12
     )
     on_policy = config.algo in ("ppo", "a2c", "acktr")
+    iteration = int(config.hyperparams.get("n_steps", 0)) * config.num_envs
+    if on_policy and args.steps < 2 * iteration:
+        # SB3 logs an iteration's times with the next one: one iteration leaves none to read
+        parser.error(f"--steps must cover 2 iterations of {iteration} env steps at least")
     before = physics_limit()
     for workers in args.rollout_workers or ((0, cores) if on_policy else (0,)):
         how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
