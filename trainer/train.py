@@ -460,11 +460,12 @@ def _LowNoise(base: Any, steps: int, std: float) -> Any:
     """A callback that sets the policy's action std to ``std`` at the first rollout after
     ``steps`` steps (``TrainConfig.low_noise_from_steps``; never for 0): a whole rollout and its
     log-probabilities come from one std. A run resumed past ``steps`` has it in its checkpoint
-    already."""
+    already; one resumed at exactly ``steps`` does not, since that checkpoint was written at the
+    end of a step, before the next rollout began."""
 
     class LowNoise(base):  # type: ignore[misc]
         def _on_training_start(self) -> None:
-            self.done = steps == 0 or self.num_timesteps >= steps
+            self.done = steps == 0 or self.num_timesteps > steps
 
         def _on_rollout_start(self) -> None:
             if not self.done and self.num_timesteps >= steps:

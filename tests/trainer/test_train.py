@@ -145,6 +145,32 @@ def test_the_low_noise_phase_sets_the_action_std(
     np.testing.assert_allclose(model.policy.log_std.exp().detach().numpy(), std, rtol=0.01)
 
 
+def test_a_run_resumed_where_the_low_noise_phase_begins_gets_it(tmp_path: Path) -> None:
+    """The checkpoint at exactly ``low_noise_from_steps`` was written before the phase's first
+    rollout, so the resumed run must still set the std (it once took the checkpoint for one past
+    the phase, and trained on at the old std)."""
+    from stable_baselines3 import PPO
+
+    from trainer.env import PpmcSettings
+    from trainer.train import train
+
+    common = {
+        "env": PpmcSettings(map="flat", layout="ego-21"),
+        "n_envs": 2,
+        "eval_every_steps": 10**6,
+        "checkpoint_every_steps": 128,
+        "low_noise_from_steps": 128,
+        "hyperparams": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-5},
+    }
+    run = tmp_path / "run"
+    first = PPO.load(train(TrainConfig(total_timesteps=128, **common), run, progress=False))
+    np.testing.assert_allclose(first.policy.log_std.exp().detach().numpy(), 1.0, rtol=0.01)
+    assert (run / "checkpoints" / "model_128_steps.zip").is_file()
+    resumed = train(TrainConfig(total_timesteps=384, **common), run, resume=True, progress=False)
+    model = PPO.load(resumed, device="cpu")
+    np.testing.assert_allclose(model.policy.log_std.exp().detach().numpy(), 0.1, rtol=0.01)
+
+
 def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="low_noise_std must be a positive number"):
         _load(tmp_path, low_noise_from_steps=1000, low_noise_std=-0.1)
