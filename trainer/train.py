@@ -5,6 +5,7 @@ A run folder holds everything needed to audit and resume the run::
     RUN/config.yaml        the resolved config (defaults filled in)
     RUN/git_rev.txt        the source revision it ran from
     RUN/checkpoints/       model_<steps>_steps.zip (+ vecnormalize_<steps>_steps.pkl)
+    RUN/checkpoints.jsonl  one line per checkpoint: steps and training wall time when written
     RUN/best_model.zip     the best model of the periodic evaluations
     RUN/final_model.zip    the model at the end of training
     RUN/evaluations.jsonl  one line per periodic evaluation (steps, wall time, success rate)
@@ -14,6 +15,7 @@ A run folder holds everything needed to audit and resume the run::
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
 import math
 import os
@@ -295,6 +297,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecNormalize
 
+    started = time.perf_counter()
     torch.set_num_threads(1)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
@@ -312,7 +315,10 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
             venv = VecNormalize.load(str(norm_path), venv)
         model = cls.load(model_path, env=venv, tensorboard_log=str(out / "tb"))
         print(f"resuming from {model_path.name} ({model.num_timesteps} steps)")
+        wall_s_before = checkpoint_wall_times(out).get(last[2])
     else:
+        wall_s_before = 0.0
+        (out / "checkpoints.jsonl").unlink(missing_ok=True)  # a fresh run's times only
         if config.init_from is not None and not Path(config.init_from).is_file():
             raise ValueError(f"init_from: no model at {config.init_from}")
         model = new_model(config, venv, tensorboard_log=str(out / "tb"))
@@ -336,14 +342,16 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
                 print("actor desaturated: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
 
     evaluator = _PeriodicEval(config, out, BaseCallback, resumed=last is not None)
+    save_freq = max(1, config.checkpoint_every_steps // n_envs)
     callbacks = CallbackList(
         [
             CheckpointCallback(
-                save_freq=max(1, config.checkpoint_every_steps // n_envs),
+                save_freq=save_freq,
                 save_path=str(out / "checkpoints"),
                 name_prefix="model",
                 save_vecnormalize=True,
             ),
+            _CheckpointTimes(BaseCallback, save_freq, out, started, wall_s_before),
             evaluator,
             _EpisodeOutcomes(BaseCallback),
             _CriticWarmup(BaseCallback, config.critic_warmup_steps),
@@ -454,6 +462,41 @@ def _CriticWarmup(base: Any, steps: int) -> Any:
             return True
 
     return CriticWarmup()
+
+
+def checkpoint_wall_times(run: Path) -> dict[int, float | None]:
+    """Steps -> training wall time (s) when that checkpoint was written, from
+    ``RUN/checkpoints.jsonl`` (empty for a run without one)."""
+    path = run / "checkpoints.jsonl"
+    if not path.exists():
+        return {}
+    times: dict[int, float | None] = {}
+    for line in path.read_text().splitlines():
+        with contextlib.suppress(json.JSONDecodeError, KeyError, TypeError):
+            entry = json.loads(line)
+            times[int(entry["steps"])] = entry["wall_s"]
+    return times
+
+
+def _CheckpointTimes(
+    base: Any, save_freq: int, out: Path, started: float, wall_s_before: float | None
+) -> Any:
+    """A callback that appends ``{"steps", "wall_s"}`` to ``RUN/checkpoints.jsonl`` whenever
+    the checkpoint callback before it saves: the time from the start of training to each
+    checkpoint, which the time-to-360 benchmark reports (benchmarks/time_to_360.py). A resumed
+    run goes on from the wall time of the checkpoint it resumed (the pause does not count, the
+    restart does); ``None`` where that is unknown."""
+
+    class CheckpointTimes(base):  # type: ignore[misc]
+        def _on_step(self) -> bool:
+            if self.n_calls % save_freq == 0:
+                elapsed = time.perf_counter() - started
+                wall_s = None if wall_s_before is None else round(wall_s_before + elapsed, 1)
+                with open(out / "checkpoints.jsonl", "a") as f:
+                    f.write(json.dumps({"steps": self.num_timesteps, "wall_s": wall_s}) + "\n")
+            return True
+
+    return CheckpointTimes()
 
 
 def _LowNoise(base: Any, steps: int, std: float) -> Any:

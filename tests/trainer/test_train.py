@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from tests.trainer.helpers import EGO20_MODEL, fresh_policy
-from trainer.train import TrainConfig
+from trainer.train import TrainConfig, checkpoint_wall_times
 
 
 def _load(tmp_path: Path, **raw: object) -> TrainConfig:
@@ -169,6 +169,10 @@ def test_a_run_resumed_where_the_low_noise_phase_begins_gets_it(tmp_path: Path) 
     resumed = train(TrainConfig(total_timesteps=384, **common), run, resume=True, progress=False)
     model = PPO.load(resumed, device="cpu")
     np.testing.assert_allclose(model.policy.log_std.exp().detach().numpy(), 0.1, rtol=0.01)
+    # Each checkpoint's training wall time, the resumed ones going on from the first's.
+    times = checkpoint_wall_times(run)
+    assert sorted(times) == [128, 256, 384]
+    assert 0 < times[128] < times[256] < times[384]  # type: ignore[operator]
 
 
 def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:
