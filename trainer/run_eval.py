@@ -185,9 +185,14 @@ def evaluate(
     progress: bool = True,
     journal: Path | None = None,
     resume: bool = False,
+    stop_at_failure: bool = False,
 ) -> list[TrialResult]:
     """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
-    it as it ends, and with ``resume`` keep the trials it already holds."""
+    it as it ends, and with ``resume`` keep the trials it already holds. ``stop_at_failure``
+    ends the evaluation at the first failed trial (or runs none if a kept one failed): to
+    screen checkpoints against a 100 % target, where one failure decides, in minutes rather
+    than the hour a full evaluation takes. Trials start in the spec's order (case, map, seed),
+    so put the cells most likely to fail first."""
     tasks = [
         (case, wps, m, spec.seed + i)
         for case, wps in spec.cases
@@ -200,6 +205,8 @@ def evaluate(
     with _open_journal(journal, spec, resume) as (log, results):
         held = {(r.case, r.map, r.seed) for r in results}
         todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
+        if stop_at_failure and not all(r.success for r in results):
+            todo = []
         workers = workers or os.cpu_count() or 1
         kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
         bar = tqdm(
@@ -214,6 +221,8 @@ def evaluate(
                 done = sum(r.success for r in results)
                 bar.set_postfix_str(f"{done}/{len(results)} successful")
                 bar.update()
+                if stop_at_failure and not result.success:
+                    break  # leaving the pool's block terminates the trials still running
         bar.close()
     order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
     results.sort(key=lambda r: (order[(r.case, r.map)], r.seed))

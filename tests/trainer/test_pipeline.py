@@ -58,6 +58,7 @@ def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
         "best_model.zip",
         "evaluations.jsonl",
         "checkpoints/model_512_steps.zip",
+        "checkpoints.jsonl",
     ):
         assert (tiny_run / name).is_file(), name
     resolved = yaml.safe_load((tiny_run / "config.yaml").read_text())
@@ -66,6 +67,9 @@ def test_train_writes_a_complete_run_folder(tiny_run: Path) -> None:
     assert resolved["train_maps"] == ["1", "flat"] and resolved["eval_maps"] == ["flat"]
     evals = [json.loads(line) for line in (tiny_run / "evaluations.jsonl").read_text().splitlines()]
     assert evals and {"steps", "wall_s", "success_rate"} <= set(evals[0])
+    lines = (tiny_run / "checkpoints.jsonl").read_text().splitlines()
+    times = [(t["steps"], t["wall_s"]) for t in map(json.loads, lines)]
+    assert [t[0] for t in times] == [512, 1024] and 0 < times[0][1] < times[1][1]
 
 
 def test_resume_continues_from_the_last_checkpoint(tiny_run: Path, tmp_path: Path) -> None:
@@ -442,3 +446,35 @@ def test_bad_inputs_give_one_line_errors(tmp_path: Path) -> None:
 def _write(path: Path, content: object) -> Path:
     path.write_text(json.dumps(content) if path.suffix == ".json" else yaml.safe_dump(content))
     return path
+
+
+def test_time_to_360_screens_each_checkpoint_until_its_first_failure(
+    tiny_run: Path, tmp_path: Path
+) -> None:
+    """benchmarks/time_to_360.py on a case no policy finishes in time (25 m at up to 0.2 m/s in
+    100 s): every checkpoint from 1024 steps on fails, each after exactly one trial, with the
+    wall time ppmc-train recorded for it; run again, it runs no trial more."""
+    cases = _write(tmp_path / "far.json", {"far": [[18.0, 18.0]]})
+    out = tmp_path / "ttt"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "time_to_360.py"
+    args = [sys.executable, str(script), str(tiny_run), "--maps", "flat", "--trials", "3"]
+    args += ["--cases", str(cases), "--out", str(out), "--all", "--from-steps", "1024"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    doc = json.loads((out / "time_to_360.json").read_text())
+    # The tiny run has 1024 steps, or 2048 once the resume test has run on: go by its record.
+    lines = (tiny_run / "checkpoints.jsonl").read_text().splitlines()
+    recorded = {r["steps"]: r["wall_s"] for r in map(json.loads, lines) if r["steps"] >= 1024}
+    assert [(r["steps"], r["wall_s"]) for r in doc["rows"]] == sorted(recorded.items())
+    assert f"no checkpoint of {len(recorded)} passed every trial" in done.stdout
+    assert doc["first"] is None
+    for row in doc["rows"]:
+        assert row["passed"] == 0 and row["trials"] == 3
+        assert row["first_failure"]["failure"] == "timeout"
+        journal = (out / str(row["steps"]) / "trials.jsonl").read_text().splitlines()
+        assert len(journal) == 2  # the header and the one failed trial
+    journals = sorted(out.glob("*/trials.jsonl"))
+    before = [p.read_text() for p in journals]
+    again = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    assert [p.read_text() for p in journals] == before
