@@ -28,7 +28,10 @@ import re
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from trainer.run_eval import EvalSpec
 
 
 def checkpoints(run: Path, from_steps: int) -> list[tuple[int, Path]]:
@@ -41,7 +44,7 @@ def checkpoints(run: Path, from_steps: int) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def screen(checkpoint: Path, onnx: Path, spec: Any, journal: Path) -> dict[str, Any]:
+def screen(checkpoint: Path, onnx: Path, spec: EvalSpec, journal: Path) -> dict[str, Any]:
     """Export ``checkpoint`` and evaluate it until its first failure. The export is the same
     file each time, so the journal's trials are kept; were it another (the run trained anew),
     the journal's model hash would refuse them."""
