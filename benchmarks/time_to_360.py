@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -32,16 +31,6 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from trainer.run_eval import EvalSpec
-
-
-def checkpoints(run: Path, from_steps: int) -> list[tuple[int, Path]]:
-    """The run's checkpoints ``(steps, zip)`` from ``from_steps`` on, in step order."""
-    found = []
-    for path in (run / "checkpoints").glob("model_*_steps.zip"):
-        match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
-        if match and int(match.group(1)) >= from_steps:
-            found.append((int(match.group(1)), path))
-    return sorted(found)
 
 
 def screen(checkpoint: Path, onnx: Path, spec: EvalSpec, journal: Path) -> dict[str, Any]:
@@ -102,13 +91,13 @@ def main(argv: list[str] | None = None) -> int:
 
     from trainer.evaluate import PAPER_CASES
     from trainer.run_eval import EvalSpec, load_cases
-    from trainer.train import checkpoint_wall_times
+    from trainer.train import checkpoint_wall_times, checkpoints
 
     try:
         cases = load_cases(args.cases) if args.cases else {c: PAPER_CASES[c] for c in "4123"}
         spec = EvalSpec(model="", maps=tuple(args.maps), trials=args.trials)
         spec = replace(spec, cases=tuple(cases.items()))
-        found = checkpoints(args.run, args.from_steps)
+        found = [(n, path) for n, path in checkpoints(args.run) if n >= args.from_steps]
         if not found:
             raise ValueError(
                 f"no checkpoints in {args.run / 'checkpoints'} from step {args.from_steps} on"

@@ -280,15 +280,22 @@ def new_model(config: TrainConfig, venv: Any, tensorboard_log: str | None = None
     )
 
 
-def _last_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
-    best: tuple[Path, Path | None, int] | None = None
+def checkpoints(run: Path) -> list[tuple[int, Path]]:
+    """The run's checkpoints, ``(steps, model zip)`` in step order."""
+    found = []
     for path in (run / "checkpoints").glob("model_*_steps.zip"):
         match = re.fullmatch(r"model_(\d+)_steps\.zip", path.name)
-        if match and (best is None or int(match.group(1)) > best[2]):
-            steps = int(match.group(1))
-            norm = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
-            best = (path, norm if norm.exists() else None, steps)
-    return best
+        if match:
+            found.append((int(match.group(1)), path))
+    return sorted(found)
+
+
+def _last_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
+    if not (found := checkpoints(run)):
+        return None
+    steps, path = found[-1]
+    norm = run / "checkpoints" / f"model_vecnormalize_{steps}_steps.pkl"
+    return path, norm if norm.exists() else None, steps
 
 
 def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool = True) -> Path:
