@@ -8,7 +8,7 @@
 # 360/360. On the earlier maps (random:134-197): 25.2 min, 355/360; with the phase from 600 000
 # or 1 200 000 steps, or 1 600 000 steps in all, worse (155 of 178 trials; 340/360; 335/360).
 # A 10 ms physics step in training (physics_dt_s: 0.01, revision 8c5dfae): 1.55x faster, and no
-# checkpoint 360/360 in five runs either (seeds 12-16; model card, "Fifth try"), nor with the
+# checkpoint 360/360 in six runs either (seeds 12-17; model card, "Fifth try"), nor with the
 # 5 ms step back from 1 000 000 steps on ("Sixth try").
 algo: ppo
 seed: 12
