@@ -2,6 +2,7 @@
 
     python benchmarks/time_to_360.py RUN [--from-steps 1050000] [--out RUN/time_to_360]
                                          [--maps 3 1 2] [--trials 30] [--cases FILE] [--all]
+                                         [--recovery JSON]
 
 How long a training recipe takes to a policy that passes the whole test: ``ppmc-train`` writes a
 checkpoint every ``checkpoint_every_steps`` and records in ``RUN/checkpoints.jsonl`` the
@@ -30,17 +31,25 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from protocols.recovery import RecoverySettings
     from trainer.run_eval import EvalSpec
 
 
-def screen(checkpoint: Path, onnx: Path, spec: EvalSpec, journal: Path) -> dict[str, Any]:
-    """Export ``checkpoint`` and evaluate it until its first failure. The export is the same
-    file each time, so the journal's trials are kept; were it another (the run trained anew),
-    the journal's model hash would refuse them."""
+def screen(
+    checkpoint: Path,
+    onnx: Path,
+    spec: EvalSpec,
+    journal: Path,
+    recovery: RecoverySettings | None = None,
+) -> dict[str, Any]:
+    """Export ``checkpoint`` (with ``recovery`` instead of its run's, where given) and evaluate
+    it until its first failure. The export is the same file each time, so the journal's trials
+    are kept; were it another (the run trained anew, another recovery), the journal's model hash
+    would refuse them."""
     from trainer.export import export_onnx
     from trainer.run_eval import evaluate
 
-    export_onnx(checkpoint, onnx)
+    export_onnx(checkpoint, onnx, recovery)
     results = evaluate(
         replace(spec, model=str(onnx)),
         progress=False,
@@ -87,14 +96,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--all", action="store_true", help="screen every checkpoint, not only up to the first pass"
     )
+    parser.add_argument(
+        "--recovery",
+        metavar="JSON",
+        help="export with this stall recovery instead of the run's, as `ppmc-export --recovery "
+        "JSON` does (a JSON mapping of RecoverySettings fields)",
+    )
     args = parser.parse_args(argv)
 
+    from protocols.recovery import RecoverySettings
     from trainer.evaluate import PAPER_CASES
     from trainer.run_eval import EvalSpec, load_cases
     from trainer.train import checkpoint_wall_times, checkpoints
 
     try:
         cases = load_cases(args.cases) if args.cases else {c: PAPER_CASES[c] for c in "4123"}
+        recovery = RecoverySettings.from_json(args.recovery) if args.recovery else None
         spec = EvalSpec(model="", maps=tuple(args.maps), trials=args.trials)
         spec = replace(spec, cases=tuple(cases.items()))
         found = [(n, path) for n, path in checkpoints(args.run) if n >= args.from_steps]
@@ -119,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     first: dict[str, Any] | None = None
     for steps, path in found:
         row: dict[str, Any] = {"steps": steps, "wall_s": times.get(steps)}
-        row |= screen(path, out / f"model_{steps}.onnx", spec, out / str(steps) / "trials.jsonl")
+        journal = out / str(steps) / "trials.jsonl"
+        row |= screen(path, out / f"model_{steps}.onnx", spec, journal, recovery)
         rows.append(row)
         wall = "?" if row["wall_s"] is None else f"{row['wall_s'] / 60:.1f} min"
         fail = row["first_failure"]

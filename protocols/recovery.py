@@ -15,6 +15,12 @@ stacks do the same (the "recovery behaviours" of a navigation stack). The thresh
 the policy finishes by itself, and the maneuver then undid them over and over
 (models/clover_ppmc.md, "Stall recovery").
 
+A second, optional trigger watches progress instead of motion (``progress_window_s`` > 0):
+when the distance to the goal has shrunk by less than ``min_progress_m`` over that window, a
+heading follower drives the rover toward the goal for ``progress_drive_s``. It catches what the
+stall trigger cannot see: a rover that moves but gets nowhere, such as one that rocks 0.4 m back
+and forth on a slope while it tries to turn (models/clover_ppmc.md, "Eighth try").
+
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:
 it takes the vehicle state, whose ``time_s`` is its clock, and the policy's action, and returns
@@ -54,12 +60,21 @@ class RecoverySettings:
     # Tried in turn, one per stall, then from the first again: where one maneuver leaves the
     # rover stuck, the next may not.
     maneuvers: tuple[tuple[Step, ...], ...] = (((-1.0, -1.0, 1.0), (-1.0, 1.0, 0.5)),)
+    # The progress watch; 0: off (metadata written before it existed means off too).
+    progress_window_s: float = 0.0
+    min_progress_m: float = 0.3
+    progress_drive_s: float = 4.0
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "min_travel_m", "min_turn_rad", "trigger_s"):
+        positive = ("window_s", "min_travel_m", "min_turn_rad", "trigger_s", "min_progress_m")
+        for name in (*positive, "progress_drive_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
+        if not (math.isfinite(self.progress_window_s) and self.progress_window_s >= 0):
+            raise ValueError(
+                f"recovery progress_window_s must be >= 0 (0: off), got {self.progress_window_s!r}"
+            )
         if not 0 < self.command_fraction <= 1:
             raise ValueError(
                 f"recovery command_fraction must be in (0, 1], got {self.command_fraction!r}"
@@ -118,31 +133,58 @@ class RecoverySettings:
         return cls.from_dict(d)
 
 
+def heading_error_action(err_rad: float, turn_in_place_rad: float = 0.6) -> tuple[float, float]:
+    """A heading follower's action for a goal ``err_rad`` to the left (negative: right). Far off
+    the nose it turns in place with both sides driven in opposite directions: a pivot on one
+    locked side tends to stall a rigid four-wheel chassis resting on a diagonal wheel pair.
+    Otherwise full speed with proportional steering."""
+    if abs(err_rad) > turn_in_place_rad:
+        side = math.copysign(1.0, err_rad)
+        return (-side, side)
+    left, right = 1.0 - err_rad, 1.0 + err_rad
+    top = max(left, right)
+    return (left / top, right / top)
+
+
 class StallRecovery:
     """One per vehicle (or env). Call :meth:`act` once per control step with the state the
-    policy's observation was made from; :meth:`reset` when a new mission or episode starts."""
+    policy's observation was made from and the goal it was given; :meth:`reset` when a new
+    mission or episode starts. ``started`` counts the stall maneuvers, ``drives`` the progress
+    watch's drives toward the goal."""
 
     def __init__(self, settings: RecoverySettings | None = None) -> None:
         self.settings = settings or RecoverySettings()
         self._poses: deque[tuple[float, float, float, float]] = deque()
+        self._progress: deque[tuple[float, float]] = deque()  # (time, distance to the goal)
         self.reset()
 
     def reset(self) -> None:
         self._poses.clear()
+        self._progress.clear()
         self._last_fraction = 0.0
         self._last_time_s: float | None = None
         self._maneuver_start_s: float | None = None
+        self._goal: tuple[float, float] | None = None
+        self._drive_until_s: float | None = None
         self.still_s = 0.0
         self.started = 0
+        self.drives = 0
 
     @property
     def active(self) -> bool:
         """Whether the last :meth:`act` returned the maneuver rather than the policy's action."""
         return self._maneuver_start_s is not None
 
-    def act(self, state: VehicleState, action: tuple[float, float]) -> tuple[float, float]:
-        """The action to command now: the maneuver's while one runs, else the policy's."""
+    def act(
+        self,
+        state: VehicleState,
+        action: tuple[float, float],
+        goal_xy_m: tuple[float, float] | None = None,
+    ) -> tuple[float, float]:
+        """The action to command now: a stall maneuver's while one runs, else the progress
+        watch's drive toward ``goal_xy_m`` while one runs, else the policy's."""
         s, now = self.settings, state.time_s
+        drive = self._drive_action(state, goal_xy_m)
         x, y, _ = state.position_m
         self._poses.append((now, x, y, state.yaw_rad))
         while len(self._poses) > 1 and self._poses[1][0] <= now - s.window_s + _EPS_S:
@@ -166,9 +208,42 @@ class StallRecovery:
                 self.started += 1
                 self._maneuver_start_s = now
                 out = self._maneuver_action(now)
+        if out is None:
+            out = drive
         result = out if out is not None else (float(action[0]), float(action[1]))
         self._last_fraction = max(abs(min(max(v, -1.0), 1.0)) for v in result)
         return result
+
+    def _drive_action(
+        self, state: VehicleState, goal: tuple[float, float] | None
+    ) -> tuple[float, float] | None:
+        """The progress watch: the heading follower's action while a drive runs, else None. The
+        window restarts at each drive and each new goal; a drive keeps its own clock, so a stall
+        maneuver during one takes the wheels but not the drive's time."""
+        s, now = self.settings, state.time_s
+        if not s.progress_window_s or goal is None:
+            return None
+        goal = (float(goal[0]), float(goal[1]))
+        if goal != self._goal:
+            self._goal = goal
+            self._progress.clear()
+        x, y, _ = state.position_m
+        dist = math.hypot(goal[0] - x, goal[1] - y)
+        self._progress.append((now, dist))
+        horizon_s = now - s.progress_window_s + _EPS_S
+        while len(self._progress) > 1 and self._progress[1][0] <= horizon_s:
+            self._progress.popleft()
+        if self._drive_until_s is not None and now >= self._drive_until_s - _EPS_S:
+            self._drive_until_s = None
+        if self._drive_until_s is None:
+            t0, d0 = self._progress[0]
+            if now - t0 < s.progress_window_s - _EPS_S or d0 - dist >= s.min_progress_m:
+                return None
+            self.drives += 1
+            self._drive_until_s = now + s.progress_drive_s
+            self._progress.clear()
+        err = math.remainder(math.atan2(goal[1] - y, goal[0] - x) - state.yaw_rad, math.tau)
+        return heading_error_action(err)
 
     def _maneuver_action(self, now: float) -> tuple[float, float] | None:
         if self._maneuver_start_s is None:

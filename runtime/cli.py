@@ -304,7 +304,7 @@ class Runtime:
                 if command is None:
                     self._send(self.vehicle.policy_fault("output", now))
                 else:
-                    self.command = self._recover(state, action, command)
+                    self.command = self._recover(state, action, command, guidance.goal_xy_m)
         if self.settings.realtime or guidance is None:
             start = frame_wall_s if self._deadline_s is None else self._deadline_s
             self._deadline_s = max(start + self.period_s, time.monotonic() - self.period_s)
@@ -315,16 +315,23 @@ class Runtime:
             self._deadline_s = None
 
     def _recover(
-        self, state: VehicleState, action: Any, command: tuple[float, float]
+        self,
+        state: VehicleState,
+        action: Any,
+        command: tuple[float, float],
+        goal_xy_m: tuple[float, float],
     ) -> tuple[float, float]:
         """The wheel command after the contract's stall recovery, which may replace the
         policy's (finite) action with its maneuver; the ground station hears of each one."""
         if self.recovery is None:
             return command
-        started = self.recovery.started
-        left, right = self.recovery.act(state, (float(action[0]), float(action[1])))
+        started, drives = self.recovery.started, self.recovery.drives
+        left, right = self.recovery.act(state, (float(action[0]), float(action[1])), goal_xy_m)
         if self.recovery.started > started:
             text = f"Stalled: recovery maneuver {self.recovery.started}"
+            self._send([_statustext(SEVERITY_INFO, text)])
+        if self.recovery.drives > drives:
+            text = f"No progress: driving toward the waypoint ({self.recovery.drives})"
             self._send([_statustext(SEVERITY_INFO, text)])
         return self.mapping.to_wheel_speeds((left, right))
 

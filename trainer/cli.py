@@ -72,9 +72,13 @@ def export_main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--recovery",
-        action="store_true",
-        help="name the default stall recovery (protocols.recovery) in the contract, for a run "
-        "that trained without one; a run whose config has `env: recovery:` names its own",
+        nargs="?",
+        const="{}",
+        metavar="JSON",
+        help="name a stall recovery (protocols.recovery) in the contract instead of the run's "
+        "(a run whose config has `env: recovery:` names its own): alone, the default one, for a "
+        "run that trained without one; with a JSON mapping of RecoverySettings fields, that one, "
+        """e.g. '{"progress_window_s": 15}' (fields left out take their defaults)""",
     )
     args = parser.parse_args(argv)
 
@@ -82,7 +86,7 @@ def export_main(argv: list[str] | None = None) -> int:
     from trainer.export import export_onnx, parity, parity_observations
 
     try:
-        recovery = RecoverySettings() if args.recovery else None
+        recovery = None if args.recovery is None else RecoverySettings.from_json(args.recovery)
         out, contract = export_onnx(args.run, args.out, recovery)
         n = args.parity_samples
         obs = parity_observations(args.run, n - n // 2, n // 2)

@@ -267,7 +267,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         if self._recovery:
-            action = np.asarray(self._recovery.act(self._state, (action[0], action[1])))
+            goal = self._goals()[0]
+            action = np.asarray(self._recovery.act(self._state, (action[0], action[1]), goal))
         left, right = self.action_mapping.to_wheel_speeds(action)
         self.world.command(left, right)
         self.world.step()
@@ -321,7 +322,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         info["failure"] = failure
         info["reward_terms"] = terms
         info["recovering"] = bool(self._recovery and self._recovery.active)
-        info["recoveries"] = self._recovery.started if self._recovery else 0
+        info["recoveries"] = self._recovery.started + self._recovery.drives if self._recovery else 0
         return self._obs(), float(sum(terms.values())), terminated, truncated, info
 
     def close(self) -> None:

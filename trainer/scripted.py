@@ -14,6 +14,7 @@ import numpy as np
 import numpy.typing as npt
 
 from protocols.contract import wrap_angle
+from protocols.recovery import heading_error_action as _follow
 
 
 def waypoint_action(
@@ -24,18 +25,10 @@ def waypoint_action(
 ) -> npt.NDArray[np.float32]:
     """Action (left, right) in [-1, 1] that drives toward ``goal_xy_m``."""
     dx, dy = goal_xy_m[0] - position_m[0], goal_xy_m[1] - position_m[1]
-    return heading_error_action(wrap_angle(math.atan2(dy, dx) - yaw_rad), turn_in_place_rad)
+    err = wrap_angle(math.atan2(dy, dx) - yaw_rad)
+    return np.array(_follow(err, turn_in_place_rad), dtype=np.float32)
 
 
 def ego20_policy(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
     """The same follower as a policy of ``ego-20`` observations (heading error at 12, 13)."""
-    return heading_error_action(math.atan2(float(obs[13]), float(obs[12])))
-
-
-def heading_error_action(err: float, turn_in_place_rad: float = 0.6) -> npt.NDArray[np.float32]:
-    if abs(err) > turn_in_place_rad:
-        side = math.copysign(1.0, err)
-        return np.array([-side, side], dtype=np.float32)
-    left, right = 1.0 - err, 1.0 + err
-    top = max(left, right)
-    return np.array([left / top, right / top], dtype=np.float32)
+    return np.array(_follow(math.atan2(float(obs[13]), float(obs[12]))), dtype=np.float32)

@@ -70,9 +70,43 @@ def test_the_maneuver_follows_the_state_clock_and_reset_forgets_a_stall() -> Non
     assert drive(recovery, [(0.0, 0.0)] * 14) == [POLICY] * 14
 
 
+def rocking(i: int) -> VehicleState:
+    """10 Hz, rocking 0.2 m back and forth along x: moving, so never a stall, and never nearer
+    a goal up the y axis."""
+    return at(0.1 * i, 0.2 * math.sin(i / 5))
+
+
+def test_the_progress_watch_drives_toward_the_goal_when_the_rover_gets_nowhere() -> None:
+    settings = RecoverySettings(progress_window_s=5.0, min_progress_m=0.3, progress_drive_s=1.0)
+    recovery = StallRecovery(settings)
+    out = [recovery.act(rocking(i), POLICY, (0.0, 5.0)) for i in range(80)]
+    # 5 s without 0.3 m of progress; the goal is 90 deg to the left: a pivot left for 1 s
+    assert out[:50] == [POLICY] * 50
+    assert out[50:60] == [SPIN] * 10
+    assert out[60:] == [POLICY] * 20  # and a new window of 5 s
+    assert (recovery.drives, recovery.started) == (1, 0)
+
+
+def test_progress_or_a_new_goal_keeps_the_watch_quiet_and_it_is_off_by_default() -> None:
+    recovery = StallRecovery(RecoverySettings(progress_window_s=5.0))
+    toward = [recovery.act(at(0.1 * i, 0.01 * i), POLICY, (10.0, 0.0)) for i in range(100)]
+    assert toward == [POLICY] * 100  # 10 cm/s toward the goal: 0.5 m per window
+    recovery.reset()
+    goals = [(0.0, 5.0)] * 40 + [(0.0, -5.0)] * 45
+    legs = [recovery.act(rocking(i), POLICY, goal) for i, goal in enumerate(goals)]
+    assert legs == [POLICY] * 85  # the second leg's window starts at 4 s
+    recovery = StallRecovery()
+    assert all(recovery.act(rocking(i), POLICY, (0.0, 5.0)) == POLICY for i in range(300))
+    assert recovery.drives == 0
+    assert RecoverySettings.from_json('{"trigger_s": 0.5}').progress_window_s == 0.0
+
+
 @pytest.mark.parametrize(
     ("field", "value"),
     [
+        ("progress_window_s", -1.0),
+        ("min_progress_m", 0.0),
+        ("progress_drive_s", math.inf),
         ("window_s", 0.0),
         ("min_travel_m", -1.0),
         ("trigger_s", math.nan),
@@ -88,7 +122,9 @@ def test_settings_refuse_bad_values(field: str, value: object) -> None:
 
 
 def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> None:
-    custom = RecoverySettings(trigger_s=0.7, maneuvers=(((-0.5, -1.0, 2.0),),))
+    custom = RecoverySettings(
+        trigger_s=0.7, maneuvers=(((-0.5, -1.0, 2.0),),), progress_window_s=15.0
+    )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
     assert PolicyContract.from_metadata(meta) == contract
