@@ -300,6 +300,24 @@ def test_a_policy_ships_with_a_stall_recovery_and_is_evaluated_with_or_without_i
     assert done.returncode == 0 and "stall recovery" in done.stdout, done.stderr
     meta = {p.key: p.value for p in onnx.load(str(onnx_path)).metadata_props}
     assert RecoverySettings.from_json(meta["ppmc.recovery"]) == RecoverySettings()
+    # one named by its fields; a bad one refused, the file already written left as it was
+    watched = tmp_path / "watched.onnx"
+    args = (
+        "--out",
+        str(watched),
+        "--recovery",
+        '{"progress_window_s": 20}',
+        "--parity-samples",
+        "200",
+    )
+    assert run("ppmc-export", str(tiny_run), *args).returncode == 0
+    meta = {p.key: p.value for p in onnx.load(str(watched)).metadata_props}
+    assert RecoverySettings.from_json(meta["ppmc.recovery"]).progress_window_s == 20.0
+    before = watched.read_bytes()
+    args = ("--out", str(watched), "--recovery", '{"progress_window_s": -1}')
+    done = run("ppmc-export", str(tiny_run), *args)
+    assert done.returncode != 0 and "progress_window_s must be >= 0" in done.stderr
+    assert watched.read_bytes() == before
 
     cases = tmp_path / "cases.json"
     cases.write_text(json.dumps({"short": [[1.0, 0.5]]}))
