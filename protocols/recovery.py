@@ -66,8 +66,14 @@ class RecoverySettings:
     progress_drive_s: float = 4.0
 
     def __post_init__(self) -> None:
-        positive = ("window_s", "min_travel_m", "min_turn_rad", "trigger_s", "min_progress_m")
-        for name in (*positive, "progress_drive_s"):
+        for name in (
+            "window_s",
+            "min_travel_m",
+            "min_turn_rad",
+            "trigger_s",
+            "min_progress_m",
+            "progress_drive_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
