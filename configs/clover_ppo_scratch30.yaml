@@ -10,7 +10,8 @@
 # A 10 ms physics step in training (physics_dt_s: 0.01, revision 8c5dfae): 1.55x faster, and no
 # checkpoint 360/360 in six runs either (seeds 12-17; model card, "Fifth try"), nor with the
 # 5 ms step back from 1 000 000 steps on ("Sixth try"), nor with the 10 ms step and a 2.5 s
-# back-up in the stall recovery ("Seventh try").
+# back-up in the stall recovery ("Seventh try"), nor with a progress watch added at export
+# ("Eighth try").
 algo: ppo
 seed: 12
 total_timesteps: 1400000
