@@ -27,7 +27,8 @@ runtime's stuck failsafe; ``protocols.contract.StallClock``). ``truncated`` when
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
 ``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step, and after a step
 ``recovering``: whether the stall recovery (``recovery``, ``protocols.recovery``) drove it
-instead of the action given, and ``recoveries``: its maneuvers so far this episode.
+instead of the action given, and ``recoveries``: its maneuvers (and progress
+drives) so far this episode.
 
 Time limits: random waypoints get ``time_limit_s`` plus ``time_extension_s`` per reached
 intermediate waypoint (the paper's 100 s + 100 s). Fixed waypoints follow the evaluation protocol
