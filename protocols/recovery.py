@@ -21,6 +21,14 @@ heading follower drives the rover toward the goal for ``progress_drive_s``. It c
 stall trigger cannot see: a rover that moves but gets nowhere, such as one that rocks 0.4 m back
 and forth on a slope while it tries to turn (models/clover_ppmc.md, "Eighth try").
 
+Two more options, off by default, close gaps between this trigger and the stuck criterion
+(``StallClock``, which fails a trial after 2 s) that traces of failed trials showed
+(models/clover_ppmc.md, "Ninth try"): ``stuck_trigger_s`` starts the maneuver when
+``StallClock``'s own stall has lasted that long, so a pivot too slow for StallClock (< 0.08
+rad/s) but fast enough to pass as motion here (> 0.03 rad/s) is met before it fails; and
+``mirror_reversing`` negates the maneuver when the rover stalled while reversing, since backing
+up further into a slope it could not reverse up is no way out.
+
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:
 it takes the vehicle state, whose ``time_s`` is its clock, and the policy's action, and returns
@@ -64,6 +72,11 @@ class RecoverySettings:
     progress_window_s: float = 0.0
     min_progress_m: float = 0.3
     progress_drive_s: float = 4.0
+    # A second stall trigger: the stuck criterion's own stall (StallClock) this long; 0: off.
+    stuck_trigger_s: float = 0.0
+    # A stall met while reversing runs the maneuver with every wheel command negated, so that
+    # "back up" drives forward out of it; False: as given.
+    mirror_reversing: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -77,9 +90,13 @@ class RecoverySettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
-        if not (math.isfinite(self.progress_window_s) and self.progress_window_s >= 0):
+        for name in ("progress_window_s", "stuck_trigger_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"recovery {name} must be >= 0 (0: off), got {value!r}")
+        if not isinstance(self.mirror_reversing, bool):
             raise ValueError(
-                f"recovery progress_window_s must be >= 0 (0: off), got {self.progress_window_s!r}"
+                f"recovery mirror_reversing must be true or false, got {self.mirror_reversing!r}"
             )
         if not 0 < self.command_fraction <= 1:
             raise ValueError(
@@ -115,7 +132,7 @@ class RecoverySettings:
                     tuple(tuple(float(v) for v in step) for step in maneuver)
                     for maneuver in kwargs["maneuvers"]
                 )
-            for name in known - {"maneuvers"}:
+            for name in known - {"maneuvers", "mirror_reversing"}:
                 if name in kwargs:
                     kwargs[name] = float(kwargs[name])
         except (TypeError, ValueError):
@@ -162,14 +179,19 @@ class StallRecovery:
         self.settings = settings or RecoverySettings()
         self._poses: deque[tuple[float, float, float, float]] = deque()
         self._progress: deque[tuple[float, float]] = deque()  # (time, distance to the goal)
+        from protocols.contract import StallClock  # contract imports this module
+
+        self._stall = StallClock()
         self.reset()
 
     def reset(self) -> None:
         self._poses.clear()
         self._progress.clear()
-        self._last_fraction = 0.0
+        self._last_command = (0.0, 0.0)
         self._last_time_s: float | None = None
         self._maneuver_start_s: float | None = None
+        self._mirrored = False
+        self._stall.reset()
         self._goal: tuple[float, float] | None = None
         self._drive_until_s: float | None = None
         self.still_s = 0.0
@@ -197,6 +219,8 @@ class StallRecovery:
             self._poses.popleft()
         dt_s = 0.0 if self._last_time_s is None else max(0.0, now - self._last_time_s)
         self._last_time_s = now
+        fraction = max(abs(min(max(v, -1.0), 1.0)) for v in self._last_command)
+        stalled_s = self._stall.update(state, fraction, dt_s)
 
         out = self._maneuver_action(now)
         if out is None:
@@ -207,17 +231,20 @@ class StallRecovery:
                 and math.hypot(x - x0, y - y0) < s.min_travel_m
                 and abs(math.remainder(state.yaw_rad - yaw0, math.tau)) < s.min_turn_rad
             )
-            driven = self._last_fraction >= s.command_fraction
+            driven = fraction >= s.command_fraction
             self.still_s = self.still_s + dt_s if still and driven else 0.0
-            if self.still_s >= s.trigger_s - _EPS_S:
+            stuck = bool(s.stuck_trigger_s) and stalled_s >= s.stuck_trigger_s - _EPS_S
+            if stuck or self.still_s >= s.trigger_s - _EPS_S:
                 self.still_s = 0.0
+                self._stall.reset()
                 self.started += 1
                 self._maneuver_start_s = now
+                self._mirrored = s.mirror_reversing and sum(self._last_command) < 0
                 out = self._maneuver_action(now)
         if out is None:
             out = drive
         result = out if out is not None else (float(action[0]), float(action[1]))
-        self._last_fraction = max(abs(min(max(v, -1.0), 1.0)) for v in result)
+        self._last_command = result
         return result
 
     def _drive_action(
@@ -258,7 +285,7 @@ class StallRecovery:
         maneuvers = self.settings.maneuvers
         for left, right, duration_s in maneuvers[(self.started - 1) % len(maneuvers)]:
             if elapsed < duration_s - _EPS_S:
-                return (left, right)
+                return (-left, -right) if self._mirrored else (left, right)
             elapsed -= duration_s
         self._maneuver_start_s = None
         return None

@@ -70,6 +70,25 @@ def test_the_maneuver_follows_the_state_clock_and_reset_forgets_a_stall() -> Non
     assert drive(recovery, [(0.0, 0.0)] * 14) == [POLICY] * 14
 
 
+def test_the_stuck_trigger_catches_a_slow_pivot_the_stuck_criterion_would_fail() -> None:
+    # 0.05 rad/s: turning enough for the stall trigger, too little for StallClock
+    poses = [(0.0, 0.005 * i) for i in range(40)]
+    assert BACK not in drive(StallRecovery(), poses)
+    recovery = StallRecovery(RecoverySettings(stuck_trigger_s=1.0))
+    out = drive(recovery, poses)
+    assert out[:10] == [POLICY] * 10 and out[10] == BACK  # driven since step 0's command
+
+
+def test_a_stall_met_reversing_runs_the_maneuver_mirrored_where_asked() -> None:
+    reversing = (-1.0, -0.9)
+    assert drive(StallRecovery(), [(0.0, 0.0)] * 30, reversing)[14:24] == [BACK] * 10
+    recovery = StallRecovery(RecoverySettings(mirror_reversing=True))
+    out = drive(recovery, [(0.0, 0.0)] * 30, reversing)
+    assert out[14:24] == [(1.0, 1.0)] * 10 and out[24:29] == [(1.0, -1.0)] * 5
+    forward = drive(StallRecovery(RecoverySettings(mirror_reversing=True)), [(0.0, 0.0)] * 30)
+    assert forward[14:24] == [BACK] * 10  # driven forward: as given
+
+
 def rocking(i: int) -> VehicleState:
     """10 Hz, rocking 0.2 m back and forth along x: moving, so never a stall, and never nearer
     a goal up the y axis."""
@@ -105,6 +124,8 @@ def test_progress_or_a_new_goal_keeps_the_watch_quiet_and_it_is_off_by_default()
     ("field", "value"),
     [
         ("progress_window_s", -1.0),
+        ("stuck_trigger_s", -0.5),
+        ("mirror_reversing", "yes"),
         ("min_progress_m", 0.0),
         ("progress_drive_s", math.inf),
         ("window_s", 0.0),
@@ -123,7 +144,11 @@ def test_settings_refuse_bad_values(field: str, value: object) -> None:
 
 def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> None:
     custom = RecoverySettings(
-        trigger_s=0.7, maneuvers=(((-0.5, -1.0, 2.0),),), progress_window_s=15.0
+        trigger_s=0.7,
+        maneuvers=(((-0.5, -1.0, 2.0),),),
+        progress_window_s=15.0,
+        stuck_trigger_s=1.0,
+        mirror_reversing=True,
     )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
@@ -135,6 +160,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         ('{"trigger": 1}', "unknown recovery setting"),
         ('{"trigger_s": "soon"}', "must be numbers"),
         ('{"maneuvers": [[[0, 0]]]}', "steps must be"),
+        ('{"mirror_reversing": 1}', "true or false"),
         ("[]", "must be a mapping"),
     ):
         with pytest.raises(ValueError, match=message):
