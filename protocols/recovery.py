@@ -26,8 +26,8 @@ Two more options, off by default, close gaps between this trigger and the stuck 
 (models/clover_ppmc.md, "Ninth try"): ``stuck_trigger_s`` starts the maneuver when
 ``StallClock``'s own stall has lasted that long, so a pivot too slow for StallClock (< 0.08
 rad/s) but fast enough to pass as motion here (> 0.03 rad/s) is met before it fails; and
-``mirror_reversing`` negates the maneuver when the rover stalled while reversing, since backing
-up further into a slope it could not reverse up is no way out.
+``mirror_stalled_s`` starts the maneuver again mirrored when it stalls itself: a rover stuck
+reversing up a slope does not get out by backing up further, but does by driving forward.
 
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:
@@ -74,9 +74,9 @@ class RecoverySettings:
     progress_drive_s: float = 4.0
     # A second stall trigger: the stuck criterion's own stall (StallClock) this long; 0: off.
     stuck_trigger_s: float = 0.0
-    # A stall met while reversing runs the maneuver with every wheel command negated, so that
-    # "back up" drives forward out of it; False: as given.
-    mirror_reversing: bool = False
+    # A maneuver that has itself stalled this long starts again mirrored (every wheel command
+    # negated: forward out of a slope it cannot back up); 0: off.
+    mirror_stalled_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -90,14 +90,10 @@ class RecoverySettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
-        for name in ("progress_window_s", "stuck_trigger_s"):
+        for name in ("progress_window_s", "stuck_trigger_s", "mirror_stalled_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"recovery {name} must be >= 0 (0: off), got {value!r}")
-        if not isinstance(self.mirror_reversing, bool):
-            raise ValueError(
-                f"recovery mirror_reversing must be true or false, got {self.mirror_reversing!r}"
-            )
         if not 0 < self.command_fraction <= 1:
             raise ValueError(
                 f"recovery command_fraction must be in (0, 1], got {self.command_fraction!r}"
@@ -132,7 +128,7 @@ class RecoverySettings:
                     tuple(tuple(float(v) for v in step) for step in maneuver)
                     for maneuver in kwargs["maneuvers"]
                 )
-            for name in known - {"maneuvers", "mirror_reversing"}:
+            for name in known - {"maneuvers"}:
                 if name in kwargs:
                     kwargs[name] = float(kwargs[name])
         except (TypeError, ValueError):
@@ -221,6 +217,10 @@ class StallRecovery:
         self._last_time_s = now
         fraction = max(abs(min(max(v, -1.0), 1.0)) for v in self._last_command)
         stalled_s = self._stall.update(state, fraction, dt_s)
+        if self.active and s.mirror_stalled_s and stalled_s >= s.mirror_stalled_s - _EPS_S:
+            self._stall.reset()
+            self._mirrored = not self._mirrored
+            self._maneuver_start_s = now
 
         out = self._maneuver_action(now)
         if out is None:
@@ -239,7 +239,7 @@ class StallRecovery:
                 self._stall.reset()
                 self.started += 1
                 self._maneuver_start_s = now
-                self._mirrored = s.mirror_reversing and sum(self._last_command) < 0
+                self._mirrored = False
                 out = self._maneuver_action(now)
         if out is None:
             out = drive

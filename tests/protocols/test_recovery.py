@@ -79,14 +79,17 @@ def test_the_stuck_trigger_catches_a_slow_pivot_the_stuck_criterion_would_fail()
     assert out[:10] == [POLICY] * 10 and out[10] == BACK  # driven since step 0's command
 
 
-def test_a_stall_met_reversing_runs_the_maneuver_mirrored_where_asked() -> None:
-    reversing = (-1.0, -0.9)
-    assert drive(StallRecovery(), [(0.0, 0.0)] * 30, reversing)[14:24] == [BACK] * 10
-    recovery = StallRecovery(RecoverySettings(mirror_reversing=True))
-    out = drive(recovery, [(0.0, 0.0)] * 30, reversing)
-    assert out[14:24] == [(1.0, 1.0)] * 10 and out[24:29] == [(1.0, -1.0)] * 5
-    forward = drive(StallRecovery(RecoverySettings(mirror_reversing=True)), [(0.0, 0.0)] * 30)
-    assert forward[14:24] == [BACK] * 10  # driven forward: as given
+def test_a_maneuver_that_stalls_itself_starts_again_mirrored_where_asked() -> None:
+    still = [(0.0, 0.0)] * 30
+    assert drive(StallRecovery(), still)[14:24] == [BACK] * 10
+    recovery = StallRecovery(RecoverySettings(mirror_stalled_s=0.5))
+    out = drive(recovery, still)
+    # the maneuver starts at step 14; 0.5 s of it without motion, and it drives forward
+    assert out[14:19] == [BACK] * 5 and out[19:24] == [(1.0, 1.0)] * 5 and out[24] == BACK
+    assert recovery.started == 1
+    recovery = StallRecovery(RecoverySettings(mirror_stalled_s=0.5))
+    moving = [recovery.act(at(0.1 * i, speed_m_s=0.1 * (i >= 14)), POLICY) for i in range(30)]
+    assert moving[14:29] == [BACK] * 10 + [SPIN] * 5  # it moves: as given
 
 
 def rocking(i: int) -> VehicleState:
@@ -125,7 +128,7 @@ def test_progress_or_a_new_goal_keeps_the_watch_quiet_and_it_is_off_by_default()
     [
         ("progress_window_s", -1.0),
         ("stuck_trigger_s", -0.5),
-        ("mirror_reversing", "yes"),
+        ("mirror_stalled_s", math.inf),
         ("min_progress_m", 0.0),
         ("progress_drive_s", math.inf),
         ("window_s", 0.0),
@@ -148,7 +151,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         maneuvers=(((-0.5, -1.0, 2.0),),),
         progress_window_s=15.0,
         stuck_trigger_s=1.0,
-        mirror_reversing=True,
+        mirror_stalled_s=0.5,
     )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
@@ -160,7 +163,6 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         ('{"trigger": 1}', "unknown recovery setting"),
         ('{"trigger_s": "soon"}', "must be numbers"),
         ('{"maneuvers": [[[0, 0]]]}', "steps must be"),
-        ('{"mirror_reversing": 1}', "true or false"),
         ("[]", "must be a mapping"),
     ):
         with pytest.raises(ValueError, match=message):
