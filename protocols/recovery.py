@@ -169,7 +169,7 @@ class StallRecovery:
     """One per vehicle (or env). Call :meth:`act` once per control step with the state the
     policy's observation was made from and the goal it was given; :meth:`reset` when a new
     mission or episode starts. ``started`` counts the stall maneuvers, ``drives`` the progress
-    watch's drives toward the goal."""
+    watch's drives toward the goal, ``mirrors`` the maneuvers started again mirrored."""
 
     def __init__(self, settings: RecoverySettings | None = None) -> None:
         self.settings = settings or RecoverySettings()
@@ -193,6 +193,7 @@ class StallRecovery:
         self.still_s = 0.0
         self.started = 0
         self.drives = 0
+        self.mirrors = 0
 
     @property
     def active(self) -> bool:
@@ -221,6 +222,7 @@ class StallRecovery:
             self._stall.reset()
             self._mirrored = not self._mirrored
             self._maneuver_start_s = now
+            self.mirrors += 1
 
         out = self._maneuver_action(now)
         if out is None:

@@ -325,14 +325,18 @@ class Runtime:
         policy's (finite) action with its maneuver; the ground station hears of each one."""
         if self.recovery is None:
             return command
-        started, drives = self.recovery.started, self.recovery.drives
-        left, right = self.recovery.act(state, (float(action[0]), float(action[1])), goal_xy_m)
-        if self.recovery.started > started:
-            text = f"Stalled: recovery maneuver {self.recovery.started}"
-            self._send([_statustext(SEVERITY_INFO, text)])
-        if self.recovery.drives > drives:
-            text = f"No progress: driving toward the waypoint ({self.recovery.drives})"
-            self._send([_statustext(SEVERITY_INFO, text)])
+        r = self.recovery
+        started, drives, mirrors = r.started, r.drives, r.mirrors
+        left, right = r.act(state, (float(action[0]), float(action[1])), goal_xy_m)
+        texts = []
+        if r.started > started:
+            texts.append(f"Stalled: recovery maneuver {r.started}")
+        if r.drives > drives:
+            texts.append(f"No progress: driving toward the waypoint ({r.drives})")
+        if r.mirrors > mirrors:
+            texts.append(f"Maneuver stalled: trying it mirrored ({r.mirrors})")
+        if texts:
+            self._send([_statustext(SEVERITY_INFO, text) for text in texts])
         return self.mapping.to_wheel_speeds((left, right))
 
     def run(self) -> None:

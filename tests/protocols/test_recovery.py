@@ -86,7 +86,7 @@ def test_a_maneuver_that_stalls_itself_starts_again_mirrored_where_asked() -> No
     out = drive(recovery, still)
     # the maneuver starts at step 14; 0.5 s of it without motion, and it drives forward
     assert out[14:19] == [BACK] * 5 and out[19:24] == [(1.0, 1.0)] * 5 and out[24] == BACK
-    assert recovery.started == 1
+    assert (recovery.started, recovery.mirrors) == (1, 3)  # at steps 19, 24 and 29
     recovery = StallRecovery(RecoverySettings(mirror_stalled_s=0.5))
     moving = [recovery.act(at(0.1 * i, speed_m_s=0.1 * (i >= 14)), POLICY) for i in range(30)]
     assert moving[14:29] == [BACK] * 10 + [SPIN] * 5  # it moves: as given

@@ -20,6 +20,11 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MISSION_STATE_COMPLETE = 5
 ACCEPTED = 0
+# configs/clover_ppo_scratch30_10ms.yaml's recovery
+NINTH_TRY_RECOVERY = (
+    '{"maneuvers": [[[-1, -1, 2.5], [-1, 1, 1]]], "progress_window_s": 20, '
+    '"stuck_trigger_s": 1, "mirror_stalled_s": 0.5}'
+)
 
 
 def _read_log(path: Path) -> list[dict[str, float]]:
@@ -135,15 +140,22 @@ def test_lockstep_trajectory_matches_the_env(
     assert math.dist(stack_path[len(replay) - 1], waypoints[-1]) < 0.75
 
 
-@pytest.mark.parametrize("recovery", [False, True], ids=["policy", "policy+recovery"])
-def test_the_runtime_keeps_the_stall_clock_as_the_env_does(tmp_path: Path, recovery: bool) -> None:
+@pytest.mark.parametrize(
+    "recovery",
+    [None, "{}", NINTH_TRY_RECOVERY],
+    ids=["policy", "policy+recovery", "policy+ninth-try-recovery"],
+)
+def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
+    tmp_path: Path, recovery: str | None
+) -> None:
     """An ego-21 policy that acts on nothing but the stall clock: the stack's path equals the
     env's only if the runtime's clock is the env's, step for step. With a stall recovery in
-    its contract, only if the runtime also runs the recovery as the env does."""
+    its contract, only if the runtime also runs the recovery as the env does (the ninth try's
+    options too: its progress watch, stuck trigger and mirrored maneuver)."""
     from protocols.recovery import RecoverySettings
     from tests.policy_fixture import write_stall_escape_onnx
 
-    settings = RecoverySettings() if recovery else None
+    settings = None if recovery is None else RecoverySettings.from_json(recovery)
     model = write_stall_escape_onnx(tmp_path / "stall.onnx", settings)
     log = tmp_path / "path.csv"
     with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
@@ -153,7 +165,7 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(tmp_path: Path, recov
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
     maneuvers = [t for t in texts if t.startswith("Stalled: recovery maneuver")]
-    assert bool(maneuvers) == recovery, texts
+    assert bool(maneuvers) == (recovery is not None), texts
     rows = _read_log(log)
     driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
     first = driving[0]
