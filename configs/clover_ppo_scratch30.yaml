@@ -11,7 +11,7 @@
 # checkpoint 360/360 in six runs either (seeds 12-17; model card, "Fifth try"), nor with the
 # 5 ms step back from 1 000 000 steps on ("Sixth try"), nor with the 10 ms step and a 2.5 s
 # back-up in the stall recovery ("Seventh try"), nor with a progress watch added at export
-# ("Eighth try").
+# ("Eighth try"). clover_ppo_scratch30_10ms.yaml, the ninth try, does.
 algo: ppo
 seed: 12
 total_timesteps: 1400000

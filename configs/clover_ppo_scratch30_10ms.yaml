@@ -1,10 +1,15 @@
 # From scratch in 30 minutes (model card, "Ninth try"): clover_ppo_scratch30.yaml's recipe (the
 # rollout workers, the low-noise phase from 1 000 000 steps, the roughest random maps) with the
-# fifth try's 10 ms physics step in training and the ninth try's stall recovery, in training and
-# in the exported policy's contract: a 2.5 s back-up and a 1 s pivot, the progress watch (20 s),
-# the stuck trigger (1 s of StallClock's stall) and the mirrored maneuver (after 0.5 s of stall).
-# `ppmc-train --config configs/clover_ppo_scratch30_10ms.yaml --out runs/clover_ppo_scratch30_10ms --seed 16`
-# `python benchmarks/time_to_360.py runs/clover_ppo_scratch30_10ms --from-steps 1050000`
+# fifth try's 10 ms physics step and the seventh try's stall recovery (a 2.5 s back-up, a 1 s
+# pivot) in training, and the ninth try's recovery in the exported policy's contract: that one
+# plus the progress watch (20 s), the stuck trigger (1 s of StallClock's stall) and the mirrored
+# maneuver (after 0.5 s of stall). Training is deterministic for a seed.
+# `ppmc-train --config configs/clover_ppo_scratch30_10ms.yaml --out runs/clover_ppo_scratch30_10ms`
+# `python benchmarks/time_to_360.py runs/clover_ppo_scratch30_10ms --from-steps 1050000 --recovery \
+#   '{"maneuvers": [[[-1, -1, 2.5], [-1, 1, 1]]], "progress_window_s": 20, "stuck_trigger_s": 1, "mirror_stalled_s": 0.5}'`
+# Measured: the 1 050 000-step checkpoint scores 360/360, written at 24.0 and 13.6 min (the EPYC
+# VM on a slow and a fast day; the same weights). With the ninth try's recovery in training too:
+# no checkpoint 360/360 (all 8 first fail Map 3 case 4 trial seed 0).
 algo: ppo
 seed: 16
 total_timesteps: 1400000
@@ -40,11 +45,8 @@ env:
     fail: 50.0
   start_jitter_m: 0.03
   stuck_time_s: 2.0
-  recovery:          # protocols/recovery.py; these go into the exported policy's contract
-    maneuvers: [[[-1.0, -1.0, 2.5], [-1.0, 1.0, 1.0]]]   # back up 2.5 s, then pivot 1 s
-    progress_window_s: 20.0   # no 0.3 m nearer the goal in 20 s: drive toward it for 4 s
-    stuck_trigger_s: 1.0      # StallClock's stall for 1 s (the stuck criterion fails at 2 s)
-    mirror_stalled_s: 0.5     # a maneuver stalled for 0.5 s starts again mirrored
+  recovery:          # the seventh try's: back up 2.5 s, then pivot 1 s (protocols/recovery.py)
+    maneuvers: [[[-1.0, -1.0, 2.5], [-1.0, 1.0, 1.0]]]
   wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
   physics:
     solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default

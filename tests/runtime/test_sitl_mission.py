@@ -20,7 +20,7 @@ MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MISSION_STATE_COMPLETE = 5
 ACCEPTED = 0
-# configs/clover_ppo_scratch30_10ms.yaml's recovery
+# the ninth try's exported recovery (configs/clover_ppo_scratch30_10ms.yaml)
 NINTH_TRY_RECOVERY = (
     '{"maneuvers": [[[-1, -1, 2.5], [-1, 1, 1]]], "progress_window_s": 20, '
     '"stuck_trigger_s": 1, "mirror_stalled_s": 0.5}'
