@@ -150,8 +150,8 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
 ) -> None:
     """An ego-21 policy that acts on nothing but the stall clock: the stack's path equals the
     env's only if the runtime's clock is the env's, step for step. With a stall recovery in
-    its contract, only if the runtime also runs the recovery as the env does (the ninth try's
-    options too: its progress watch, stuck trigger and mirrored maneuver)."""
+    its contract, only if the runtime also runs the recovery as the env does: its maneuvers, or
+    with the ninth try's options the progress watch's drive toward the waypoint."""
     from protocols.recovery import RecoverySettings
     from tests.policy_fixture import write_stall_escape_onnx
 
@@ -164,8 +164,8 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
         assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
-    maneuvers = [t for t in texts if t.startswith("Stalled: recovery maneuver")]
-    assert bool(maneuvers) == (recovery is not None), texts
+    acted = [t for t in texts if t.startswith(("Stalled: recovery maneuver", "No progress:"))]
+    assert bool(acted) == (recovery is not None), texts
     rows = _read_log(log)
     driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
     first = driving[0]
