@@ -253,8 +253,9 @@ class StallRecovery:
         self, state: VehicleState, goal: tuple[float, float] | None
     ) -> tuple[float, float] | None:
         """The progress watch: the heading follower's action while a drive runs, else None. The
-        window restarts at each drive and each new goal; a drive keeps its own clock, so a stall
-        maneuver during one takes the wheels but not the drive's time."""
+        window restarts at each drive and each new goal. A drive ends ``progress_drive_s`` after it
+        began, whatever ran meanwhile: a stall maneuver during one takes the wheels and its
+        time, and the drive goes on after it only if time is left."""
         s, now = self.settings, state.time_s
         if not s.progress_window_s or goal is None:
             return None
