@@ -208,7 +208,8 @@ def git_revision() -> str:
 
 
 def _algo_class(name: str) -> Any:
-    """The algorithm; the on-policy ones collect from ``RolloutWorkers`` when given them."""
+    """The algorithm; the on-policy ones collect from ``RolloutWorkers`` when given them, and
+    PPO updates its actor and critic on two threads (``trainer.ppo_update``)."""
     import stable_baselines3 as sb3
 
     from trainer.rollouts import with_worker_rollouts
@@ -217,8 +218,12 @@ def _algo_class(name: str) -> Any:
         from trainer.acktr import ACKTR
 
         return with_worker_rollouts(ACKTR)
+    if name == "ppo":
+        from trainer.ppo_update import ParallelUpdatePPO
+
+        return with_worker_rollouts(ParallelUpdatePPO)
     cls = getattr(sb3, name.upper())
-    return with_worker_rollouts(cls) if name in ("ppo", "a2c") else cls
+    return with_worker_rollouts(cls) if name == "a2c" else cls
 
 
 def _schedule(value: Any) -> Any:
