@@ -1,6 +1,7 @@
 """Training throughput against the raw physics limit of all cores, measured in one run.
 
     python benchmarks/training_throughput.py [--config configs/clover_ppo.yaml] [--steps 40000]
+        [--repeats 1]
 
 1. The physics limit: one process per core steps the worlds of the config's training envs (its
    physics settings and training maps; core k those of envs k, k + cores, ..., switching every
@@ -18,7 +19,9 @@
    and is reported apart.
 Prints each and its ratio to the limit (target >= 0.75), and where training's time goes: the
 mean wall time of a rollout (the env workers stepping, the policy choosing actions) and of an
-update, as the run logged them (``time/rollout_s``, ``time/update_s``).
+update, as the run logged them (``time/rollout_s``, ``time/update_s``). ``--repeats N`` runs the
+trainings N times in turn, each with the limits around it, and ends with each setting's median
+ratio: on a shared VM one ratio can be 10 % off its neighbour.
 """
 
 from __future__ import annotations
@@ -68,6 +71,7 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
     parser.add_argument("--steps", type=int, default=40_000)
     parser.add_argument("--seconds", type=float, default=15.0)
+    parser.add_argument("--repeats", type=int, default=1, help="runs of each setting, in turn")
     parser.add_argument(
         "--rollout-workers",
         type=int,
@@ -107,8 +111,12 @@ def main() -> None:
     if on_policy and args.steps < 2 * iteration:
         # SB3 logs an iteration's times with the next one: one iteration leaves none to read
         parser.error(f"--steps must cover 2 iterations of {iteration} env steps at least")
+    if args.repeats < 1:
+        parser.error("--repeats must be >= 1")
+    settings = args.rollout_workers or ((0, cores) if on_policy else (0,))
+    ratios: dict[int, list[float]] = {workers: [] for workers in settings}
     before = physics_limit()
-    for workers in args.rollout_workers or ((0, cores) if on_policy else (0,)):
+    for workers in [w for _ in range(args.repeats) for w in settings]:
         how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
@@ -132,7 +140,15 @@ def main() -> None:
             f"  training / physics limit   {rate / limit:8.3f} (target >= 0.75; the mean of "
             f"the limits before and after, {limit:.1f})"
         )
+        ratios[workers].append(rate / limit)
         before = after
+    if args.repeats > 1:
+        for workers, runs in ratios.items():
+            how = f"rollout_workers {workers}" if workers else "lockstep (SubprocVecEnv)"
+            print(
+                f"median of {len(runs)}, {how:24s} {float(np.median(runs)):.3f} "
+                f"({', '.join(f'{r:.3f}' for r in runs)})"
+            )
 
 
 if __name__ == "__main__":
