@@ -32,24 +32,19 @@ from stable_baselines3.common.utils import explained_variance
 from torch.nn import functional as F
 
 
-def split_parameters(policy: Any) -> tuple[list[th.nn.Parameter], list[th.nn.Parameter]] | None:
-    """The actor's and the critic's parameters of an SB3 ``ActorCriticPolicy``, or None where
-    they are not two disjoint sets that together make up all of the policy's parameters."""
+def separate_networks(policy: Any) -> bool:
+    """Whether an SB3 ``ActorCriticPolicy``'s parameters split into the actor's and the
+    critic's, two disjoint sets that together make up all of them."""
     try:
-        actor_modules = [policy.pi_features_extractor, policy.mlp_extractor.policy_net]
-        critic_modules = [policy.vf_features_extractor, policy.mlp_extractor.value_net]
-        actor_modules.append(policy.action_net)
-        critic_modules.append(policy.value_net)
+        actor = [policy.pi_features_extractor, policy.mlp_extractor.policy_net, policy.action_net]
+        critic = [policy.vf_features_extractor, policy.mlp_extractor.value_net, policy.value_net]
         log_std = policy.log_std
     except AttributeError:
-        return None
-    actor = [p for m in actor_modules for p in m.parameters()] + [log_std]
-    critic = [p for m in critic_modules for p in m.parameters()]
-    ids_actor, ids_critic = {id(p) for p in actor}, {id(p) for p in critic}
+        return False
+    ids_actor = {id(p) for m in actor for p in m.parameters()} | {id(log_std)}
+    ids_critic = {id(p) for m in critic for p in m.parameters()}
     every = {id(p) for p in policy.parameters()}
-    if ids_actor & ids_critic or ids_actor | ids_critic != every:
-        return None
-    return actor, critic
+    return not ids_actor & ids_critic and ids_actor | ids_critic == every
 
 
 class ParallelUpdatePPO(PPO):
@@ -60,7 +55,7 @@ class ParallelUpdatePPO(PPO):
             self.target_kl is None
             and isinstance(self.action_space, spaces.Box)
             and not self.use_sde
-            and split_parameters(self.policy) is not None
+            and separate_networks(self.policy)
         )
 
     def train(self) -> None:

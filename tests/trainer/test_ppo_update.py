@@ -15,7 +15,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from trainer.env import CloverPpmcEnv, PpmcSettings
-from trainer.ppo_update import ParallelUpdatePPO, split_parameters
+from trainer.ppo_update import ParallelUpdatePPO, separate_networks
 from trainer.train import TrainConfig, new_model
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
@@ -85,7 +85,7 @@ def test_sb3s_update_runs_where_the_networks_share_parameters_or_kl_may_stop_an_
         batch_size=8,
         policy_kwargs={"features_extractor_class": _LinearFeatures},
     )
-    assert split_parameters(shared.policy) is None and not shared._parallel()
+    assert not separate_networks(shared.policy) and not shared._parallel()
     separate = ParallelUpdatePPO(
         "MlpPolicy",
         venv,
