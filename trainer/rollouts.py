@@ -15,21 +15,12 @@ workers step the next chunk, through the same wrappers (``VecNormalize``), callb
 code as SB3's own ``collect_rollouts``. Only the noise comes from the workers' generators
 instead of torch's, and the rewards pass through the workers' ``DummyVecEnv``, which keeps them
 in float32.
-
-A rollout ends when its slowest worker ends, and on a shared VM one core can run 10-25 % slower
-than the other for seconds at a time (README, "Benchmarks"). During a rollout the workers
-therefore swap cores every ``ROTATE_CORES_S`` (worker k on core ``(k + slot) mod n``, the slot
-read from the system clock, so two workers never share a core): each sees every core for the
-same time, and they end together. Where pinning is not possible (no ``sched_setaffinity``, more
-workers than cores, one worker) they run where the OS puts them.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing as mp
-import os
-import time
 from collections import deque
 from collections.abc import Generator
 from dataclasses import dataclass
@@ -42,11 +33,6 @@ from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 CHUNK_STEPS = 64
 """Steps per message from a worker during a rollout: the main process replays a chunk while the
 workers step the next, so that only the last chunk's replay leaves the workers idle."""
-
-ROTATE_CORES_S = 0.25
-"""How long a worker stays on one core during a rollout (a chunk takes about 0.6 s on the
-2-core VM): often enough to average the cores' speeds over a rollout, seldom enough that moving
-costs nothing measurable."""
 
 
 @dataclass(frozen=True)
@@ -115,38 +101,9 @@ class Rollout:
     actions: np.ndarray
 
 
-class _CoreRotation:
-    """Pins worker ``index`` to core ``cpus[(index + slot) % len(cpus)]``, the slot advancing
-    every ``period_s`` of the system clock; if the OS refuses, the worker stays unpinned."""
-
-    def __init__(self, index: int, cpus: list[int], period_s: float) -> None:
-        self.index, self.cpus, self.period_s = index, cpus, period_s
-        self.slot, self.failed = -1, False
-
-    def tick(self) -> None:
-        slot = int(time.monotonic() / self.period_s)
-        if slot != self.slot and not self.failed:
-            self.slot = slot
-            self._pin({self.cpus[(self.index + slot) % len(self.cpus)]})
-
-    def release(self) -> None:
-        self.slot = -1
-        self._pin(set(self.cpus))
-
-    def _pin(self, cpus: set[int]) -> None:
-        try:
-            os.sched_setaffinity(0, cpus)
-        except OSError:  # a core taken away (cpuset change): run where the OS puts us
-            self.failed = True
-            with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, set(self.cpus))
-
-
-def _worker(
-    remote: Any, env_fns: CloudpickleWrapper, seed: int, rotation: _CoreRotation | None
-) -> None:
+def _worker(remote: Any, env_fns: CloudpickleWrapper, seed: int) -> None:
     """A worker's loop: a ``DummyVecEnv`` of its envs (SB3's own auto-reset and info
-    conventions), driven per step or for a whole rollout (on rotating cores, if ``rotation``)."""
+    conventions), driven per step or for a whole rollout."""
     envs = DummyVecEnv(env_fns.var)
     rng = np.random.default_rng(seed)
     obs: Any = None
@@ -168,16 +125,12 @@ def _worker(
             for start in range(0, n_steps, chunk_steps):
                 seen, sampled, steps = [], [], []
                 for _ in range(min(chunk_steps, n_steps - start)):
-                    if rotation is not None:
-                        rotation.tick()
                     actions = actor.sample(obs, rng)
                     seen.append(obs)
                     sampled.append(actions)
                     obs, rewards, dones, infos = envs.step(np.clip(actions, low, high))
                     steps.append((obs, rewards, dones, infos, list(envs.reset_infos)))
                 remote.send((np.stack(seen), np.stack(sampled), steps))
-            if rotation is not None:
-                rotation.release()
         elif cmd == "call":
             name, args, kwargs, indices = data
             remote.send(getattr(envs, name)(*args, indices=indices, **kwargs))
@@ -199,19 +152,9 @@ class RolloutWorkers(VecEnv):
     ``VecNormalize`` see every step as they would have.
     """
 
-    def __init__(
-        self,
-        env_fns: list[Any],
-        n_workers: int,
-        seed: int = 0,
-        rotate_cores_s: float | None = ROTATE_CORES_S,
-    ) -> None:
+    def __init__(self, env_fns: list[Any], n_workers: int, seed: int = 0) -> None:
         if not 1 <= n_workers <= len(env_fns):
             raise ValueError(f"n_workers must be in 1..{len(env_fns)} (the envs), got {n_workers}")
-        if rotate_cores_s is not None and not rotate_cores_s > 0:
-            raise ValueError(f"rotate_cores_s must be > 0 or None, got {rotate_cores_s}")
-        cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-        period_s = rotate_cores_s if 2 <= n_workers <= len(cpus) else None
         ctx = mp.get_context("forkserver")
         owner = [i * n_workers // len(env_fns) for i in range(len(env_fns))]
         self.shares = [[i for i, w in enumerate(owner) if w == k] for k in range(n_workers)]
@@ -219,10 +162,7 @@ class RolloutWorkers(VecEnv):
         for k, share in enumerate(self.shares):
             remote, work_remote = ctx.Pipe()
             fns = CloudpickleWrapper([env_fns[i] for i in share])
-            rotation = _CoreRotation(k, cpus, period_s) if period_s else None
-            process = ctx.Process(
-                target=_worker, args=(work_remote, fns, seed + k, rotation), daemon=True
-            )
+            process = ctx.Process(target=_worker, args=(work_remote, fns, seed + k), daemon=True)
             process.start()
             work_remote.close()
             self.remotes.append(remote)

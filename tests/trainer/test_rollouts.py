@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -14,7 +13,7 @@ import torch
 import yaml
 
 from trainer.env import PpmcSettings
-from trainer.rollouts import Actor, RolloutWorkers, _CoreRotation
+from trainer.rollouts import Actor, RolloutWorkers
 from trainer.train import TrainConfig, make_vec_env, new_model, train
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
@@ -144,34 +143,6 @@ def test_bad_rollout_workers_are_refused(tmp_path: Path, raw: dict[str, Any], me
     path.write_text(yaml.safe_dump(raw))
     with pytest.raises(ValueError, match=message):
         TrainConfig.load(path)
-
-
-def test_a_worker_rotates_over_the_cores_and_is_released() -> None:
-    cpus = sorted(os.sched_getaffinity(0))
-    rotation = _CoreRotation(1, cpus, period_s=1000.0)
-    try:
-        rotation.tick()
-        assert os.sched_getaffinity(0) == {cpus[(1 + rotation.slot) % len(cpus)]}
-        # worker 0 in the same slot is on another core wherever there are two
-        assert len(cpus) < 2 or cpus[rotation.slot % len(cpus)] not in os.sched_getaffinity(0)
-    finally:
-        rotation.release()
-    assert os.sched_getaffinity(0) == set(cpus) and not rotation.failed
-
-
-def test_a_core_the_os_refuses_leaves_the_worker_where_it_was() -> None:
-    before = os.sched_getaffinity(0)
-    rotation = _CoreRotation(0, [10**6], period_s=1000.0)  # no such core
-    rotation.tick()
-    assert rotation.failed and os.sched_getaffinity(0) == before
-    rotation.slot = -1
-    rotation.tick()  # no more tries
-    assert rotation.slot == -1
-
-
-def test_a_bad_rotation_period_is_refused() -> None:
-    with pytest.raises(ValueError, match="rotate_cores_s"):
-        RolloutWorkers([lambda: None] * 2, 2, rotate_cores_s=0.0)
 
 
 def test_a_seed_gives_the_same_training_run(tmp_path: Path) -> None:
