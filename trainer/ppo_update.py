@@ -47,6 +47,13 @@ def separate_networks(policy: Any) -> bool:
     return not ids_actor & ids_critic and ids_actor | ids_critic == every
 
 
+def _backward(loss: th.Tensor) -> None:
+    """``loss.backward()``, but nothing for a network whose parameters are all frozen (the
+    critic warm-up freezes the actor): SB3's one backward pass leaves their gradients empty too."""
+    if loss.requires_grad:
+        loss.backward()  # type: ignore[no-untyped-call]
+
+
 class ParallelUpdatePPO(PPO):
     """SB3's PPO whose update computes the actor's and the critic's gradients on two threads."""
 
@@ -94,7 +101,7 @@ class ParallelUpdatePPO(PPO):
                     values - data.old_values, -clip_range_vf, clip_range_vf
                 )
             value_loss = F.mse_loss(data.returns, values)
-            (self.vf_coef * value_loss).backward()  # type: ignore[no-untyped-call]
+            _backward(self.vf_coef * value_loss)
             return value_loss.detach()
 
         entropy_losses, pg_losses, value_losses, clip_fractions = [], [], [], []
@@ -117,7 +124,7 @@ class ParallelUpdatePPO(PPO):
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
                 entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
-                (policy_loss + self.ent_coef * entropy_loss).backward()  # type: ignore[no-untyped-call]
+                _backward(policy_loss + self.ent_coef * entropy_loss)
                 pg_losses.append(policy_loss.item())
                 clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
                 entropy_losses.append(entropy_loss.item())

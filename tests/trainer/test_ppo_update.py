@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from trainer.env import CloverPpmcEnv, PpmcSettings
 from trainer.ppo_update import ParallelUpdatePPO, separate_networks
-from trainer.train import TrainConfig, new_model
+from trainer.train import ACTOR_PREFIXES, TrainConfig, new_model
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
 
@@ -63,6 +63,30 @@ def test_the_update_is_bitwise_sb3s(hyperparams: dict[str, Any]) -> None:
         assert torch.equal(a, b)
     assert ours_logged == sb3_logged
     assert ours_logged["train/n_updates"] == model.n_epochs
+
+
+def test_a_frozen_actor_stays_put_as_in_sb3s_update() -> None:
+    """The critic warm-up (``critic_warmup_steps``) freezes the actor's parameters."""
+    model = _model_with_a_rollout()
+    for name, param in model.policy.named_parameters():
+        if name.startswith(ACTOR_PREFIXES):
+            param.requires_grad_(False)
+    start_policy = copy.deepcopy(model.policy.state_dict())
+    start_optimizer = copy.deepcopy(model.policy.optimizer.state_dict())
+    ours, ours_logged = _update(model, ParallelUpdatePPO.train)
+    moved = {
+        name: not torch.equal(a, start_policy[name])
+        for a, (name, _) in zip(ours, model.policy.named_parameters(), strict=True)
+    }
+    assert not any(m for name, m in moved.items() if name.startswith(ACTOR_PREFIXES))
+    assert all(m for name, m in moved.items() if not name.startswith(ACTOR_PREFIXES))
+    model.policy.load_state_dict(start_policy)
+    model.policy.optimizer.load_state_dict(start_optimizer)
+    model._n_updates = 0
+    sb3, sb3_logged = _update(model, PPO.train)
+    for a, b in zip(ours, sb3, strict=True):
+        assert torch.equal(a, b)
+    assert ours_logged == sb3_logged
 
 
 class _LinearFeatures(BaseFeaturesExtractor):
