@@ -43,18 +43,12 @@ def _update(model: Any, train: Any) -> tuple[list[torch.Tensor], dict[str, Any]]
     return [p.detach().clone() for p in model.policy.parameters()], logged
 
 
-@pytest.mark.parametrize(
-    "hyperparams",
-    [{}, {"clip_range_vf": 0.1, "ent_coef": 0.01, "n_epochs": 3}, {"normalize_advantage": False}],
-)
-def test_the_update_is_bitwise_sb3s(hyperparams: dict[str, Any]) -> None:
-    model = _model_with_a_rollout(**hyperparams)
-    assert model._parallel()
+def _moved_by_both_updates(model: Any) -> tuple[dict[str, bool], dict[str, Any]]:
+    """Runs this update and, from the same start, SB3's; asserts the two end bitwise equal (and
+    log the same). Returns which parameters moved, by name, and what was logged."""
     start_policy = copy.deepcopy(model.policy.state_dict())
     start_optimizer = copy.deepcopy(model.policy.optimizer.state_dict())
     ours, ours_logged = _update(model, ParallelUpdatePPO.train)
-    changed = [not torch.equal(a, b) for a, b in zip(ours, start_policy.values(), strict=True)]
-    assert all(changed)  # every parameter (the critic's too) took a step
     model.policy.load_state_dict(start_policy)
     model.policy.optimizer.load_state_dict(start_optimizer)
     model._n_updates = 0
@@ -62,7 +56,21 @@ def test_the_update_is_bitwise_sb3s(hyperparams: dict[str, Any]) -> None:
     for a, b in zip(ours, sb3, strict=True):
         assert torch.equal(a, b)
     assert ours_logged == sb3_logged
-    assert ours_logged["train/n_updates"] == model.n_epochs
+    names = [name for name, _ in model.policy.named_parameters()]
+    moved = {n: not torch.equal(a, start_policy[n]) for n, a in zip(names, ours, strict=True)}
+    return moved, ours_logged
+
+
+@pytest.mark.parametrize(
+    "hyperparams",
+    [{}, {"clip_range_vf": 0.1, "ent_coef": 0.01, "n_epochs": 3}, {"normalize_advantage": False}],
+)
+def test_the_update_is_bitwise_sb3s(hyperparams: dict[str, Any]) -> None:
+    model = _model_with_a_rollout(**hyperparams)
+    assert model._parallel()
+    moved, logged = _moved_by_both_updates(model)
+    assert all(moved.values())  # every parameter (the critic's too) took a step
+    assert logged["train/n_updates"] == model.n_epochs
 
 
 def test_a_frozen_actor_stays_put_as_in_sb3s_update() -> None:
@@ -71,22 +79,8 @@ def test_a_frozen_actor_stays_put_as_in_sb3s_update() -> None:
     for name, param in model.policy.named_parameters():
         if name.startswith(ACTOR_PREFIXES):
             param.requires_grad_(False)
-    start_policy = copy.deepcopy(model.policy.state_dict())
-    start_optimizer = copy.deepcopy(model.policy.optimizer.state_dict())
-    ours, ours_logged = _update(model, ParallelUpdatePPO.train)
-    moved = {
-        name: not torch.equal(a, start_policy[name])
-        for a, (name, _) in zip(ours, model.policy.named_parameters(), strict=True)
-    }
-    assert not any(m for name, m in moved.items() if name.startswith(ACTOR_PREFIXES))
-    assert all(m for name, m in moved.items() if not name.startswith(ACTOR_PREFIXES))
-    model.policy.load_state_dict(start_policy)
-    model.policy.optimizer.load_state_dict(start_optimizer)
-    model._n_updates = 0
-    sb3, sb3_logged = _update(model, PPO.train)
-    for a, b in zip(ours, sb3, strict=True):
-        assert torch.equal(a, b)
-    assert ours_logged == sb3_logged
+    moved, _ = _moved_by_both_updates(model)
+    assert all(m != name.startswith(ACTOR_PREFIXES) for name, m in moved.items())
 
 
 class _LinearFeatures(BaseFeaturesExtractor):
