@@ -123,7 +123,8 @@ class ParallelUpdatePPO(PPO):
                 policy_loss_1 = advantages * ratio
                 policy_loss_2 = advantages * th.clamp(ratio, 1 - clip_range, 1 + clip_range)
                 policy_loss = -th.min(policy_loss_1, policy_loss_2).mean()
-                entropy_loss = -th.mean(-log_prob) if entropy is None else -th.mean(entropy)
+                assert entropy is not None  # a Gaussian's is exact (SB3 approximates others)
+                entropy_loss = -th.mean(entropy)
                 _backward(policy_loss + self.ent_coef * entropy_loss)
                 pg_losses.append(policy_loss.item())
                 clip_fractions.append(th.mean((th.abs(ratio - 1) > clip_range).float()).item())
