@@ -12,6 +12,7 @@ frame is x forward, y left, z up.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -105,9 +106,12 @@ class ObservationLayout:
     def size(self) -> int:
         return len(self.fields)
 
-    @property
+    @functools.cached_property
     def scales(self) -> npt.NDArray[np.float32]:
-        return np.array([f.scale for f in self.fields], dtype=np.float32)
+        """Built once (every observation divides by it), read-only so no caller changes it."""
+        scales = np.array([f.scale for f in self.fields], dtype=np.float32)
+        scales.setflags(write=False)
+        return scales
 
     def table(self) -> str:
         """The layout as a Markdown table (index, name, unit, scale) for docs and model cards."""

@@ -29,6 +29,9 @@ class CloverWorld:
         self.settings = settings or SimSettings()
         self.terrain = terrain if isinstance(terrain, Terrain) else load_terrain(terrain)
         self._client: Any = BulletClient(connection_mode=p.DIRECT)
+        # The per-step calls (command, step, state) pass this id to pybullet themselves: the
+        # client's wrapper builds a new partial function on every attribute it is asked for.
+        self._id: int = self._client._client
         c = self._client
         c.setPhysicsEngineParameter(
             fixedTimeStep=self.settings.physics_dt_s,
@@ -154,31 +157,31 @@ class CloverWorld:
         left = min(max(float(left_rad_s), -limit), limit)
         right = min(max(float(right_rad_s), -limit), limit)
         self._command = (left, right)
-        self._client.setJointMotorControlArray(
+        p.setJointMotorControlArray(
             self._rover,
             self._wheels,
             p.VELOCITY_CONTROL,
             targetVelocities=[left, left, right, right],
             forces=[self.settings.max_wheel_torque_nm] * 4,
+            physicsClientId=self._id,
         )
 
     def step(self, physics_steps: int | None = None) -> None:
         """Advance by ``physics_steps`` Bullet steps (default: one control period)."""
         n = self.settings.steps_per_control if physics_steps is None else physics_steps
-        step = self._client.stepSimulation
         for _ in range(n):
-            step()
+            p.stepSimulation(physicsClientId=self._id)
         self._time_s += n * self.settings.physics_dt_s
 
     def state(self) -> VehicleState:
-        c = self._client
-        pos, quat = c.getBasePositionAndOrientation(self._rover)
-        lin, ang = c.getBaseVelocity(self._rover)
-        rot = np.array(c.getMatrixFromQuaternion(quat)).reshape(3, 3)
+        cid = self._id
+        pos, quat = p.getBasePositionAndOrientation(self._rover, physicsClientId=cid)
+        lin, ang = p.getBaseVelocity(self._rover, physicsClientId=cid)
+        rot = np.array(p.getMatrixFromQuaternion(quat, physicsClientId=cid)).reshape(3, 3)
         v_body = rot.T @ np.asarray(lin)
         w_body = rot.T @ np.asarray(ang)
-        roll, pitch, yaw = c.getEulerFromQuaternion(quat)
-        joints = c.getJointStates(self._rover, self._wheels)
+        roll, pitch, yaw = p.getEulerFromQuaternion(quat, physicsClientId=cid)
+        joints = p.getJointStates(self._rover, self._wheels, physicsClientId=cid)
         return VehicleState(
             time_s=self._time_s,
             position_m=(pos[0], pos[1], pos[2]),

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
+from stable_baselines3.common.vec_env.util import dict_to_obs
 
 CHUNK_STEPS = 64
 """Steps per message from a worker during a rollout: the main process replays a chunk while the
@@ -101,10 +102,31 @@ class Rollout:
     actions: np.ndarray
 
 
+class WorkerVecEnv(DummyVecEnv):
+    """SB3's ``DummyVecEnv`` (its auto-reset and info conventions) without the deep copies of
+    each step's observations and infos: a worker only pickles them to the main process, and
+    every step's infos are new dicts and its observation a new array (the envs build them
+    afresh), so no later step can change what an earlier one returned."""
+
+    def step_wait(self) -> Any:
+        for i, env in enumerate(self.envs):
+            obs, self.buf_rews[i], terminated, truncated, self.buf_infos[i] = env.step(
+                self.actions[i]
+            )
+            self.buf_dones[i] = terminated or truncated
+            self.buf_infos[i]["TimeLimit.truncated"] = truncated and not terminated
+            if self.buf_dones[i]:
+                self.buf_infos[i]["terminal_observation"] = obs
+                obs, self.reset_infos[i] = env.reset()
+            self._save_obs(i, obs)
+        obs = dict_to_obs(self.observation_space, {k: np.copy(v) for k, v in self.buf_obs.items()})
+        return obs, np.copy(self.buf_rews), np.copy(self.buf_dones), list(self.buf_infos)
+
+
 def _worker(remote: Any, env_fns: CloudpickleWrapper, seed: int) -> None:
-    """A worker's loop: a ``DummyVecEnv`` of its envs (SB3's own auto-reset and info
-    conventions), driven per step or for a whole rollout."""
-    envs = DummyVecEnv(env_fns.var)
+    """A worker's loop: a :class:`WorkerVecEnv` of its envs, driven per step or for a whole
+    rollout."""
+    envs = WorkerVecEnv(env_fns.var)
     rng = np.random.default_rng(seed)
     obs: Any = None
     low, high = envs.action_space.low, envs.action_space.high  # type: ignore[attr-defined]

@@ -13,7 +13,7 @@ import torch
 import yaml
 
 from trainer.env import PpmcSettings
-from trainer.rollouts import Actor, RolloutWorkers
+from trainer.rollouts import Actor, RolloutWorkers, WorkerVecEnv
 from trainer.train import TrainConfig, make_vec_env, new_model, train
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
@@ -59,6 +59,47 @@ def test_per_step_use_steps_as_subprocvecenv_does(workers: Any) -> None:
         assert workers.env_method("reset", indices=[2])[0][0].shape == (21,)
     finally:
         reference.close()
+
+
+def test_the_workers_vec_env_returns_what_dummyvecenv_does_and_keeps_it() -> None:
+    """WorkerVecEnv drops DummyVecEnv's deep copies: the same results, and none of them changed
+    by the steps after it (the worker pickles a chunk of 64 steps at once)."""
+    import copy
+
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainer.env import CloverPpmcEnv
+
+    def fns() -> list[Any]:
+        return [
+            lambda s=s: Monitor(CloverPpmcEnv(s), info_keywords=("is_success",)) for s in SETTINGS
+        ]
+
+    ours, theirs = WorkerVecEnv(fns()), DummyVecEnv(fns())
+    ours.seed(3)
+    theirs.seed(3)
+    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+    rng = np.random.default_rng(1)
+    kept, snapshots, ends = [], [], 0
+    for _ in range(150):
+        actions = rng.uniform(-1, 1, (3, 2)).astype(np.float32)
+        step, ref = ours.step(actions), theirs.step(actions)
+        for a, b in zip(step[:3], ref[:3], strict=True):
+            np.testing.assert_array_equal(a, b)
+            assert a.dtype == b.dtype
+        for info, ref_info in zip(step[3], ref[3], strict=True):
+            ends += "terminal_observation" in info
+            for info_ in (info, ref_info):  # Monitor's wall-clock episode time differs
+                info_.get("episode", {}).pop("t", None)
+            np.testing.assert_equal(info, ref_info)
+        kept.append(step)
+        snapshots.append(copy.deepcopy(step))
+    assert ends >= 3
+    for step, snapshot in zip(kept, snapshots, strict=True):
+        np.testing.assert_equal(step, snapshot)
+    ours.close()
+    theirs.close()
 
 
 def test_a_collected_rollout_fills_the_buffer_as_the_policy_would(workers: Any) -> None:
