@@ -66,7 +66,7 @@ class VehicleState:
             *self.wheel_speeds_rad_s,
             *self.wheel_torques_nm,
         )
-        return all(math.isfinite(v) for v in values)
+        return all(map(math.isfinite, values))  # no generator: this runs at every step
 
 
 def wrap_angle(angle_rad: float) -> float:

@@ -20,6 +20,7 @@ in float32.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 from collections import deque
 from collections.abc import Generator
@@ -73,7 +74,7 @@ class Actor:
         return cls(tuple(hidden), activation or "tanh", _arrays(policy.action_net), log_std)
 
     def mean(self, obs: np.ndarray) -> np.ndarray:
-        h = obs.astype(np.float32)
+        h = np.asarray(obs, dtype=np.float32)
         for weight, bias in self.hidden:
             h = h @ weight.T + bias
             h = np.tanh(h) if self.activation == "tanh" else np.maximum(h, 0.0)
@@ -83,7 +84,13 @@ class Actor:
     def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         mean = self.mean(obs)
         noise = rng.standard_normal(mean.shape, dtype=np.float32)
-        return mean + np.exp(self.log_std) * noise  # type: ignore[no-any-return]
+        return mean + self.std * noise
+
+    @functools.cached_property
+    def std(self) -> np.ndarray:
+        """exp(log std), once per rollout instead of at every step."""
+        std: np.ndarray = np.exp(self.log_std)
+        return std
 
 
 def _arrays(layer: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -22,6 +22,7 @@ import os
 import re
 import subprocess
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -303,8 +304,16 @@ def _last_checkpoint(run: Path) -> tuple[Path, Path | None, int] | None:
     return path, norm if norm.exists() else None, steps
 
 
-def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool = True) -> Path:
-    """Train per ``config`` into run folder ``out``; returns the path of the final model."""
+def train(
+    config: TrainConfig,
+    out: Path,
+    resume: bool = False,
+    progress: bool = True,
+    callbacks: Sequence[Any] = (),
+) -> Path:
+    """Train per ``config`` into run folder ``out``; returns the path of the final model.
+    ``callbacks``: SB3 callbacks to run before the run's own (the throughput benchmark pauses
+    training with one to measure the physics limit between iterations)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
     from stable_baselines3.common.vec_env import VecNormalize
@@ -355,8 +364,9 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
 
     evaluator = _PeriodicEval(config, out, BaseCallback, resumed=last is not None)
     save_freq = max(1, config.checkpoint_every_steps // n_envs)
-    callbacks = CallbackList(
+    everything = CallbackList(
         [
+            *callbacks,
             CheckpointCallback(
                 save_freq=save_freq,
                 save_path=str(out / "checkpoints"),
@@ -375,7 +385,7 @@ def train(config: TrainConfig, out: Path, resume: bool = False, progress: bool =
     if remaining > 0:
         model.learn(
             total_timesteps=remaining,
-            callback=callbacks,
+            callback=everything,
             progress_bar=progress,
             reset_num_timesteps=last is None,
             tb_log_name=config.algo,

@@ -496,3 +496,30 @@ def test_time_to_360_screens_each_checkpoint_until_its_first_failure(
     again = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr
     assert [p.read_text() for p in journals] == before
+
+
+def test_training_throughput_measures_the_limit_between_iterations(tmp_path: Path) -> None:
+    """benchmarks/training_throughput.py on the tiny config: 4 iterations of 512 env steps, a
+    limit slice before each (train()'s extra callbacks), 3 windows between them; the ratio it
+    prints is the windows' steps over the limit's steps in the same time."""
+    config = _write(tmp_path / "tiny.yaml", TINY)
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "training_throughput.py"
+    args = [sys.executable, str(script), "--config", str(config), "--steps", "2048"]
+    done = subprocess.run(
+        [*args, "--seconds", "0.3", "--rollout-workers", "2"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    (training,) = [line for line in lines if line.startswith("training, rollout_workers 2")]
+    assert "1536 steps in" in training  # the 3 windows between the 4 slices
+    rate = float(training.split()[3])
+    (limit,) = [line for line in lines if "physics limit in 4 slices of 0.3 s" in line]
+    mean_limit = float(limit.split("mean")[1].split()[0])
+    (ratio_line,) = [line for line in lines if "training / physics limit" in line]
+    ratio = float(ratio_line.split()[4])
+    assert 0 < ratio < 2 and rate > 0 and mean_limit > 0
+    assert ratio == pytest.approx(rate / mean_limit, rel=0.5)  # same windows, other weights
+    assert any(line.startswith("  per iteration: rollout") for line in lines)
