@@ -110,6 +110,14 @@ class Slices:
             for a, b in zip(self.marks, self.marks[1:], strict=False)
         ]
 
+    def ratio(self) -> tuple[int, float, float, list[float]]:
+        """The windows' env steps and seconds, their steps over the limit's steps in the same
+        time (each window's seconds x its limit), and each window's own ratio."""
+        windows = self.windows()
+        steps, seconds = sum(n for n, _, _ in windows), sum(s for _, s, _ in windows)
+        ratio = steps / sum(s * limit for _, s, limit in windows)
+        return steps, seconds, ratio, [n / s / limit for n, s, limit in windows]
+
     def split_s(self) -> tuple[float, float]:
         """Mean rollout and update wall time of the windows (on-policy: one iteration each)."""
         rollouts, updates = [], []
@@ -197,15 +205,12 @@ def main() -> None:
                     callbacks=[slicing_callback(limit, args.seconds, every, slices)],
                 )
                 wall = time.perf_counter() - start
-            windows = slices.windows()
-            steps = sum(n for n, _, _ in windows)
-            seconds = sum(s for _, s, _ in windows)
-            rate, ratio = steps / seconds, steps / sum(s * lim for _, s, lim in windows)
-            each = [n / s / lim for n, s, lim in windows]
+            steps, seconds, ratio, each = slices.ratio()
             limits = [m[3] for m in slices.marks]
             print(
-                f"training, {how:24s} {rate:8.1f} env steps/s ({steps} steps in {seconds:.0f} s "
-                f"between the slices; {wall:.0f} s in all with env start-up and slices)"
+                f"training, {how:24s} {steps / seconds:8.1f} env steps/s ({steps} steps in "
+                f"{seconds:.0f} s between the slices; {wall:.0f} s in all with env start-up and "
+                "slices)"
             )
             print(
                 f"  physics limit in {len(limits)} slices of {args.seconds:g} s: mean "

@@ -523,3 +523,28 @@ def test_training_throughput_measures_the_limit_between_iterations(tmp_path: Pat
     assert 0 < ratio < 2 and rate > 0 and mean_limit > 0
     assert ratio == pytest.approx(rate / mean_limit, rel=0.5)  # same windows, other weights
     assert any(line.startswith("  per iteration: rollout") for line in lines)
+
+
+def test_training_throughput_weighs_each_window_by_its_time(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Three slices (steps so far, start, end, limit) and two windows between them: 1000 steps
+    in 5 s at a limit of (100 + 300) / 2, 1000 in 3 s at (300 + 200) / 2."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "training_throughput.py"
+    spec = importlib.util.spec_from_file_location("training_throughput", path)
+    assert spec is not None and spec.loader is not None
+    bench = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, spec.name, bench)  # its dataclass looks itself up there
+    spec.loader.exec_module(bench)
+    slices = bench.Slices(
+        marks=[(0, 0.0, 2.0, 100.0), (1000, 7.0, 9.0, 300.0), (2000, 12.0, 14.0, 200.0)],
+        rollout_ends=[6.0, 11.0],
+    )
+    assert slices.windows() == [(1000, 5.0, 200.0), (1000, 3.0, 250.0)]
+    steps, seconds, ratio, each = slices.ratio()
+    assert (steps, seconds) == (2000, 8.0)
+    assert ratio == pytest.approx(2000 / (5 * 200 + 3 * 250))
+    assert each == pytest.approx([1.0, 1000 / 3 / 250])
+    assert slices.split_s() == (3.0, 1.0)  # rollouts 4 s and 2 s, updates 1 s each
