@@ -96,18 +96,22 @@ class PhysicsLimit:
 
 @dataclass
 class Slices:
-    """What the slicing callback saw: per slice (env steps so far, start, end, limit), and the
-    end of every rollout."""
+    """What the slicing callback saw: per slice (env steps so far, start, end, each core's
+    control steps/s), and the end of every rollout."""
 
-    marks: list[tuple[int, float, float, float]] = field(default_factory=list)
-    per_core: list[list[float]] = field(default_factory=list)
+    marks: list[tuple[int, float, float, tuple[float, ...]]] = field(default_factory=list)
     rollout_ends: list[float] = field(default_factory=list)
+
+    def limits(self) -> list[float]:
+        """Each slice's limit: the sum of the cores' rates."""
+        return [sum(rates) for *_, rates in self.marks]
 
     def windows(self) -> list[tuple[int, float, float]]:
         """Between consecutive slices: (env steps, wall s, the mean of the two limits)."""
+        limits = self.limits()
         return [
-            (b[0] - a[0], b[1] - a[2], (a[3] + b[3]) / 2)
-            for a, b in zip(self.marks, self.marks[1:], strict=False)
+            (b[0] - a[0], b[1] - a[2], (la + lb) / 2)
+            for a, b, la, lb in zip(self.marks, self.marks[1:], limits, limits[1:], strict=False)
         ]
 
     def ratio(self) -> tuple[int, float, float, list[float]]:
@@ -139,9 +143,8 @@ def slicing_callback(limit: PhysicsLimit, seconds: float, every: int, slices: Sl
             if slices.marks and self.num_timesteps - slices.marks[-1][0] < every:
                 return
             start = time.perf_counter()
-            rates = limit.measure(seconds)
-            slices.marks.append((self.num_timesteps, start, time.perf_counter(), sum(rates)))
-            slices.per_core.append(rates)
+            rates = tuple(limit.measure(seconds))
+            slices.marks.append((self.num_timesteps, start, time.perf_counter(), rates))
 
         def _on_rollout_end(self) -> None:
             slices.rollout_ends.append(time.perf_counter())
@@ -206,7 +209,8 @@ def main() -> None:
                 )
                 wall = time.perf_counter() - start
             steps, seconds, ratio, each = slices.ratio()
-            limits = [m[3] for m in slices.marks]
+            limits = slices.limits()
+            per_core = np.mean([rates for *_, rates in slices.marks], axis=0)
             print(
                 f"training, {how:24s} {steps / seconds:8.1f} env steps/s ({steps} steps in "
                 f"{seconds:.0f} s between the slices; {wall:.0f} s in all with env start-up and "
@@ -215,7 +219,7 @@ def main() -> None:
             print(
                 f"  physics limit in {len(limits)} slices of {args.seconds:g} s: mean "
                 f"{np.mean(limits):.1f} control steps/s ({min(limits):.0f}-{max(limits):.0f}; "
-                f"per core {', '.join(f'{r:.0f}' for r in np.mean(slices.per_core, axis=0))})"
+                f"per core {', '.join(f'{r:.0f}' for r in per_core)})"
             )
             if on_policy:
                 rollout_s, update_s = slices.split_s()

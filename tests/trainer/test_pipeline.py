@@ -528,8 +528,8 @@ def test_training_throughput_measures_the_limit_between_iterations(tmp_path: Pat
 def test_training_throughput_weighs_each_window_by_its_time(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """Three slices (steps so far, start, end, limit) and two windows between them: 1000 steps
-    in 5 s at a limit of (100 + 300) / 2, 1000 in 3 s at (300 + 200) / 2."""
+    """Three slices (steps so far, start, end, per-core rates) and two windows between them:
+    1000 steps in 5 s at a limit of (40 + 60 + 300) / 2, 1000 in 3 s at (300 + 200) / 2."""
     import importlib.util
 
     path = Path(__file__).resolve().parents[2] / "benchmarks" / "training_throughput.py"
@@ -539,7 +539,11 @@ def test_training_throughput_weighs_each_window_by_its_time(
     monkeypatch.setitem(sys.modules, spec.name, bench)  # its dataclass looks itself up there
     spec.loader.exec_module(bench)
     slices = bench.Slices(
-        marks=[(0, 0.0, 2.0, 100.0), (1000, 7.0, 9.0, 300.0), (2000, 12.0, 14.0, 200.0)],
+        marks=[
+            (0, 0.0, 2.0, (40.0, 60.0)),
+            (1000, 7.0, 9.0, (300.0,)),
+            (2000, 12.0, 14.0, (200.0,)),
+        ],
         rollout_ends=[6.0, 11.0],
     )
     assert slices.windows() == [(1000, 5.0, 200.0), (1000, 3.0, 250.0)]
