@@ -6,8 +6,8 @@ evaluation through ONNX and on the vehicle. Layouts are named and versioned: a m
 layout it was trained with (:meth:`PolicyContract.to_metadata`) and a consumer that does not know
 that exact name and version refuses the model instead of feeding it the wrong vector.
 
-Frames follow DESIGN.md: local ENU (x east, y north, z up), yaw counter-clockwise from +x; the body
-frame is x forward, y left, z up.
+Frames: local ENU (x east, y north, z up), yaw counter-clockwise from +x; the body frame is
+x forward, y left, z up (``protocols.state``).
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from protocols.recovery import RecoverySettings
+from protocols.state import Vec2, VehicleState, heading_error, wrap_angle
 
 # Every observation value lies strictly inside (-1, 1): scaled values are clipped to this bound.
 OBS_BOUND = np.float32(1.0 - 1e-6)
@@ -29,56 +30,6 @@ OBS_BOUND = np.float32(1.0 - 1e-6)
 # ``action`` [batch, 2] already clipped to [-1, 1], with PolicyContract.to_metadata() as metadata.
 ONNX_INPUT = "obs"
 ONNX_OUTPUT = "action"
-
-Vec2 = tuple[float, float]
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
-
-
-@dataclass(frozen=True)
-class VehicleState:
-    """What the rover knows about itself at one instant (simulator or real sensors).
-
-    Wheel order is front-left, rear-left, front-right, rear-right (left pair, then right pair).
-    """
-
-    time_s: float
-    position_m: Vec3
-    velocity_world_m_s: Vec3
-    velocity_body_m_s: Vec3
-    angular_velocity_body_rad_s: Vec3
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    wheel_speeds_rad_s: Vec4
-    wheel_torques_nm: Vec4
-
-    def is_finite(self) -> bool:
-        values = (
-            self.time_s,
-            *self.position_m,
-            *self.velocity_world_m_s,
-            *self.velocity_body_m_s,
-            *self.angular_velocity_body_rad_s,
-            self.roll_rad,
-            self.pitch_rad,
-            self.yaw_rad,
-            *self.wheel_speeds_rad_s,
-            *self.wheel_torques_nm,
-        )
-        return all(map(math.isfinite, values))  # no generator: this runs at every step
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap to [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def heading_error(state: VehicleState, goal_xy_m: Vec2) -> float:
-    """Angle from the heading to the direction of the goal, in [-pi, pi); positive = left."""
-    dx = goal_xy_m[0] - state.position_m[0]
-    dy = goal_xy_m[1] - state.position_m[1]
-    return wrap_angle(math.atan2(dy, dx) - state.yaw_rad)
 
 
 @dataclass(frozen=True)
@@ -297,35 +248,6 @@ def observe(
     )
     scaled: npt.NDArray[np.float32] = np.clip(raw / layout.scales, -OBS_BOUND, OBS_BOUND)
     return scaled
-
-
-STALL_COMMAND_FRACTION = 0.2
-STALL_SPEED_M_S = 0.02
-STALL_YAW_RATE_RAD_S = 0.08
-
-
-@dataclass
-class StallClock:
-    """How long the rover has been driven without moving: some wheel commanded at >= 20 % of
-    top speed, yet ground speed < 2 cm/s and yaw rate < 0.08 rad/s. Training's stuck criterion
-    and the ``ego-21`` observation both read it, so the env and the runtime keep one each and
-    update it once per control step with the command that produced ``state``."""
-
-    stalled_s: float = 0.0
-
-    def update(self, state: VehicleState, command_fraction: float, dt_s: float) -> float:
-        """``command_fraction``: the larger wheel command / top wheel speed (0..1)."""
-        vx, vy, _ = state.velocity_world_m_s
-        moving = (
-            math.hypot(vx, vy) >= STALL_SPEED_M_S
-            or abs(state.angular_velocity_body_rad_s[2]) >= STALL_YAW_RATE_RAD_S
-        )
-        driven = command_fraction >= STALL_COMMAND_FRACTION
-        self.stalled_s = self.stalled_s + dt_s if driven and not moving else 0.0
-        return self.stalled_s
-
-    def reset(self) -> None:
-        self.stalled_s = 0.0
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 The shipped policies' remaining failures are stalls that last until the time runs out: a pivot
 on two wheels that do not grip, or the action chattering from one step to the next so the
-rover rocks in place at a few cm/s. :class:`~protocols.contract.StallClock` measures
+rover rocks in place at a few cm/s. :class:`~protocols.state.StallClock` measures
 instantaneous speed, so it misses the rocking, and one step of the stage-7 reflex moves the
 rover enough to reset it, so the policy goes back to the same pivot (models/clover_ppmc.md).
 
@@ -41,10 +41,9 @@ import json
 import math
 from collections import deque
 from dataclasses import asdict, dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:  # contract.py imports this module for PolicyContract.recovery
-    from protocols.contract import VehicleState
+from protocols.state import StallClock, VehicleState
 
 Step = tuple[float, float, float]
 """One leg of the maneuver: (left action, right action, duration in s)."""
@@ -175,8 +174,6 @@ class StallRecovery:
         self.settings = settings or RecoverySettings()
         self._poses: deque[tuple[float, float, float, float]] = deque()
         self._progress: deque[tuple[float, float]] = deque()  # (time, distance to the goal)
-        from protocols.contract import StallClock  # contract imports this module
-
         self._stall = StallClock()
         self.reset()
 

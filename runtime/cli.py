@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from protocols.contract import ActionMapping, StallClock, VehicleState, observe
+from protocols.contract import ActionMapping, observe
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
@@ -57,6 +57,7 @@ from protocols.mavlink import (  # sets MAVLINK20 first
 )
 from protocols.mission import MissionResult
 from protocols.recovery import StallRecovery
+from protocols.state import StallClock, VehicleState
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning

@@ -19,7 +19,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
-from protocols.contract import VehicleState
 from protocols.geo import GeoOrigin
 from protocols.mission import (
     MAV_CMD_DO_CHANGE_SPEED,
@@ -29,6 +28,7 @@ from protocols.mission import (
     MissionItem,
     MissionResult,
 )
+from protocols.state import VehicleState
 
 
 class MissionState(IntEnum):

@@ -22,8 +22,10 @@ Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.
 * vehicle link (FS_LINK_TIMEOUT, 0.5 s): no vehicle state for that long -> HOLD (the process
   sends neutral wheel commands whenever no state arrives);
 * GCS heartbeat (FS_GCS_ENABLE off, FS_GCS_TIMEOUT 5 s) -> HOLD;
-* roll-over (FS_CRASH_ANGLE, 60 deg, training's fail criterion) -> neutral and disarm;
-* stuck (FS_STUCK_TIME 2 s at FS_STUCK_SPEED 0.02 m/s): driving but not moving -> HOLD;
+* roll-over (FS_CRASH_ANGLE, 60 deg of ``protocols.state.tilt_rad``, training's fail criterion)
+  -> neutral and disarm;
+* stuck (FS_STUCK_TIME 2 s at FS_STUCK_SPEED 0.02 m/s on ``protocols.state.StallClock``, training's
+  stuck criterion): driving but not moving -> HOLD;
 * geofence (FENCE_ENABLE on, FENCE_MAP_HALF 20 m, FENCE_RADIUS 25 m) -> HOLD, and missions
   that leave it are refused at upload;
 * a non-finite policy input or output (``policy_fault``) -> neutral and HOLD, always on: no
@@ -45,7 +47,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocols.contract import VehicleState
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, deg_to_e7, enu_to_ned, enu_yaw_to_ned_heading
 from protocols.mavlink import (
     VEHICLE_CAPABILITIES,
@@ -59,6 +60,7 @@ from protocols.mavlink import (
     mavlink2,
 )
 from protocols.mission import MissionServerSettings, VehicleMissionServer
+from protocols.state import StallClock, VehicleState, tilt_rad
 from runtime.executor import (
     Completed,
     ExecutorSettings,
@@ -156,12 +158,6 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("FENCE_RADIUS", 25.0, 1.0, 10000.0, "distance from home that trips the fence (m)"),
 )
 
-STUCK_THROTTLE = 0.2
-"""Fraction of the maximum wheel speed above which the rover counts as driving (ArduPilot's
-crash check uses 5 % throttle; a skid-steer policy creeping at 5 % barely moves on rough ground,
-so a higher bar keeps slow careful driving from reading as stuck)."""
-STUCK_YAW_RATE_RAD_S = 0.08
-"""A rover turning faster than this is turning in place, not stuck (ArduPilot's value)."""
 _FENCE_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_MAP_HALF", "FENCE_RADIUS"})
 
 
@@ -216,7 +212,9 @@ class _Failsafes:
     """Wall-clock time of the last GCS heartbeat (see the module docstring on clocks)."""
     last_state_s: float = 0.0
     """``now`` of the last vehicle state (or of start-up, before the first)."""
-    stuck_since_s: float | None = None
+    stall: StallClock = field(default_factory=StallClock)
+    """The stuck failsafe's clock: the env's stuck criterion, on ``now``."""
+    last_stall_update_s: float | None = None
     fired: list[str] = field(default_factory=list)
     """Names of the failsafes that fired, oldest first (for tests and logs)."""
 
@@ -458,7 +456,7 @@ class RoverVehicle:
         if self.state is None:
             return "no vehicle state yet"
         limit = self.params["FS_CRASH_ANGLE"]
-        if limit > 0 and math.degrees(_tilt_rad(self.state)) > limit:
+        if limit > 0 and math.degrees(tilt_rad(self.state)) > limit:
             return f"tilted beyond FS_CRASH_ANGLE {limit:g} deg"
         return None
 
@@ -657,7 +655,7 @@ class RoverVehicle:
         """Roll-over: a rover on its side cannot be driven out by the policy, and spinning
         wheels on a tipped chassis only do damage, so the motors stop and it disarms."""
         limit = self.params["FS_CRASH_ANGLE"]
-        if not self.armed or limit <= 0 or math.degrees(_tilt_rad(state)) <= limit:
+        if not self.armed or limit <= 0 or math.degrees(tilt_rad(state)) <= limit:
             return []
         self._fs.tilt = True
         self._fs.fired.append("tilt")
@@ -688,26 +686,19 @@ class RoverVehicle:
                 *self._enter_hold()]  # fmt: skip
 
     def _check_stuck(self, state: VehicleState, now: float, throttle: float) -> list[Any]:
-        """ArduPilot's crash check, rover-sized: asked to drive, barely moving, not turning."""
+        """ArduPilot's crash check, rover-sized: asked to drive, barely moving, not turning.
+        The same :class:`StallClock` as training's stuck criterion, on ``now``."""
         p = self.params
-        vx, vy, _ = state.velocity_world_m_s
-        driving = self.guidance(now) is not None and throttle >= STUCK_THROTTLE
-        stuck = (
-            driving
-            and p["FS_STUCK_TIME"] > 0
-            and math.hypot(vx, vy) < p["FS_STUCK_SPEED"]
-            and abs(state.angular_velocity_body_rad_s[2]) < STUCK_YAW_RATE_RAD_S
-        )
-        if not stuck:
-            self._fs.stuck_since_s = None
+        fs = self._fs
+        dt_s = 0.0 if fs.last_stall_update_s is None else now - fs.last_stall_update_s
+        fs.last_stall_update_s = now
+        driven = throttle if self.guidance(now) is not None else 0.0
+        fs.stall.speed_m_s = p["FS_STUCK_SPEED"]
+        stalled_s = fs.stall.update(state, driven, dt_s)
+        if p["FS_STUCK_TIME"] <= 0 or stalled_s < p["FS_STUCK_TIME"] - 1e-9:
             return []
-        if self._fs.stuck_since_s is None:
-            self._fs.stuck_since_s = now
-            return []
-        if now - self._fs.stuck_since_s < p["FS_STUCK_TIME"]:
-            return []
-        self._fs.stuck_since_s = None
-        self._fs.fired.append("stuck")
+        fs.stall.reset()
+        fs.fired.append("stuck")
         return [_statustext(SEVERITY_CRITICAL, "Failsafe: stuck, HOLD"), *self._enter_hold()]
 
     # --- telemetry --------------------------------------------------------------------------
@@ -782,12 +773,6 @@ class RoverVehicle:
                 0.0, 0.0, bearing, bearing, min(65535, round(dist)), 0.0, 0.0, 0.0
             )
         return None
-
-
-def _tilt_rad(state: VehicleState) -> float:
-    """Angle between the body's up axis and the world's: one number for roll and pitch."""
-    c = math.cos(state.roll_rad) * math.cos(state.pitch_rad)
-    return math.acos(max(-1.0, min(1.0, c)))
 
 
 def _cm(v_m_s: float) -> int:

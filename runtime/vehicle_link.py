@@ -2,7 +2,7 @@
 
 On the real rover this link is the motor and sensor drivers; in simulation it is ArduPilot's
 JSON-SITL protocol to ``ppmc-sim`` (DESIGN.md). Everything above it sees only
-``protocols.contract.VehicleState`` in local ENU, so the policy is fed the same numbers on
+``protocols.state.VehicleState`` in local ENU, so the policy is fed the same numbers on
 either. The link is also the runtime's clock in lockstep: the state's ``time_s`` is the
 simulator's timestamp.
 """
@@ -17,9 +17,9 @@ import time
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from protocols.contract import VehicleState
 from protocols.geo import ned_heading_to_enu_yaw, ned_to_enu
 from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from protocols.state import VehicleState
 
 STATE_EXTRA_KEY = "ppmc_state"
 """Reply key under which ppmc-sim sends the exact ENU VehicleState (see ``sim_vehicle.cli``)."""

@@ -17,7 +17,7 @@ on stderr. That is safe because the autopilot advances its clock by the change i
 which always tells the truth.
 
 Besides ArduPilot's mandatory fields, each reply carries ``wheel_speeds_rad_s`` and
-``wheel_torques_nm`` and ``ppmc_state``: the exact ``protocols.contract.VehicleState`` in ENU,
+``wheel_torques_nm`` and ``ppmc_state``: the exact ``protocols.state.VehicleState`` in ENU,
 so the runtime feeds its policy bit-for-bit what the in-process env would (NED <-> ENU round
 trips lose the last bits of the yaw and the body velocity). ArduPilot ignores the extra keys.
 
@@ -41,9 +41,9 @@ from typing import IO, Any
 
 import numpy as np
 
-from protocols.contract import VehicleState
 from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
 from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from protocols.state import VehicleState
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 

@@ -14,7 +14,7 @@ import numpy as np
 import pybullet as p
 from pybullet_utils.bullet_client import BulletClient
 
-from protocols.contract import VehicleState
+from protocols.state import VehicleState
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain
 

@@ -23,7 +23,7 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the last waypoint beyond
 ``max_turn_rad``: circling instead of driving), leaving the map, and being stuck (wheels
 commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
-runtime's stuck failsafe; ``protocols.contract.StallClock``). ``truncated`` when the time
+runtime's stuck failsafe; ``protocols.state.StallClock``). ``truncated`` when the time
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
 ``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step, and after a step
 ``recovering``: whether the stall recovery (``recovery``, ``protocols.recovery``) drove it
@@ -47,15 +47,9 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from protocols.contract import (
-    ActionMapping,
-    ObservationLayout,
-    StallClock,
-    VehicleState,
-    get_layout,
-    observe,
-)
+from protocols.contract import ActionMapping, ObservationLayout, get_layout, observe
 from protocols.recovery import RecoverySettings, StallRecovery
+from protocols.state import StallClock, VehicleState, tilt_rad
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
@@ -306,7 +300,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         fraction = max(abs(left), abs(right)) / self.action_mapping.max_wheel_speed_rad_s
         stalled_s = self._stall.update(state, fraction, self.dt_s)
         failure = None
-        if max(abs(state.roll_rad), abs(state.pitch_rad)) > s.max_tilt_rad:
+        if tilt_rad(state) > s.max_tilt_rad:
             failure = "roll_over"
         elif abs(self._net_turn_rad) > s.max_turn_rad:
             failure = "excessive_turning"

@@ -26,10 +26,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocols.contract import VehicleState
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mavlink import allow_unsigned, mavlink2, signing_timestamp
 from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from protocols.state import VehicleState
 from runtime.vehicle import RoverVehicle
 from runtime.vehicle_link import state_from_reply
 

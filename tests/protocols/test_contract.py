@@ -16,12 +16,10 @@ from protocols.contract import (
     PAPER_29,
     ActionMapping,
     PolicyContract,
-    StallClock,
-    VehicleState,
     get_layout,
-    heading_error,
     observe,
 )
+from protocols.state import StallClock, VehicleState, heading_error
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
 vec3 = st.tuples(finite, finite, finite)

@@ -6,8 +6,9 @@ import math
 
 import pytest
 
-from protocols.contract import PolicyContract, VehicleState
+from protocols.contract import PolicyContract
 from protocols.recovery import RecoverySettings, StallRecovery
+from protocols.state import VehicleState
 
 BACK, SPIN = (-1.0, -1.0), (-1.0, 1.0)
 POLICY = (1.0, 0.1)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from protocols.contract import VehicleState
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mission import MissionItem, MissionResult
+from protocols.state import VehicleState
 from runtime.executor import (
     Completed,
     ExecutorSettings,

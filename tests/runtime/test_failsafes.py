@@ -12,8 +12,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from protocols.contract import ActionMapping, VehicleState
+from protocols.contract import ActionMapping
 from protocols.mavlink import mavlink2
+from protocols.state import VehicleState
 from runtime.cli import wheel_command
 from runtime.vehicle import RoverVehicle
 from tests.runtime.test_vehicle import ack, cmd, driving, of, state, upload, wire
@@ -85,7 +86,9 @@ def still(t: float) -> VehicleState:
 
 def test_stuck_holds_after_fs_stuck_time() -> None:
     v = driving(RoverVehicle())
-    reaction, texts = run_loop(v, still, onset_s=PERIOD_S)
+    # StallClock (training's stuck criterion too) counts the period that led to the first still
+    # state as stalled, so the stall began at the state before it, t = 0.
+    reaction, texts = run_loop(v, still, onset_s=0.0)
     print(f"\nstuck (FS_STUCK_TIME 2 s): reaction {reaction} s")
     assert reaction is not None and 2.0 <= reaction <= 2.0 + PERIOD_S
     assert texts == ["Failsafe: stuck, HOLD"] and v.mode == HOLD and v.armed

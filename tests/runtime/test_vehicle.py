@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 
-from protocols.contract import VehicleState
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mavlink import VEHICLE_CAPABILITIES, mavlink2
+from protocols.state import VehicleState
 from runtime.executor import MissionState
 from runtime.vehicle import RoverVehicle
 

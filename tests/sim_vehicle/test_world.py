@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from protocols.contract import wrap_angle
+from protocols.state import wrap_angle
 from sim_vehicle.settings import LUNAR_GRAVITY_M_S2, SimSettings
 from sim_vehicle.terrain import MAPS, Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
