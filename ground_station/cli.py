@@ -21,17 +21,22 @@ from ground_station.link import (
     EXIT_FAILED,
     EXIT_TIMEOUT,
     EXIT_USAGE,
-    MAV_RESULT_ACCEPTED,
     GcsError,
     VehicleLink,
     result_name,
 )
-from ground_station.missions import format_table, local_mission, parse_home, parse_local_points
+from ground_station.missions import format_table, local_mission, parse_local_points
 from ground_station.settings import DEFAULT_CONNECT, GcsSettings
 from ground_station.ui import Reporter, make_reporter
 from ground_station.watch import MissionReplaced, MissionWatcher
-from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
-from protocols.mavlink import RoverMode, SigningKeyError, mavlink2, read_signing_key
+from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, parse_home
+from protocols.mavlink import (
+    ARM_FORCE_MAGIC,
+    RoverMode,
+    SigningKeyError,
+    mavlink2,
+    read_signing_key,
+)
 from protocols.mission import (
     GroundMissionClient,
     MissionClientSettings,
@@ -39,14 +44,6 @@ from protocols.mission import (
     TransferResult,
 )
 from protocols.wpl import read_wpl, write_wpl
-
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_MISSION_START = 300
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_RESULT_UNSUPPORTED = 3
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-ARM_FORCE_MAGIC = 21196
-"""param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the vehicle's arming checks."""
 
 _SEQ0_RULE = """\
 seq 0: this vehicle treats seq 0 as the first waypoint (the PX4 rule), not as home; its home
@@ -369,7 +366,7 @@ def cmd_clear(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -
 
 
 def _expect_accepted(result: int, what: str) -> None:
-    if result != MAV_RESULT_ACCEPTED:
+    if result != mavlink2.MAV_RESULT_ACCEPTED:
         raise GcsError(f"{what} rejected by the vehicle: {result_name(result)}", EXIT_FAILED)
 
 
@@ -377,7 +374,7 @@ def cmd_arm(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> 
     arm = args.command == "arm"
     link.connect()
     force = ARM_FORCE_MAGIC if args.force else 0
-    result = link.command(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, force)
+    result = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, force)
     _expect_accepted(result, args.command)
     print("armed" if arm else "disarmed")
     return 0
@@ -412,15 +409,17 @@ def cmd_mode(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) ->
     mode = args.mode_number
     link.connect()
     label = args.name.upper()
-    result = link.command(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
-    if result == MAV_RESULT_UNSUPPORTED:
+    result = link.command(
+        mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode
+    )
+    if result == mavlink2.MAV_RESULT_UNSUPPORTED:
         # Older vehicles only know the SET_MODE message, which gets no ack: the heartbeat tells.
         v = link.vehicle
         assert v is not None
         link.send(
             [
                 mavlink2.MAVLink_set_mode_message(
-                    v.system_id, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode
+                    v.system_id, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode
                 )
             ]
         )
@@ -434,7 +433,7 @@ def cmd_mode(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) ->
 
 def cmd_start(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
     link.connect()
-    result = link.command(MAV_CMD_MISSION_START, args.first, args.last)
+    result = link.command(mavlink2.MAV_CMD_MISSION_START, args.first, args.last)
     _expect_accepted(result, "mission start")
     print("mission started")
     return 0

@@ -21,11 +21,6 @@ from ground_station.settings import GcsSettings
 from protocols.mavlink import allow_unsigned, mavlink2
 from protocols.mission import GroundMissionClient, TransferResult
 
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
-MAV_STATE_ACTIVE = 4
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_IN_PROGRESS = 5
 _HEARTBEAT_PERIOD_S = 1.0
 
 
@@ -156,7 +151,7 @@ class VehicleLink:
         deadline = self._clock() + s.heartbeat_timeout_s
         while (remaining := deadline - self._clock()) > 0:
             msg = self.recv(remaining)
-            if msg is None or msg.get_type() != "HEARTBEAT" or msg.type == MAV_TYPE_GCS:
+            if msg is None or msg.get_type() != "HEARTBEAT" or msg.type == mavlink2.MAV_TYPE_GCS:
                 continue
             if msg.get_srcSystem() == s.system_id:
                 continue  # our own heartbeat echoed back by a router
@@ -218,7 +213,12 @@ class VehicleLink:
         self.send(
             [
                 mavlink2.MAVLink_heartbeat_message(
-                    MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE, 3
+                    mavlink2.MAV_TYPE_GCS,
+                    mavlink2.MAV_AUTOPILOT_INVALID,
+                    0,
+                    0,
+                    mavlink2.MAV_STATE_ACTIVE,
+                    3,
                 )
             ]
         )
@@ -282,7 +282,7 @@ class VehicleLink:
                     continue
                 if not self.from_vehicle(msg) or msg.target_system not in (0, s.system_id):
                     continue
-                if msg.result == MAV_RESULT_IN_PROGRESS and not accept_in_progress:
+                if msg.result == mavlink2.MAV_RESULT_IN_PROGRESS and not accept_in_progress:
                     deadline = self._clock() + s.reply_timeout_s
                     continue
                 return int(msg.result)

@@ -43,21 +43,6 @@ def parse_local_points(text: str) -> list[tuple[float, float]]:
     return points
 
 
-def parse_home(text: str) -> GeoOrigin:
-    """``"35.29,-111.45"`` or ``"35.29,-111.45,2100"`` (lat, lon in degrees, alt in metres)."""
-    parts = text.split(",")
-    if len(parts) not in (2, 3):
-        raise ValueError(f"--home {text!r}: expected LAT,LON or LAT,LON,ALT")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise ValueError(f"--home {text!r}: not a number") from None
-    try:
-        return GeoOrigin(*values)
-    except ValueError as error:
-        raise ValueError(f"--home {text!r}: {error}") from None
-
-
 def local_mission(
     points: Sequence[tuple[float, float]],
     home: GeoOrigin,

@@ -12,12 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
+from protocols.mavlink import mavlink2
 
 DEFAULT_CONNECT = "udpin:0.0.0.0:14550"
 """Listen where the runtime's default ``--gcs udpout:127.0.0.1:14550`` sends, so a GCS and a
 runtime on one machine find each other without flags (MAVProxy and QGC use the same port)."""
 
-MAV_COMP_ID_MISSIONPLANNER = 190
 """The component id ground stations send from (MAVProxy and Mission Planner use it)."""
 
 _URL_SCHEMES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
@@ -38,7 +38,7 @@ class GcsSettings:
     """Resends of one unanswered message before the operation fails (spec and QGC: 5)."""
     system_id: int = 255
     """This GCS's MAVLink system id; 255 is the ground-station convention."""
-    component_id: int = MAV_COMP_ID_MISSIONPLANNER
+    component_id: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER
     tlog: Path | None = None
     """Record every packet sent and received here, MAVProxy's .tlog format."""
     home: GeoOrigin = DEFAULT_ORIGIN

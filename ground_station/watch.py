@@ -24,16 +24,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from protocols.geo import GeoOrigin
-from protocols.mavlink import RoverMode
+from protocols.mavlink import RoverMode, mavlink2
 from protocols.mission import MissionItem
 
-MISSION_STATE_NO_MISSION = 1
-MISSION_STATE_NOT_STARTED = 2
-MISSION_STATE_ACTIVE = 3
-MISSION_STATE_PAUSED = 4
-MISSION_STATE_COMPLETE = 5
-MAV_SEVERITY_ERROR = 3
-_SAFETY_ARMED = 128
 HEARTBEAT_LOST_S = 5.0
 
 
@@ -183,7 +176,7 @@ class MissionWatcher:
     def _on_heartbeat(self, msg: Any, now: float) -> list[WatchEvent]:
         self._last_heartbeat_s = now
         out: list[WatchEvent] = []
-        armed = bool(msg.base_mode & _SAFETY_ARMED)
+        armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         if self._mode != msg.custom_mode:
             self._mode = msg.custom_mode
             out.append(Note(f"mode {mode_name(msg.custom_mode)}"))
@@ -207,11 +200,13 @@ class MissionWatcher:
             self._active = None
             self.reached = []
             out.append(MissionReplaced(total))
-        if state == MISSION_STATE_COMPLETE:
+        if state == mavlink2.MISSION_STATE_COMPLETE:
             return [*out, *self._finish(True, "mission complete")]
-        if state == MISSION_STATE_NO_MISSION or (state == 0 and total == 0 and self._total == 0):
+        if state == mavlink2.MISSION_STATE_NO_MISSION or (
+            state == 0 and total == 0 and self._total == 0
+        ):
             return [*out, *self._finish(False, "the vehicle has no mission")]
-        if state in (0, MISSION_STATE_ACTIVE) and msg.seq != self._active:
+        if state in (0, mavlink2.MISSION_STATE_ACTIVE) and msg.seq != self._active:
             self._active = int(msg.seq)
             out.append(WaypointActive(self._active, self._total, self.distance_to(self._active)))
         return out
@@ -228,6 +223,6 @@ class MissionWatcher:
     def _on_statustext(self, msg: Any) -> list[WatchEvent]:
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(errors="replace")
         text = text.rstrip("\x00").strip()
-        if msg.severity <= MAV_SEVERITY_ERROR:
+        if msg.severity <= mavlink2.MAV_SEVERITY_ERROR:
             return self._finish(False, f"vehicle reports: {text}")
         return [Note(f"vehicle: {text}")]

@@ -17,6 +17,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from protocols.state import wrap_angle
+
 WGS84_A_M = 6_378_137.0
 WGS84_F = 1.0 / 298.257223563
 WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
@@ -98,19 +100,48 @@ def ned_to_enu(north_m: float, east_m: float, down_m: float) -> tuple[float, flo
     return east_m, north_m, -down_m
 
 
-def wrap_pi(angle_rad: float) -> float:
-    """Angle wrapped into [-pi, pi)."""
-    return (angle_rad + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def enu_yaw_to_ned_heading(yaw_rad: float) -> float:
     """NED heading (from north, clockwise) of an ENU yaw (from east, counter-clockwise)."""
-    return wrap_pi(math.pi / 2.0 - yaw_rad)
+    return wrap_angle(math.pi / 2.0 - yaw_rad)
 
 
 def ned_heading_to_enu_yaw(heading_rad: float) -> float:
     """ENU yaw of an NED heading; the mapping is its own inverse."""
-    return wrap_pi(math.pi / 2.0 - heading_rad)
+    return wrap_angle(math.pi / 2.0 - heading_rad)
+
+
+Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+
+
+def zyx_rotation(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Matrix3:
+    """Rz(yaw) Ry(pitch) Rx(roll), rows first: body -> world for Euler angles in that order.
+
+    The same matrix for both conventions in the stack: body FLU -> world ENU with Bullet's
+    angles, and body FRD -> world NED with ArduPilot's.
+    """
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
+
+
+def parse_home(text: str) -> GeoOrigin:
+    """``--home``: ``"35.29,-111.45"`` or ``"35.29,-111.45,2100"`` (lat, lon deg; alt m)."""
+    parts = text.split(",")
+    if len(parts) not in (2, 3):
+        raise ValueError(f"--home {text!r}: expected LAT,LON or LAT,LON,ALT")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"--home {text!r}: not a number") from None
+    try:
+        return GeoOrigin(*values)
+    except ValueError as error:
+        raise ValueError(f"--home {text!r}: {error}") from None
 
 
 def deg_to_e7(deg: float) -> int:

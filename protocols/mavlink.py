@@ -25,10 +25,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2
 
 __all__ = [
-    "MAV_AUTOPILOT_GENERIC",
-    "MAV_COMP_ID_AUTOPILOT1",
-    "MAV_TYPE_GROUND_ROVER",
     "UNSIGNED_ALLOWED",
+    "VEHICLE_AUTOPILOT",
     "VEHICLE_CAPABILITIES",
     "VEHICLE_COMPONENT_ID",
     "VEHICLE_SYSTEM_ID",
@@ -45,23 +43,30 @@ __all__ = [
     "parse_signing_key",
     "read_signing_key",
     "signing_timestamp",
+    "statustext",
 ]
 
-MAV_TYPE_GROUND_ROVER = 10
+VEHICLE_TYPE = mavlink2.MAV_TYPE_GROUND_ROVER
 """HEARTBEAT.type: pymavlink and MAVProxy pick ArduPilot Rover mode names from this alone."""
-MAV_AUTOPILOT_GENERIC = 0
-"""HEARTBEAT.autopilot: a custom autopilot must not claim PX4 (12) or ArduPilot (3)."""
-MAV_COMP_ID_AUTOPILOT1 = 1
+VEHICLE_AUTOPILOT = mavlink2.MAV_AUTOPILOT_GENERIC
+"""HEARTBEAT.autopilot: a custom autopilot must not claim PX4 or ArduPilot."""
 VEHICLE_SYSTEM_ID = 1
-VEHICLE_COMPONENT_ID = MAV_COMP_ID_AUTOPILOT1
-
-_CUSTOM_MODE_ENABLED = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-_SAFETY_ARMED = 128  # MAV_MODE_FLAG_SAFETY_ARMED
+VEHICLE_COMPONENT_ID = mavlink2.MAV_COMP_ID_AUTOPILOT1
+# PX4 custom modes (not in the common dialect): main mode AUTO and its sub-modes.
 _PX4_MAIN_MODE_AUTO = 4
 _PX4_AUTO_SUB_MODES = {3: "HOLD", 4: "AUTO", 5: "RTL"}  # LOITER, MISSION, RTL
 
 
-VEHICLE_CAPABILITIES = 4 | 8 | 8192
+ARM_FORCE_MAGIC = 21196
+"""param2 of MAV_CMD_COMPONENT_ARM_DISARM that skips the vehicle's arming checks (MAVLink)."""
+MAVPROXY_ARM_FORCE = 2989
+"""param2 that MAVProxy's ``arm throttle force`` sends instead."""
+
+VEHICLE_CAPABILITIES = (
+    mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
 """AUTOPILOT_VERSION.capabilities: MISSION_INT | COMMAND_INT | MAVLINK2. MAVSDK fails every
 upload to a vehicle without MISSION_INT; fence/rally bits stay off because they are not stored."""
 
@@ -69,14 +74,15 @@ upload to a vehicle without MISSION_INT; fence/rally bits stay off because they 
 class MavState(IntEnum):
     """HEARTBEAT.system_status values the runtime uses (MAV_STATE)."""
 
-    STANDBY = 3
-    ACTIVE = 4
-    CRITICAL = 5
-    EMERGENCY = 6
+    STANDBY = mavlink2.MAV_STATE_STANDBY
+    ACTIVE = mavlink2.MAV_STATE_ACTIVE
+    CRITICAL = mavlink2.MAV_STATE_CRITICAL
+    EMERGENCY = mavlink2.MAV_STATE_EMERGENCY
 
 
 class RoverMode(IntEnum):
-    """ArduPilot Rover custom-mode numbers (``Rover/mode.h``).
+    """ArduPilot Rover custom-mode numbers (``Rover/mode.h``; not in the common dialect, so
+    stated here and checked against pymavlink's ``mavutil.mode_mapping_rover`` by a test).
 
     Ground stations that see MAV_TYPE_GROUND_ROVER map mode names to these numbers, so
     ``mode auto`` in MAVProxy arrives as custom mode 10. Not every number is implemented by
@@ -93,6 +99,15 @@ class RoverMode(IntEnum):
     GUIDED = 15
 
 
+STATUSTEXT_MAX_CHARS = 50
+
+
+def statustext(severity: int, text: str) -> Any:
+    """A STATUSTEXT (MAV_SEVERITY ``severity``), cut to the 50 ASCII characters one carries."""
+    raw = text[:STATUSTEXT_MAX_CHARS].encode("ascii", "replace")
+    return mavlink2.MAVLink_statustext_message(severity, raw, 0, 0)
+
+
 def heartbeat(mode: RoverMode, armed: bool, system_status: MavState | int) -> Any:
     """The vehicle's 1 Hz HEARTBEAT, as a GENERIC-autopilot ground rover.
 
@@ -101,9 +116,11 @@ def heartbeat(mode: RoverMode, armed: bool, system_status: MavState | int) -> An
     """
     if not 0 <= system_status <= 8:
         raise ValueError(f"system_status must be a MAV_STATE 0..8, got {system_status}")
-    base_mode = _CUSTOM_MODE_ENABLED | (_SAFETY_ARMED if armed else 0)
+    base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+        mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    )
     return mavlink2.MAVLink_heartbeat_message(
-        MAV_TYPE_GROUND_ROVER, MAV_AUTOPILOT_GENERIC, base_mode, int(mode), int(system_status), 3
+        VEHICLE_TYPE, VEHICLE_AUTOPILOT, base_mode, int(mode), int(system_status), 3
     )
 
 
@@ -151,7 +168,7 @@ def decode_do_set_mode(param1: float, param2: float, param3: float) -> RoverMode
     """
     if not all(math.isfinite(p) for p in (param1, param2, param3)):
         return None
-    if not int(param1) & _CUSTOM_MODE_ENABLED:
+    if not int(param1) & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return None
     main_mode, sub_mode = int(param2), int(param3)
     if main_mode == _PX4_MAIN_MODE_AUTO and sub_mode != 0:

@@ -34,21 +34,31 @@ from protocols.mavlink import (
     mission_result_name,
 )
 
-MISSION_TYPE_MISSION = 0
-MISSION_TYPE_FENCE = 1
-MISSION_TYPE_RALLY = 2
-MISSION_TYPE_ALL = 255
-
-MAV_CMD_NAV_WAYPOINT = 16
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_DO_CHANGE_SPEED = 178
-
-MAV_FRAME_MISSION = 2
-MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+GLOBAL_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_GLOBAL,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_INT,
+        mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+        mavlink2.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    }
+)
 """Frames whose MISSION_ITEM_INT x/y are latitude/longitude in degE7 (QGC and MAVProxy also
-put the non-INT global frames 0 and 3 inside MISSION_ITEM_INT and still scale by 1e7)."""
-LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 20, 21})
+put the non-INT global frames GLOBAL and GLOBAL_RELATIVE_ALT inside MISSION_ITEM_INT and still
+scale by 1e7)."""
+LOCAL_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_LOCAL_ENU,
+        mavlink2.MAV_FRAME_LOCAL_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_NED,
+        mavlink2.MAV_FRAME_BODY_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_FRD,
+        mavlink2.MAV_FRAME_LOCAL_FRD,
+        mavlink2.MAV_FRAME_LOCAL_FLU,
+    }
+)
 """Frames whose MISSION_ITEM_INT x/y are metres times 1e4."""
 
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
@@ -57,22 +67,22 @@ _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 class MissionResult(IntEnum):
     """MAV_MISSION_RESULT: the ``type`` of a MISSION_ACK."""
 
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
+    ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
+    ERROR = mavlink2.MAV_MISSION_ERROR
+    UNSUPPORTED_FRAME = mavlink2.MAV_MISSION_UNSUPPORTED_FRAME
+    UNSUPPORTED = mavlink2.MAV_MISSION_UNSUPPORTED
+    NO_SPACE = mavlink2.MAV_MISSION_NO_SPACE
+    INVALID = mavlink2.MAV_MISSION_INVALID
+    INVALID_PARAM1 = mavlink2.MAV_MISSION_INVALID_PARAM1
+    INVALID_PARAM2 = mavlink2.MAV_MISSION_INVALID_PARAM2
+    INVALID_PARAM3 = mavlink2.MAV_MISSION_INVALID_PARAM3
+    INVALID_PARAM4 = mavlink2.MAV_MISSION_INVALID_PARAM4
+    INVALID_PARAM5_X = mavlink2.MAV_MISSION_INVALID_PARAM5_X
+    INVALID_PARAM6_Y = mavlink2.MAV_MISSION_INVALID_PARAM6_Y
+    INVALID_PARAM7 = mavlink2.MAV_MISSION_INVALID_PARAM7
+    INVALID_SEQUENCE = mavlink2.MAV_MISSION_INVALID_SEQUENCE
+    DENIED = mavlink2.MAV_MISSION_DENIED
+    OPERATION_CANCELLED = mavlink2.MAV_MISSION_OPERATION_CANCELLED
 
 
 def xy_scale(frame: int) -> float:
@@ -111,7 +121,7 @@ class MissionItem:
     x: int = 0
     y: int = 0
     z: float = 0.0
-    mission_type: int = MISSION_TYPE_MISSION
+    mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION
 
     def __post_init__(self) -> None:
         _check_int("seq", self.seq, 0, 65535)
@@ -146,8 +156,8 @@ class MissionItem:
                 raise ValueError(f"{name} must be finite, got {value!r}")
         return cls(
             seq=seq,
-            frame=MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            command=MAV_CMD_NAV_WAYPOINT,
+            frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+            command=mavlink2.MAV_CMD_NAV_WAYPOINT,
             current=current,
             param1=hold_s,
             param2=acceptance_radius_m,
@@ -238,9 +248,13 @@ class BasicMissionValidator:
     """
 
     supported_commands: frozenset[int] = frozenset(
-        {MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_RETURN_TO_LAUNCH, MAV_CMD_DO_CHANGE_SPEED}
+        {
+            mavlink2.MAV_CMD_NAV_WAYPOINT,
+            mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+            mavlink2.MAV_CMD_DO_CHANGE_SPEED,
+        }
     )
-    supported_frames: frozenset[int] = GLOBAL_FRAMES | {MAV_FRAME_MISSION}
+    supported_frames: frozenset[int] = GLOBAL_FRAMES | {mavlink2.MAV_FRAME_MISSION}
 
     def __call__(self, items: Sequence[MissionItem]) -> MissionResult:
         for index, item in enumerate(items):
@@ -467,7 +481,7 @@ class VehicleMissionServer:
         if self._busy_with_other(peer):
             return [_ack(peer, MissionResult.DENIED, mission_type)]
         self._upload = None
-        if mission_type != MISSION_TYPE_MISSION:
+        if mission_type != mavlink2.MAV_MISSION_TYPE_MISSION:
             return [self._finish_upload(peer, mission_type, MissionResult.UNSUPPORTED)]
         if count > self.settings.max_items:
             return [self._finish_upload(peer, mission_type, MissionResult.NO_SPACE)]
@@ -517,7 +531,7 @@ class VehicleMissionServer:
         peer, mission_type = _peer(msg), msg.mission_type
         if self._upload is not None and self._upload.peer == peer:
             self._upload = None  # that GCS gave up on its upload
-        items = self._mission if mission_type == MISSION_TYPE_MISSION else ()
+        items = self._mission if mission_type == mavlink2.MAV_MISSION_TYPE_MISSION else ()
         self._download = _Download(peer, mission_type, items, now)
         return [mavlink2.MAVLink_mission_count_message(peer[0], peer[1], len(items), mission_type)]
 
@@ -526,7 +540,7 @@ class VehicleMissionServer:
         down = self._download
         if down is not None and down.peer == peer and down.mission_type == mission_type:
             items, down.last_activity_s = down.items, now
-        elif mission_type == MISSION_TYPE_MISSION:
+        elif mission_type == mavlink2.MAV_MISSION_TYPE_MISSION:
             items = self._mission
         else:
             items = ()
@@ -553,7 +567,7 @@ class VehicleMissionServer:
         if self._busy_with_other(peer):
             return [_ack(peer, MissionResult.DENIED, mission_type)]
         self._upload = None
-        if mission_type not in (MISSION_TYPE_MISSION, MISSION_TYPE_ALL):
+        if mission_type not in (mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_ALL):
             return [_ack(peer, MissionResult.UNSUPPORTED, mission_type)]
         if self._mission:
             self._store(())
@@ -598,7 +612,7 @@ class MissionClientSettings:
     timeout_s: float = 1.5
     """Resend after this long without an answer (spec and QGC: 1.5 s)."""
     max_retries: int = 5
-    mission_type: int = MISSION_TYPE_MISSION
+    mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION
 
     def __post_init__(self) -> None:
         _check_int("system_id", self.system_id, 1, 255)

@@ -24,6 +24,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.state import VehicleState
+
 SERVO_MAGIC_16 = 18458
 SERVO_MAGIC_32 = 29569
 _SERVO_STRUCTS = {
@@ -269,3 +271,38 @@ def _finite_float(text: str) -> float:
 
 def _reject_constant(name: str) -> Any:
     raise SitlProtocolError(f"state reply holds a non-finite number: {name}")
+
+
+EXACT_STATE_KEY = "ppmc_state"
+"""Reply key under which ``ppmc-sim`` sends the exact ENU :class:`~protocols.state.VehicleState`
+(:func:`exact_state_to_json`); ArduPilot ignores keys it does not know."""
+
+_EXACT_VECTORS = (
+    ("position_m", 3),
+    ("velocity_world_m_s", 3),
+    ("velocity_body_m_s", 3),
+    ("angular_velocity_body_rad_s", 3),
+    ("wheel_speeds_rad_s", 4),
+    ("wheel_torques_nm", 4),
+)
+_EXACT_SCALARS = ("time_s", "roll_rad", "pitch_rad", "yaw_rad")
+
+
+def exact_state_to_json(state: VehicleState) -> dict[str, Any]:
+    """The state as plain JSON values (floats round-trip exactly through json)."""
+    out: dict[str, Any] = {name: getattr(state, name) for name in _EXACT_SCALARS}
+    out |= {name: list(getattr(state, name)) for name, _ in _EXACT_VECTORS}
+    return out
+
+
+def exact_state_from_json(value: Any) -> VehicleState:
+    """The inverse of :func:`exact_state_to_json`; ValueError naming what is malformed."""
+    if not isinstance(value, dict):
+        raise ValueError(f"{EXACT_STATE_KEY} must be an object, got {value!r}")
+    try:
+        fields: dict[str, Any] = {name: _vector(name, value[name], n) for name, n in _EXACT_VECTORS}
+        for name in _EXACT_SCALARS:
+            fields[name] = float(value[name])
+    except (KeyError, TypeError) as error:
+        raise ValueError(f"{EXACT_STATE_KEY} is malformed: {error!r}") from None
+    return VehicleState(**fields)

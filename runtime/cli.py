@@ -48,12 +48,13 @@ from typing import Any
 import numpy as np
 
 from protocols.contract import ActionMapping, observe
-from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
+from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, parse_home
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
     mavlink2,
     read_signing_key,
+    statustext,
 )
 from protocols.mission import MissionResult
 from protocols.recovery import StallRecovery
@@ -61,7 +62,7 @@ from protocols.state import StallClock, VehicleState
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning
-from runtime.vehicle import SEVERITY_INFO, SEVERITY_WARNING, RoverVehicle, VehicleSettings
+from runtime.vehicle import RoverVehicle, VehicleSettings
 from runtime.vehicle_link import SitlLink, SitlLinkSettings, VehicleLink
 
 from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAVLink 2)
@@ -182,7 +183,7 @@ class Runtime:
         """Parameters first (the fence they set judges the mission), then the mission."""
         notes = []
         for warning in self.vehicle.load_params(self.store.load_params()):
-            notes.append(_statustext(SEVERITY_WARNING, f"Saved params: {warning}"))
+            notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, f"Saved params: {warning}"))
         items = self.store.load_mission()
         if items:
             result = self.vehicle.mission_server.load(items)
@@ -192,7 +193,9 @@ class Runtime:
                     "move it away or fix the parameters"
                 )
             self.vehicle.handle_mission_events(0.0)
-            notes.append(_statustext(SEVERITY_INFO, f"Restored mission: {len(items)} items"))
+            notes.append(
+                statustext(mavlink2.MAV_SEVERITY_INFO, f"Restored mission: {len(items)} items")
+            )
         return notes
 
     def _persist(self) -> None:
@@ -254,9 +257,13 @@ class Runtime:
                 msg, s.system_id, s.component_id, self.vehicle.armed
             )
         except OSError as error:
-            return [_statustext(SEVERITY_WARNING, f"Signing: cannot save key: {error.strerror}")]
-        severity = SEVERITY_INFO if decision.accept else SEVERITY_WARNING
-        return [_statustext(severity, decision.reason)]
+            return [
+                statustext(
+                    mavlink2.MAV_SEVERITY_WARNING, f"Signing: cannot save key: {error.strerror}"
+                )
+            ]
+        severity = mavlink2.MAV_SEVERITY_INFO if decision.accept else mavlink2.MAV_SEVERITY_WARNING
+        return [statustext(severity, decision.reason)]
 
     def step(self) -> None:
         frame_wall_s = time.monotonic()
@@ -337,7 +344,7 @@ class Runtime:
         if r.mirrors > mirrors:
             texts.append(f"Maneuver stalled: trying it mirrored ({r.mirrors})")
         if texts:
-            self._send([_statustext(SEVERITY_INFO, text) for text in texts])
+            self._send([statustext(mavlink2.MAV_SEVERITY_INFO, text) for text in texts])
         return self.mapping.to_wheel_speeds((left, right))
 
     def run(self) -> None:
@@ -356,21 +363,6 @@ class Runtime:
                 )
             self.link.close()
             self.gcs.close()
-
-
-def _statustext(severity: int, text: str) -> Any:
-    return mavlink2.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
-
-
-def _parse_home(text: str) -> GeoOrigin:
-    parts = text.split(",")
-    if len(parts) not in (2, 3):
-        raise ValueError(f"--home must be LAT,LON or LAT,LON,ALT, got {text!r}")
-    try:
-        values = [float(p) for p in parts]
-    except ValueError:
-        raise ValueError(f"--home must be numbers, got {text!r}") from None
-    return GeoOrigin(*values)
 
 
 def _parse_host_port(text: str) -> tuple[str, int]:
@@ -448,7 +440,7 @@ def main(argv: list[str] | None = None) -> int:
             gcs_url=args.gcs,
             vehicle_host=host,
             vehicle_port=port,
-            home=_parse_home(args.home),
+            home=parse_home(args.home),
             realtime=args.realtime,
             state_dir=args.state_dir,
             signing_key_file=args.signing_key,

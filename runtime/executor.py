@@ -20,25 +20,19 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 from protocols.geo import GeoOrigin
-from protocols.mission import (
-    MAV_CMD_DO_CHANGE_SPEED,
-    MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    MAV_CMD_NAV_WAYPOINT,
-    BasicMissionValidator,
-    MissionItem,
-    MissionResult,
-)
+from protocols.mavlink import mavlink2
+from protocols.mission import BasicMissionValidator, MissionItem, MissionResult
 from protocols.state import VehicleState
 
 
 class MissionState(IntEnum):
     """MISSION_CURRENT.mission_state (MISSION_STATE)."""
 
-    NO_MISSION = 1
-    NOT_STARTED = 2
-    ACTIVE = 3
-    PAUSED = 4
-    COMPLETE = 5
+    NO_MISSION = mavlink2.MISSION_STATE_NO_MISSION
+    NOT_STARTED = mavlink2.MISSION_STATE_NOT_STARTED
+    ACTIVE = mavlink2.MISSION_STATE_ACTIVE
+    PAUSED = mavlink2.MISSION_STATE_PAUSED
+    COMPLETE = mavlink2.MISSION_STATE_COMPLETE
 
 
 @dataclass(frozen=True)
@@ -66,18 +60,18 @@ class Completed:
 
 ExecutorEvent = Reached | Completed
 
-NAV_COMMANDS = frozenset({MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_RETURN_TO_LAUNCH})
-SUPPORTED_COMMANDS = NAV_COMMANDS | {MAV_CMD_DO_CHANGE_SPEED}
+NAV_COMMANDS = frozenset({mavlink2.MAV_CMD_NAV_WAYPOINT, mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH})
+SUPPORTED_COMMANDS = NAV_COMMANDS | {mavlink2.MAV_CMD_DO_CHANGE_SPEED}
 
 
 def mission_waypoints(items: Sequence[MissionItem], home: GeoOrigin) -> tuple[Waypoint, ...]:
     """The waypoints an accepted mission stands for, in order."""
     out = []
     for item in items:
-        if item.command == MAV_CMD_NAV_WAYPOINT:
+        if item.command == mavlink2.MAV_CMD_NAV_WAYPOINT:
             x, y, _ = home.to_enu(item.lat_deg, item.lon_deg, home.alt_m)
             out.append(Waypoint(item.seq, x, y))
-        elif item.command == MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        elif item.command == mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH:
             out.append(Waypoint(item.seq, 0.0, 0.0))
     return tuple(out)
 
@@ -106,7 +100,7 @@ class RoverMissionValidator:
         if result != MissionResult.ACCEPTED:
             return result
         for item in items:
-            if item.command == MAV_CMD_NAV_WAYPOINT and not item.is_global:
+            if item.command == mavlink2.MAV_CMD_NAV_WAYPOINT and not item.is_global:
                 return MissionResult.UNSUPPORTED_FRAME
         if not any(item.command in NAV_COMMANDS for item in items):
             return MissionResult.INVALID

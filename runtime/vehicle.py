@@ -49,6 +49,8 @@ from typing import Any
 
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, deg_to_e7, enu_to_ned, enu_yaw_to_ned_heading
 from protocols.mavlink import (
+    ARM_FORCE_MAGIC,
+    MAVPROXY_ARM_FORCE,
     VEHICLE_CAPABILITIES,
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
@@ -58,6 +60,7 @@ from protocols.mavlink import (
     decode_do_set_mode,
     heartbeat,
     mavlink2,
+    statustext,
 )
 from protocols.mission import MissionServerSettings, VehicleMissionServer
 from protocols.state import StallClock, VehicleState, tilt_rad
@@ -71,49 +74,17 @@ from runtime.executor import (
     mission_waypoints,
 )
 
-# MAV_CMD numbers handled here.
-CMD_DO_SET_MODE = 176
-CMD_DO_SET_MISSION_CURRENT = 224
-CMD_MISSION_START = 300
-CMD_COMPONENT_ARM_DISARM = 400
-CMD_GET_HOME_POSITION = 410
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
-MSG_ID_SET_MODE = 11  # ArduPilot acks SET_MODE with COMMAND_ACK.command = 11
-
-ARM_FORCE_MAGIC = (21196.0, 2989.0)  # MAVLink's force value, and MAVProxy's "arm throttle force"
-
-# MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
-
-# MAV_SEVERITY
-SEVERITY_CRITICAL, SEVERITY_WARNING, SEVERITY_NOTICE, SEVERITY_INFO = 2, 4, 5, 6
-
-MAV_TYPE_GCS = 6
-MAV_PARAM_TYPE_REAL32 = 9
-
-# Message ids of the telemetry streams.
-MSG_ATTITUDE = 30
-MSG_LOCAL_POSITION_NED = 32
-MSG_GLOBAL_POSITION_INT = 33
-MSG_SYS_STATUS = 1
-MSG_MISSION_CURRENT = 42
-MSG_NAV_CONTROLLER_OUTPUT = 62
-MSG_VFR_HUD = 74
-MSG_AUTOPILOT_VERSION = 148
-MSG_HOME_POSITION = 242
-MSG_HEARTBEAT = 0
-
 DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
-    (MSG_SYS_STATUS, 1.0),
-    (MSG_GLOBAL_POSITION_INT, 0.25),
-    (MSG_LOCAL_POSITION_NED, 0.25),
-    (MSG_ATTITUDE, 0.25),
-    (MSG_NAV_CONTROLLER_OUTPUT, 0.5),
-    (MSG_MISSION_CURRENT, 1.0),
-    (MSG_VFR_HUD, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0.25),
+    (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0.25),
+    (mavlink2.MAVLINK_MSG_ID_ATTITUDE, 0.25),
+    (mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, 0.5),
+    (mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_VFR_HUD, 1.0),
 )
+
+ARM_FORCE_VALUES = (ARM_FORCE_MAGIC, MAVPROXY_ARM_FORCE)
 
 _IMPLEMENTED_MODES = frozenset({RoverMode.MANUAL, RoverMode.HOLD, RoverMode.AUTO})
 
@@ -219,10 +190,6 @@ class _Failsafes:
     """Names of the failsafes that fired, oldest first (for tests and logs)."""
 
 
-def _statustext(severity: int, text: str) -> Any:
-    return mavlink2.MAVLink_statustext_message(severity, text[:50].encode("ascii", "replace"), 0, 0)
-
-
 class RoverVehicle:
     """See the module docstring. ``handle`` / ``update`` / ``poll`` return messages to send."""
 
@@ -246,20 +213,26 @@ class RoverVehicle:
         self._next_heartbeat_s = 0.0
         defaults = dict(s.stream_intervals_s)
         streamable = (
-            MSG_SYS_STATUS, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, MSG_ATTITUDE,
-            MSG_NAV_CONTROLLER_OUTPUT, MSG_MISSION_CURRENT, MSG_VFR_HUD, MSG_HOME_POSITION,
-        )  # fmt: skip
+            mavlink2.MAVLINK_MSG_ID_SYS_STATUS,
+            mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+            mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT,
+            mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
+            mavlink2.MAVLINK_MSG_ID_VFR_HUD,
+            mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+        )
         self._default_intervals: dict[int, float | None] = {m: defaults.get(m) for m in streamable}
         self._streams = {m: _Stream(i) for m, i in self._default_intervals.items()}
         self._commands: dict[int, Callable[[Any, tuple[float, ...], float], list[Any]]] = {
-            CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            CMD_DO_SET_MODE: self._cmd_set_mode,
-            CMD_MISSION_START: self._cmd_mission_start,
-            CMD_DO_SET_MISSION_CURRENT: self._cmd_set_current,
-            CMD_GET_HOME_POSITION: self._cmd_home,
-            CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
-            CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
+            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
+            mavlink2.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink2.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_current,
+            mavlink2.MAV_CMD_GET_HOME_POSITION: self._cmd_home,
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_message_interval,
+            mavlink2.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink2.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_capabilities,
         }
 
     # --- public -----------------------------------------------------------------------------
@@ -297,7 +270,7 @@ class RoverVehicle:
         """One message from a ground station; ``wall_s``: see the module docstring on clocks."""
         kind = msg.get_type()
         if kind == "HEARTBEAT":
-            if msg.type == MAV_TYPE_GCS and msg.get_srcSystem() != self.settings.system_id:
+            if msg.type == mavlink2.MAV_TYPE_GCS and msg.get_srcSystem() != self.settings.system_id:
                 return self._gcs_heartbeat(now if wall_s is None else wall_s)
             return []
         out = self.mission_server.handle(msg, now)
@@ -332,16 +305,16 @@ class RoverVehicle:
         out: list[Any] = []
         if self._fs.link:
             self._fs.link = False
-            out.append(_statustext(SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
+            out.append(statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
         out += self._check_tilt(state)
         out += self._check_fence(state)
         out += self._check_stuck(state, now, throttle)
         for event in self.executor.update(state):
             if isinstance(event, Reached):
                 out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
-                out.append(_statustext(SEVERITY_INFO, f"Reached waypoint #{event.seq}"))
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, f"Reached waypoint #{event.seq}"))
             elif isinstance(event, Completed):
-                out.append(_statustext(SEVERITY_INFO, "Mission complete"))
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "Mission complete"))
                 self.mode = RoverMode.HOLD
                 out.append(self.heartbeat())
         if out:
@@ -355,7 +328,7 @@ class RoverVehicle:
         self._fs.link = True
         self._fs.fired.append("link")
         return [
-            _statustext(SEVERITY_CRITICAL, "Failsafe: vehicle link lost, HOLD"),
+            statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: vehicle link lost, HOLD"),
             *self._enter_hold(),
         ]
 
@@ -364,7 +337,7 @@ class RoverVehicle:
         neutral) and the vehicle HOLDs until someone looks. ``what`` names the bad value."""
         self._fs.fired.append("policy")
         return [
-            _statustext(SEVERITY_CRITICAL, f"Failsafe: policy {what} not finite, HOLD"),
+            statustext(mavlink2.MAV_SEVERITY_CRITICAL, f"Failsafe: policy {what} not finite, HOLD"),
             *self._enter_hold(),
         ]
 
@@ -415,16 +388,18 @@ class RoverVehicle:
 
     def _set_mode(self, mode: RoverMode | None, now: float) -> tuple[int, list[Any]]:
         if mode is None or mode not in _IMPLEMENTED_MODES:
-            return UNSUPPORTED, []
+            return mavlink2.MAV_RESULT_UNSUPPORTED, []
         if mode is RoverMode.AUTO and not self.executor.waypoints:
-            return FAILED, [_statustext(SEVERITY_WARNING, "AUTO refused: no mission")]
+            return mavlink2.MAV_RESULT_FAILED, [
+                statustext(mavlink2.MAV_SEVERITY_WARNING, "AUTO refused: no mission")
+            ]
         if mode is not RoverMode.AUTO:
             self.executor.pause()
         elif self.executor.state is MissionState.COMPLETE:
             self.executor.restart()
         self.mode = mode
         self._activate(now)
-        return ACCEPTED, [self.heartbeat(), self._mission_current()]
+        return mavlink2.MAV_RESULT_ACCEPTED, [self.heartbeat(), self._mission_current()]
 
     def _activate(self, now: float) -> None:
         """Start or resume the mission whenever armed and in AUTO, pause otherwise."""
@@ -437,20 +412,27 @@ class RoverVehicle:
         if p[0] == 0.0:
             self.armed = False
             self._activate(now)
-            return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Disarmed")]
+            return [
+                command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED),
+                statustext(mavlink2.MAV_SEVERITY_INFO, "Disarmed"),
+            ]
         if p[0] != 1.0:
-            return [command_ack(msg, DENIED)]
-        if p[1] not in ARM_FORCE_MAGIC:
+            return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
+        if p[1] not in ARM_FORCE_VALUES:
             refusal = self._prearm_refusal()
             if refusal is not None:
                 return [
-                    command_ack(msg, TEMPORARILY_REJECTED),
-                    _statustext(SEVERITY_WARNING, f"PreArm: {refusal}"),
+                    command_ack(msg, mavlink2.MAV_RESULT_TEMPORARILY_REJECTED),
+                    statustext(mavlink2.MAV_SEVERITY_WARNING, f"PreArm: {refusal}"),
                 ]
         self._fs.tilt = False
         self.armed = True
         self._activate(now)
-        return [command_ack(msg, ACCEPTED), _statustext(SEVERITY_INFO, "Armed"), self.heartbeat()]
+        return [
+            command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED),
+            statustext(mavlink2.MAV_SEVERITY_INFO, "Armed"),
+            self.heartbeat(),
+        ]
 
     def _prearm_refusal(self) -> str | None:
         if self.state is None:
@@ -473,7 +455,12 @@ class RoverVehicle:
                 mode = None
         result, out = self._set_mode(mode, now)
         ack = mavlink2.MAVLink_command_ack_message(
-            MSG_ID_SET_MODE, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            mavlink2.MAVLINK_MSG_ID_SET_MODE,
+            result,
+            0,
+            0,
+            msg.get_srcSystem(),
+            msg.get_srcComponent(),
         )
         return [ack, *out]
 
@@ -489,10 +476,14 @@ class RoverVehicle:
             waypoints = mission_waypoints(event.items, self.settings.home)
             self.executor.load(waypoints)
             if waypoints:
-                out.append(_statustext(SEVERITY_INFO, f"New mission: {len(waypoints)} waypoints"))
+                out.append(
+                    statustext(
+                        mavlink2.MAV_SEVERITY_INFO, f"New mission: {len(waypoints)} waypoints"
+                    )
+                )
                 self._activate(now)
             else:
-                out.append(_statustext(SEVERITY_INFO, "Mission cleared"))
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "Mission cleared"))
                 if self.mode is RoverMode.AUTO:
                     out += self._enter_hold()
             out.append(self._mission_current())
@@ -501,20 +492,27 @@ class RoverVehicle:
     def _cmd_mission_start(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         first = int(p[0]) if math.isfinite(p[0]) else 0
         if not self.executor.waypoints:
-            return [command_ack(msg, FAILED), _statustext(SEVERITY_WARNING, "No mission")]
+            return [
+                command_ack(msg, mavlink2.MAV_RESULT_FAILED),
+                statustext(mavlink2.MAV_SEVERITY_WARNING, "No mission"),
+            ]
         if not self.executor.restart(first):
-            return [command_ack(msg, DENIED)]
+            return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
         self.mode = RoverMode.AUTO
         self._activate(now)
-        return [command_ack(msg, ACCEPTED), self.heartbeat(), self._mission_current()]
+        return [
+            command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED),
+            self.heartbeat(),
+            self._mission_current(),
+        ]
 
     def _cmd_set_current(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         if not math.isfinite(p[0]):
-            return [command_ack(msg, DENIED)]
+            return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
         out = self._set_current(int(p[0]), now)
         if not out:
-            return [command_ack(msg, FAILED)]
-        return [command_ack(msg, ACCEPTED), *out]
+            return [command_ack(msg, mavlink2.MAV_RESULT_FAILED)]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), *out]
 
     def _set_current(self, seq: int, now: float) -> list[Any]:
         if seq < 0 or seq >= len(self.mission_server.mission):
@@ -530,7 +528,7 @@ class RoverVehicle:
         return mavlink2.MAVLink_param_value_message(
             name.encode("ascii"),
             self.params[name],
-            MAV_PARAM_TYPE_REAL32,
+            mavlink2.MAV_PARAM_TYPE_REAL32,
             len(self.params),
             self._param_index[name],
         )
@@ -548,12 +546,15 @@ class RoverVehicle:
         name = _param_name(msg.param_id)
         spec = self._param_specs.get(name)
         if spec is None:
-            return [_statustext(SEVERITY_WARNING, f"Unknown parameter {name}")]
+            return [statustext(mavlink2.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")]
         value = float(msg.param_value)
         if not (math.isfinite(value) and spec.low <= value <= spec.high):
             # Answered with the unchanged value, as ArduPilot does, so the GCS sees the refusal.
             return [
-                _statustext(SEVERITY_WARNING, f"{name} must be in [{spec.low:g}, {spec.high:g}]"),
+                statustext(
+                    mavlink2.MAV_SEVERITY_WARNING,
+                    f"{name} must be in [{spec.low:g}, {spec.high:g}]",
+                ),
                 self._param_value(name),
             ]
         self._apply_param(name, value)
@@ -595,16 +596,16 @@ class RoverVehicle:
                       msg.param7)  # fmt: skip
         handler = self._commands.get(msg.command)
         if handler is None:
-            return [command_ack(msg, UNSUPPORTED)]
+            return [command_ack(msg, mavlink2.MAV_RESULT_UNSUPPORTED)]
         return handler(msg, tuple(float(v) for v in params), now)
 
     def _cmd_home(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
-        return [command_ack(msg, ACCEPTED), self._home_position(now)]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), self._home_position(now)]
 
     def _cmd_message_interval(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         msg_id, interval_us = int(p[0]) if math.isfinite(p[0]) else -1, p[1]
         if msg_id not in self._streams or not math.isfinite(interval_us):
-            return [command_ack(msg, FAILED)]
+            return [command_ack(msg, mavlink2.MAV_RESULT_FAILED)]
         stream = self._streams[msg_id]
         if interval_us < 0:
             stream.interval_s = None
@@ -613,23 +614,23 @@ class RoverVehicle:
         else:
             stream.interval_s = interval_us / 1e6
         stream.next_s = now
-        return [command_ack(msg, ACCEPTED)]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED)]
 
     def _cmd_request_message(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         msg_id = int(p[0]) if math.isfinite(p[0]) else -1
         reply: Any = None
-        if msg_id == MSG_AUTOPILOT_VERSION:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             reply = self._autopilot_version()
-        elif msg_id == MSG_HEARTBEAT:
+        elif msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             reply = self.heartbeat()
         elif msg_id in self._streams:
             reply = self._telemetry(msg_id, now)
         if reply is None:
-            return [command_ack(msg, FAILED)]
-        return [command_ack(msg, ACCEPTED), reply]
+            return [command_ack(msg, mavlink2.MAV_RESULT_FAILED)]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), reply]
 
     def _cmd_capabilities(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
-        return [command_ack(msg, ACCEPTED), self._autopilot_version()]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), self._autopilot_version()]
 
     # --- failsafes --------------------------------------------------------------------------
 
@@ -637,7 +638,7 @@ class RoverVehicle:
         self._fs.last_gcs_heartbeat_s = now
         if self._fs.gcs:
             self._fs.gcs = False
-            return [_statustext(SEVERITY_NOTICE, "Failsafe cleared: GCS heartbeat")]
+            return [statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: GCS heartbeat")]
         return []
 
     def _check_gcs_failsafe(self, wall_s: float) -> list[Any]:
@@ -648,7 +649,7 @@ class RoverVehicle:
             return []
         self._fs.gcs = True
         self._fs.fired.append("gcs")
-        return [_statustext(SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
+        return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
                 *self._enter_hold()]  # fmt: skip
 
     def _check_tilt(self, state: VehicleState) -> list[Any]:
@@ -660,7 +661,11 @@ class RoverVehicle:
         self._fs.tilt = True
         self._fs.fired.append("tilt")
         self.armed = False
-        out = [_statustext(SEVERITY_CRITICAL, f"Failsafe: tilt beyond {limit:g} deg, disarmed")]
+        out = [
+            statustext(
+                mavlink2.MAV_SEVERITY_CRITICAL, f"Failsafe: tilt beyond {limit:g} deg, disarmed"
+            )
+        ]
         out += self._enter_hold()
         self.executor.pause()
         return [*out, self.heartbeat()]
@@ -675,14 +680,18 @@ class RoverVehicle:
         if not outside:
             if self._fs.fence:
                 self._fs.fence = False
-                return [_statustext(SEVERITY_NOTICE, "Failsafe cleared: back inside the fence")]
+                return [
+                    statustext(
+                        mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: back inside the fence"
+                    )
+                ]
             return []
         if self._fs.fence:
             # Already tripped: stay stopped if someone switches back to AUTO outside the fence.
             return self._enter_hold() if self.mode is RoverMode.AUTO else []
         self._fs.fence = True
         self._fs.fired.append("fence")
-        return [_statustext(SEVERITY_CRITICAL, "Failsafe: outside the geofence, HOLD"),
+        return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: outside the geofence, HOLD"),
                 *self._enter_hold()]  # fmt: skip
 
     def _check_stuck(self, state: VehicleState, now: float, throttle: float) -> list[Any]:
@@ -699,7 +708,10 @@ class RoverVehicle:
             return []
         fs.stall.reset()
         fs.fired.append("stuck")
-        return [_statustext(SEVERITY_CRITICAL, "Failsafe: stuck, HOLD"), *self._enter_hold()]
+        return [
+            statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: stuck, HOLD"),
+            *self._enter_hold(),
+        ]
 
     # --- telemetry --------------------------------------------------------------------------
 
@@ -726,11 +738,11 @@ class RoverVehicle:
         )  # fmt: skip
 
     def _telemetry(self, msg_id: int, now: float) -> Any:
-        if msg_id == MSG_MISSION_CURRENT:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self._mission_current()
-        if msg_id == MSG_HOME_POSITION:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
             return self._home_position(now)
-        if msg_id == MSG_SYS_STATUS:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
             return mavlink2.MAVLink_sys_status_message(
                 0, 0, 0, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
             )
@@ -741,28 +753,28 @@ class RoverVehicle:
         north, east, down = enu_to_ned(*state.position_m)
         vn, ve, vd = enu_to_ned(*state.velocity_world_m_s)
         heading = enu_yaw_to_ned_heading(state.yaw_rad)
-        if msg_id == MSG_LOCAL_POSITION_NED:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink2.MAVLink_local_position_ned_message(
                 boot_ms, north, east, down, vn, ve, vd
             )
-        if msg_id == MSG_GLOBAL_POSITION_INT:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             lat, lon, alt = self.settings.home.from_enu(*state.position_m)
             return mavlink2.MAVLink_global_position_int_message(
                 boot_ms, deg_to_e7(lat), deg_to_e7(lon), round(alt * 1000),
                 round(state.position_m[2] * 1000), _cm(vn), _cm(ve), _cm(vd),
                 round(math.degrees(heading) % 360 * 100) % 36000,
             )  # fmt: skip
-        if msg_id == MSG_ATTITUDE:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             wx, wy, wz = state.angular_velocity_body_rad_s
             return mavlink2.MAVLink_attitude_message(
                 boot_ms, state.roll_rad, -state.pitch_rad, heading, wx, -wy, -wz
             )
-        if msg_id == MSG_VFR_HUD:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_VFR_HUD:
             speed = math.hypot(vn, ve)
             return mavlink2.MAVLink_vfr_hud_message(
                 speed, speed, round(math.degrees(heading)) % 360, 0, -down, -vd
             )
-        if msg_id == MSG_NAV_CONTROLLER_OUTPUT:
+        if msg_id == mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT:
             current = self.executor.current
             bearing, dist = 0, 0.0
             if current is not None:

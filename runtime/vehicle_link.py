@@ -1,7 +1,7 @@
 """The runtime's one small interface to the vehicle's motors and sensors, and its SITL form.
 
 On the real rover this link is the motor and sensor drivers; in simulation it is ArduPilot's
-JSON-SITL protocol to ``ppmc-sim`` (DESIGN.md). Everything above it sees only
+JSON-SITL protocol to ``ppmc-sim`` (docs/design.md). Everything above it sees only
 ``protocols.state.VehicleState`` in local ENU, so the policy is fed the same numbers on
 either. The link is also the runtime's clock in lockstep: the state's ``time_s`` is the
 simulator's timestamp.
@@ -15,14 +15,17 @@ import select
 import socket
 import time
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
-from protocols.geo import ned_heading_to_enu_yaw, ned_to_enu
-from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from protocols.geo import ned_heading_to_enu_yaw, ned_to_enu, zyx_rotation
+from protocols.sitl_json import (
+    EXACT_STATE_KEY,
+    ServoPacket,
+    SitlProtocolError,
+    StateReply,
+    exact_state_from_json,
+)
 from protocols.state import VehicleState
-
-STATE_EXTRA_KEY = "ppmc_state"
-"""Reply key under which ppmc-sim sends the exact ENU VehicleState (see ``sim_vehicle.cli``)."""
 
 
 class VehicleLink(Protocol):
@@ -38,47 +41,6 @@ class VehicleLink(Protocol):
     def close(self) -> None: ...
 
 
-def _rotation_frd_to_ned(roll: float, pitch: float, yaw: float) -> list[list[float]]:
-    cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return [
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ]
-
-
-def _vec(value: Any, length: int, name: str) -> tuple[float, ...]:
-    if not isinstance(value, list) or len(value) != length:
-        raise ValueError(f"{name} must be a list of {length} numbers, got {value!r}")
-    out = tuple(float(v) for v in value)
-    if not all(math.isfinite(v) for v in out):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return out
-
-
-def _state_from_extra(extra: Any) -> VehicleState:
-    if not isinstance(extra, dict):
-        raise ValueError(f"{STATE_EXTRA_KEY} must be an object, got {extra!r}")
-    try:
-        return VehicleState(
-            time_s=float(extra["time_s"]),
-            position_m=_vec(extra["position_m"], 3, "position_m"),  # type: ignore[arg-type]
-            velocity_world_m_s=_vec(extra["velocity_world_m_s"], 3, "velocity_world_m_s"),  # type: ignore[arg-type]
-            velocity_body_m_s=_vec(extra["velocity_body_m_s"], 3, "velocity_body_m_s"),  # type: ignore[arg-type]
-            angular_velocity_body_rad_s=_vec(  # type: ignore[arg-type]
-                extra["angular_velocity_body_rad_s"], 3, "angular_velocity_body_rad_s"
-            ),
-            roll_rad=float(extra["roll_rad"]),
-            pitch_rad=float(extra["pitch_rad"]),
-            yaw_rad=float(extra["yaw_rad"]),
-            wheel_speeds_rad_s=_vec(extra["wheel_speeds_rad_s"], 4, "wheel_speeds_rad_s"),  # type: ignore[arg-type]
-            wheel_torques_nm=_vec(extra["wheel_torques_nm"], 4, "wheel_torques_nm"),  # type: ignore[arg-type]
-        )
-    except (KeyError, TypeError) as error:
-        raise ValueError(f"{STATE_EXTRA_KEY} is malformed: {error!r}") from None
-
-
 def state_from_ned(reply: StateReply) -> VehicleState:
     """The ENU VehicleState from ArduPilot's NED / body-FRD fields alone (any JSON backend).
 
@@ -86,7 +48,7 @@ def state_from_ned(reply: StateReply) -> VehicleState:
     and torques default to zero when the backend does not send them.
     """
     roll_ned, pitch_ned, yaw_ned = reply.euler_rad
-    rot = _rotation_frd_to_ned(roll_ned, pitch_ned, yaw_ned)
+    rot = zyx_rotation(roll_ned, pitch_ned, yaw_ned)  # body FRD -> NED
     v = reply.velocity_ned_m_s
     v_frd = [sum(rot[r][c] * v[r] for r in range(3)) for c in range(3)]  # R^T v
     gx, gy, gz = reply.gyro_rad_s
@@ -106,8 +68,8 @@ def state_from_ned(reply: StateReply) -> VehicleState:
 
 def state_from_reply(reply: StateReply) -> VehicleState:
     """The exact state from ppmc-sim's ENU extra when present, else rebuilt from NED."""
-    extra = reply.extra.get(STATE_EXTRA_KEY)
-    return state_from_ned(reply) if extra is None else _state_from_extra(extra)
+    extra = reply.extra.get(EXACT_STATE_KEY)
+    return state_from_ned(reply) if extra is None else exact_state_from_json(extra)
 
 
 @dataclass(frozen=True)

@@ -41,14 +41,17 @@ from typing import IO, Any
 
 import numpy as np
 
-from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
-from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
+from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading, zyx_rotation
+from protocols.sitl_json import (
+    EXACT_STATE_KEY,
+    ServoPacket,
+    SitlProtocolError,
+    StateReply,
+    exact_state_to_json,
+)
 from protocols.state import VehicleState
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
-
-STATE_EXTRA_KEY = "ppmc_state"
-"""Extra reply key holding the exact VehicleState (ENU, the contract's field names)."""
 
 
 @dataclass(frozen=True)
@@ -79,37 +82,6 @@ class SimServerSettings:
             raise ValueError(f"busy_poll_s must be in [0, 1], got {self.busy_poll_s!r}")
 
 
-def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Body (FLU) -> world (ENU) rotation of Bullet's Euler angles: Rz(yaw) Ry(pitch) Rx(roll)."""
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch),
-        math.cos(yaw), math.sin(yaw),
-    )  # fmt: skip
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def state_to_dict(state: VehicleState) -> dict[str, Any]:
-    """The VehicleState as plain JSON values (floats round-trip exactly through json)."""
-    return {
-        "time_s": state.time_s,
-        "position_m": list(state.position_m),
-        "velocity_world_m_s": list(state.velocity_world_m_s),
-        "velocity_body_m_s": list(state.velocity_body_m_s),
-        "angular_velocity_body_rad_s": list(state.angular_velocity_body_rad_s),
-        "roll_rad": state.roll_rad,
-        "pitch_rad": state.pitch_rad,
-        "yaw_rad": state.yaw_rad,
-        "wheel_speeds_rad_s": list(state.wheel_speeds_rad_s),
-        "wheel_torques_nm": list(state.wheel_torques_nm),
-    }
-
-
 def state_reply(
     state: VehicleState, previous: VehicleState | None, gravity_m_s2: float
 ) -> StateReply:
@@ -125,7 +97,7 @@ def state_reply(
             (v - u) / dt
             for v, u in zip(state.velocity_world_m_s, previous.velocity_world_m_s, strict=True)
         )
-    rot = _rotation(state.roll_rad, state.pitch_rad, state.yaw_rad)
+    rot = np.array(zyx_rotation(state.roll_rad, state.pitch_rad, state.yaw_rad))  # FLU -> ENU
     f_flu = rot.T @ np.array([ax, ay, az + gravity_m_s2])
     wx, wy, wz = state.angular_velocity_body_rad_s
     return StateReply(
@@ -137,7 +109,7 @@ def state_reply(
         attitude_rad=(state.roll_rad, -state.pitch_rad, enu_yaw_to_ned_heading(state.yaw_rad)),
         wheel_speeds_rad_s=state.wheel_speeds_rad_s,
         wheel_torques_nm=state.wheel_torques_nm,
-        extra={STATE_EXTRA_KEY: state_to_dict(state)},
+        extra={EXACT_STATE_KEY: exact_state_to_json(state)},
     )
 
 

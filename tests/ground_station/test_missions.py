@@ -14,11 +14,11 @@ from ground_station.missions import (
     format_table,
     local_mission,
     local_xy,
-    parse_home,
     parse_local_points,
 )
-from protocols.geo import DEFAULT_ORIGIN, GeoOrigin
-from protocols.mission import MAV_CMD_NAV_WAYPOINT, MAV_FRAME_GLOBAL_RELATIVE_ALT, MissionItem
+from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, parse_home
+from protocols.mavlink import mavlink2
+from protocols.mission import MissionItem
 from protocols.wpl import parse_wpl, read_wpl
 
 MISSIONS = Path(__file__).resolve().parents[2] / "configs" / "missions"
@@ -73,8 +73,8 @@ def test_local_mission_round_trips_to_the_centimetre(points: list[tuple[float, f
     assert [it.seq for it in items] == list(range(len(points)))
     assert [it.current for it in items] == [1] + [0] * (len(points) - 1)
     for item, (east, north) in zip(items, points, strict=True):
-        assert item.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
-        assert item.command == MAV_CMD_NAV_WAYPOINT
+        assert item.frame == mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        assert item.command == mavlink2.MAV_CMD_NAV_WAYPOINT
         xy = local_xy(item, DEFAULT_ORIGIN)
         assert xy is not None
         assert math.hypot(xy[0] - east, xy[1] - north) < 0.02  # degE7 is ~1 cm

@@ -709,3 +709,12 @@ def test_do_set_mode_decoding(params: tuple[float, float, float], mode: RoverMod
 def test_mission_result_names() -> None:
     assert mission_result_name(2) == "MAV_MISSION_UNSUPPORTED_FRAME"
     assert mission_result_name(99) == "MAV_MISSION_RESULT(99)"
+
+
+def test_rover_modes_are_ardupilots_numbers() -> None:
+    """RoverMode restates ArduPilot's custom modes (not in the common dialect): check them
+    against pymavlink's own table, which MAVProxy uses to name them."""
+    from pymavlink import mavutil
+
+    for mode in RoverMode:
+        assert mavutil.mode_mapping_rover[mode.value] == mode.name

@@ -262,3 +262,20 @@ def test_quaternion_wins_over_attitude() -> None:
 def test_extra_may_not_shadow_protocol_keys() -> None:
     with pytest.raises(ValueError, match="position"):
         reply(extra={"position": [0, 0, 0]})
+
+
+def test_exact_state_round_trips_through_json_and_refuses_malformed() -> None:
+    from protocols.sitl_json import exact_state_from_json, exact_state_to_json
+    from protocols.state import VehicleState
+
+    state = VehicleState(
+        0.1, (1.0, -2.0, 0.3), (0.1, 0.2, 0.0), (0.2, -0.1, 0.0), (0.0, 0.01, -0.5),
+        0.05, -0.02, 3.1, (1.0, 1.1, -1.0, -0.9), (2.0, 2.5, -1.0, 0.0),
+    )  # fmt: skip
+    assert exact_state_from_json(json.loads(json.dumps(exact_state_to_json(state)))) == state
+    broken = exact_state_to_json(state)
+    del broken["yaw_rad"]
+    with pytest.raises(ValueError, match="ppmc_state is malformed"):
+        exact_state_from_json(broken)
+    with pytest.raises(ValueError, match="wheel_speeds_rad_s"):
+        exact_state_from_json(exact_state_to_json(state) | {"wheel_speeds_rad_s": [1.0, 2.0]})
