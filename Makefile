@@ -1,10 +1,11 @@
-# The README's commands. A new user needs only `make demo` and `make test`.
+# The README's commands. A new user needs only `make demo` and `make test`; `make test-fast`
+# runs the unit and protocol tests in a few minutes.
 PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test demo lint bench clean
+.PHONY: setup test test-fast demo lint bench clean
 
 setup: $(STAMP)
 
@@ -16,10 +17,20 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -e '.[all]'
 	touch $(STAMP)
 
+# The runtime's packages are also type-checked against Python 3.10's standard library, the
+# oldest the runtime installs on (JetPack 6, ROS 2 Humble).
+MYPY := $(BIN)/mypy protocols runtime ground_station sim_vehicle trainer benchmarks
+MYPY_RUNTIME := $(BIN)/mypy --python-version 3.10 protocols runtime ground_station
+
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/mypy protocols runtime ground_station sim_vehicle trainer benchmarks
+	$(BIN)/ruff format --check .
+	$(MYPY)
+	$(MYPY_RUNTIME)
 	$(BIN)/pytest -q
+
+test-fast: $(STAMP)
+	$(BIN)/pytest -q -m "not slow"
 
 demo: $(STAMP)
 	$(BIN)/ppmc-demo --out runs/demo
@@ -27,7 +38,8 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/mypy protocols runtime sim_vehicle trainer ground_station benchmarks
+	$(MYPY)
+	$(MYPY_RUNTIME)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/env_throughput.py

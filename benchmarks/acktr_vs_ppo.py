@@ -2,11 +2,11 @@
 per second of wall time, over several seeds.
 
 Both algorithms train on the same env settings, network (5 x 80 tanh, separate actor and critic)
-and reward normalization, taken from a ``trainer.train`` YAML config (default: the shipped
-``configs/clover_ppo.yaml``). PPO uses that config's hyperparameters; ACKTR uses the paper's
-Table I defaults of :class:`trainer.acktr.ACKTR` (lr 0.25 linear decay, 40 steps per env,
-kl_clip 0.001, ent_coef 0.01) with the config's gamma, the settings ``configs/clover_acktr.yaml``
-spells out for ``ppmc-train``.
+and reward normalization, taken from a ``ppmc-train`` YAML config (default: stage 1 of the
+shipped policy, ``configs/shipped/1_map1.yaml``). PPO uses that config's hyperparameters; ACKTR
+uses the paper's Table I defaults of :class:`trainer.acktr.ACKTR` (lr 0.25 linear decay, 40
+steps per env, kl_clip 0.001, ent_coef 0.01) with the config's gamma, the settings
+``configs/acktr.yaml`` spells out for ``ppmc-train``.
 
 The success rate is that of the training episodes (Monitor ``info_keywords=('is_success',)``,
 stochastic policy), as a running mean over the last ``--window`` episodes of a run. Written to
@@ -51,8 +51,11 @@ import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 
 import trainer  # noqa: F401  (registers ppmc/Clover-v0)
-from trainer.run_eval import EvalSpec, evaluate, load_policy, write_outputs
-from trainer.train import TrainConfig, make_vec_env, new_model
+from trainer.config import TrainConfig
+from trainer.evaluation.protocol import EvalSpec
+from trainer.evaluation.report import write_outputs
+from trainer.evaluation.trials import evaluate, load_policy
+from trainer.train import make_vec_env, new_model
 
 ALGOS = ("acktr", "ppo")
 
@@ -335,8 +338,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--config",
         type=Path,
-        default=Path("configs/clover_ppo.yaml"),
-        help="env, network and PPO settings (default: configs/clover_ppo.yaml)",
+        default=Path("configs/shipped/1_map1.yaml"),
+        help="env, network and PPO settings (default: configs/shipped/1_map1.yaml)",
     )
     parser.add_argument("--n-envs", type=int, default=0, help="0: the config's n_envs")
     parser.add_argument("--window", type=int, default=50, help="episodes in the running mean")

@@ -5,7 +5,7 @@
 
 Everything is measured in one run, on the same machine, so the ratios mean something even when
 other work shares the cores (the absolute figures then drop). Figures 1 and 2 are run in turn
-``--repeats`` times and their medians reported (a shared VM's speed drifts by tens of percent
+``--repeats`` times and their medians reported (a shared machine's speed drifts by tens of percent
 from minute to minute, and alternating the two keeps the drift out of their ratio). About 2
 minutes.
 
@@ -18,9 +18,9 @@ minutes.
    (``runtime.policy.Policy``) on the same map, replaying what the wire does (the idle frames
    before AUTO, actions through 1 us PWM, waypoints through degE7), so that it drives the
    stack's own path: Bullet's cost per step depends on the contacts along the path and on how
-   many solver iterations it takes to reach its residual threshold (an earlier plain env run
-   of this mission, parting from the stack's path by centimetres, ran 1.5x faster than the
-   stack's path replayed), so only the same path makes the ratio a measure of the stack's
+   many solver iterations it takes to reach its residual threshold (a plain env run of this
+   mission, parting from the stack's path by centimetres, runs 1.5x faster than the stack's
+   path replayed), so only the same path makes the ratio a measure of the stack's
    overhead. Control steps/s of the driving steps, real-time
    factor = steps/s * control period, and the distance between the two end points (0 when the
    replay is exact). Target: stack / in-process >= 70 %.
@@ -54,7 +54,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from protocols.sitl_json import ServoPacket  # noqa: E402
-from tests.stack import Gcs, as_commanded, as_flown, start_runtime, start_sim, stop  # noqa: E402
+from sim_vehicle.stack import Gcs, as_commanded, as_flown, start_runtime, start_sim, stop  # noqa: E402
 
 DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
 WAYPOINTS = [(12.0, 7.0), (-12.0, 7.0)]

@@ -33,7 +33,7 @@ def fly(policy: Any, base: Any, threshold: float, seeds: list[int]) -> tuple[lis
     """Every (map, case, seed) trial at ``threshold``: their results and the wall s per step."""
     from sim_vehicle.settings import SimSettings
     from trainer.env import CloverPpmcEnv
-    from trainer.evaluate import PAPER_CASES, evaluation_settings, run_trial
+    from trainer.evaluation.protocol import PAPER_CASES, evaluation_settings, run_trial
 
     trials, steps, wall_s = [], 0, 0.0
     for map_name in ("1", "2", "3"):
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.model).exists():
         parser.error(f"model {args.model} does not exist")
 
-    from trainer.run_eval import load_policy
+    from trainer.evaluation.trials import load_policy
 
     policy, base, _ = load_policy(args.model)
     reference: list[Any] | None = None

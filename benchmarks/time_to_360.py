@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from protocols.recovery import RecoverySettings
-    from trainer.run_eval import EvalSpec
+    from trainer.evaluation.protocol import EvalSpec
 
 
 def screen(
@@ -46,8 +46,8 @@ def screen(
     it until its first failure. The export is the same file each time, so the journal's trials
     are kept; were it another (the run trained anew, another recovery), the journal's model hash
     would refuse them."""
+    from trainer.evaluation.trials import evaluate
     from trainer.export import export_onnx
-    from trainer.run_eval import evaluate
 
     export_onnx(checkpoint, onnx, recovery)
     results = evaluate(
@@ -105,8 +105,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from protocols.recovery import RecoverySettings
-    from trainer.evaluate import PAPER_CASES
-    from trainer.run_eval import EvalSpec, load_cases
+    from trainer.evaluation.protocol import PAPER_CASES, EvalSpec, load_cases
     from trainer.train import checkpoint_wall_times, checkpoints
 
     try:

@@ -1,6 +1,6 @@
 """Training throughput against the raw physics limit of all cores, measured in one run.
 
-    python benchmarks/training_throughput.py [--config configs/clover_ppo.yaml] [--steps 40000]
+    python benchmarks/training_throughput.py [--config configs/shipped/1_map1.yaml] [--steps 40000]
         [--seconds 2] [--repeats 1] [--rollout-workers 0 2]
 
 1. The physics limit: one process per core steps the worlds of the config's training envs (its
@@ -157,7 +157,7 @@ def slicing_callback(limit: PhysicsLimit, seconds: float, every: int, slices: Sl
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--config", type=Path, default=Path("configs/clover_ppo.yaml"))
+    parser.add_argument("--config", type=Path, default=Path("configs/shipped/1_map1.yaml"))
     parser.add_argument("--steps", type=int, default=40_000)
     parser.add_argument("--seconds", type=float, default=2.0, help="length of a limit slice")
     parser.add_argument("--repeats", type=int, default=1, help="runs of each setting, in turn")
@@ -170,7 +170,8 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    from trainer.train import TrainConfig, train
+    from trainer.config import TrainConfig
+    from trainer.train import train
 
     config = TrainConfig.load(args.config)
     cores = os.cpu_count() or 1

@@ -4,7 +4,7 @@ Both sides take decoded pymavlink messages plus ``now`` (seconds, any monotonic 
 return the messages to send, already addressed; ``poll(now)`` drives the retry timers. No
 sockets, no clock: lockstep simulation, real time and the in-memory tests run the same code.
 
-Field knowledge baked in (see ``reference/mavlink-vehicle.md``):
+Field knowledge baked in (what MAVProxy, QGroundControl and MAVSDK do; docs/design.md):
 
 * Items are requested one at a time with MISSION_REQUEST_INT, never the deprecated
   MISSION_REQUEST (MAVSDK rejects it); a GCS that still sends MISSION_REQUEST gets

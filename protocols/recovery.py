@@ -1,33 +1,32 @@
 """Stall recovery: a scripted way out of the stalls the policy drives into and cannot leave.
 
-The shipped policies' remaining failures are stalls that last until the time runs out: a pivot
-on two wheels that do not grip, or the action chattering from one step to the next so the
-rover rocks in place at a few cm/s. :class:`~protocols.state.StallClock` measures
-instantaneous speed, so it misses the rocking, and one step of the stage-7 reflex moves the
-rover enough to reset it, so the policy goes back to the same pivot (models/clover_ppmc.md).
+A deterministic policy can stall until its time runs out: a pivot on two wheels that do not
+grip, or an action that chatters from one step to the next so the rover rocks in place at a
+few cm/s. :class:`~protocols.state.StallClock` measures instantaneous speed, so it misses the
+rocking, and a policy that backs up for one step moves the rover just enough to reset it.
 
 This watches net displacement instead. When the rover is driven but has moved less than
 ``min_travel_m`` and turned less than ``min_turn_rad`` over the last ``window_s``, for
 ``trigger_s``, it replaces the policy's action with a fixed maneuver: by default it backs up
 for 1 s, then pivots counter-clockwise for 0.5 s, and then the policy drives again. Real rover
 stacks do the same (the "recovery behaviours" of a navigation stack). The thresholds are tight
-(2 cm and 0.03 rad in 1 s) because looser ones (5 cm, 0.1 rad) also caught slow pivots that
-the policy finishes by itself, and the maneuver then undid them over and over
-(models/clover_ppmc.md, "Stall recovery").
+(2 cm and 0.03 rad in 1 s) because looser ones (5 cm, 0.1 rad) also catch slow pivots that the
+policy finishes by itself, which the maneuver then undoes over and over.
 
 A second, optional trigger watches progress instead of motion (``progress_window_s`` > 0):
 when the distance to the goal has shrunk by less than ``min_progress_m`` over that window, a
 heading follower drives the rover toward the goal for ``progress_drive_s``. It catches what the
 stall trigger cannot see: a rover that moves but gets nowhere, such as one that rocks 0.4 m back
-and forth on a slope while it tries to turn (models/clover_ppmc.md, "Eighth try").
+and forth on a slope while it tries to turn.
 
 Two more options, off by default, close gaps between this trigger and the stuck criterion
-(``StallClock``, which fails a trial after 2 s) that traces of failed trials showed
-(models/clover_ppmc.md, "Ninth try"): ``stuck_trigger_s`` starts the maneuver when
+(``StallClock``, which fails a trial after 2 s): ``stuck_trigger_s`` starts the maneuver when
 ``StallClock``'s own stall has lasted that long, so a pivot too slow for StallClock (< 0.08
 rad/s) but fast enough to pass as motion here (> 0.03 rad/s) is met before it fails; and
 ``mirror_stalled_s`` starts the maneuver again mirrored when it stalls itself: a rover stuck
 reversing up a slope does not get out by backing up further, but does by driving forward.
+How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
+docs/experiments/from-scratch.md.
 
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:

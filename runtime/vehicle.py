@@ -4,7 +4,7 @@
 commands, the mission protocol (``protocols.mission.VehicleMissionServer``), the executor and
 telemetry. It takes decoded messages, vehicle states and ``now`` and returns the messages to
 send; the process (``runtime.cli``) owns sockets and the clock. What each part does, and why, is
-set by what unmodified ground stations need (``reference/mavlink-vehicle.md``).
+set by what unmodified ground stations (MAVProxy, QGroundControl, MAVSDK) need.
 
 Modes (ArduPilot Rover numbers, which MAVProxy and QGC pick for MAV_TYPE_GROUND_ROVER):
 

@@ -32,7 +32,7 @@ class SimSettings:
     # Coulomb friction of wheel on regolith. 0.5 is what every policy here was trained and
     # evaluated with (it was Bullet's default sitting under a setting of 1.0 that never took
     # effect; see CloverWorld). At 1.0 the shipped policy fails other trials than at 0.5
-    # (README, "Wheel friction").
+    # (docs/experiments/shipped-policy.md, "Wheel friction").
     wheel_friction: float = 0.5
     ground_friction: float = 1.0
     # Contact compliance of wheel on regolith (about 6 mm sinkage under a quarter of the rover's
@@ -46,7 +46,8 @@ class SimSettings:
     # (PyBullet's own default is 1e-7; 0 runs every iteration, as Bullet 2.78 of the paper did).
     # The shipped policy's paths move as far from 0 to 1e-7 as from 0 to 1e-4 (6-8 cm median
     # over 24 trials; 0 vs 1e-7 already flips 2 of them), and 1e-4 steps ~1.9x faster than 1e-7
-    # (README, "Solver tolerance"). It is a numerical tolerance, not a robot or terrain fact.
+    # (docs/benchmarks.md, "Solver tolerance"). It is a numerical tolerance, not a robot or
+    # terrain fact.
     solver_residual_threshold: float = 1e-4
     gravity_m_s2: float = EARTH_GRAVITY_M_S2
     control_period_s: float = 0.1

@@ -29,6 +29,8 @@ from tests.ground_station.helpers import BIN, SimulatedRover, free_udp_port
 
 from pymavlink import mavutil  # isort: skip
 
+pytestmark = pytest.mark.slow
+
 MISSION_STATE_COMPLETE = 5
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 

@@ -5,11 +5,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import onnx
+import pytest
 
 from protocols.recovery import RecoverySettings
 from runtime.policy import Policy
 from trainer.env import CloverPpmcEnv, PpmcSettings
-from trainer.evaluate import run_trial
+from trainer.evaluation.protocol import run_trial
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
 
@@ -30,6 +31,7 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
     assert "ppmc-train --config configs/" in card and "ppmc-eval" in card
 
 
+@pytest.mark.slow
 def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
     """Ten start headings, not one: policies of this project have failed up to one trial in
     ten (stage 3: 317/360 in the model card), so one trial would test luck."""

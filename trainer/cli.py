@@ -29,7 +29,8 @@ def train_main(argv: list[str] | None = None) -> int:
 
     from dataclasses import replace
 
-    from trainer.train import TrainConfig, train
+    from trainer.config import TrainConfig
+    from trainer.train import train
 
     try:
         config = TrainConfig.load(args.config)
@@ -45,7 +46,7 @@ def train_main(argv: list[str] | None = None) -> int:
 
 
 def eval_main(argv: list[str] | None = None) -> int:
-    from trainer.run_eval import main
+    from trainer.evaluation.cli import main
 
     return main(argv)
 

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from trainer.evaluate import PAPER_CASES, run_trial
-from trainer.plots import plot_paths
+from trainer.evaluation.plots import plot_paths
+from trainer.evaluation.protocol import PAPER_CASES, run_trial
 
 BIN = Path(sys.executable).parent
 
@@ -43,7 +43,8 @@ def _tool(name: str) -> str:
 
 def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: float) -> int:
     if not model.is_file():
-        print(f"error: no policy at {model} (train and export one, see README)", file=sys.stderr)
+        hint = "train and export one: ppmc-train, then ppmc-export"
+        print(f"error: no policy at {model} ({hint})", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     port = _free_udp_port()

@@ -19,8 +19,9 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 | reach   | 1 on the step a waypoint is reached (not in the paper)  | 0              |
 | fail    | -1 on the step a fail criterion ends the episode (not in the paper) | 0  |
 
-``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (roll
-or pitch beyond ``max_tilt_rad``), excessive turning (net rotation since the last waypoint beyond
+``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (the
+chassis tilted beyond ``max_tilt_rad``: ``protocols.state.tilt_rad``, the runtime's roll-over
+failsafe), excessive turning (net rotation since the last waypoint beyond
 ``max_turn_rad``: circling instead of driving), leaving the map, and being stuck (wheels
 commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
 runtime's stuck failsafe; ``protocols.state.StallClock``). ``truncated`` when the time
@@ -32,8 +33,8 @@ drives) so far this episode.
 
 Time limits: random waypoints get ``time_limit_s`` plus ``time_extension_s`` per reached
 intermediate waypoint (the paper's 100 s + 100 s). Fixed waypoints follow the evaluation protocol
-of DESIGN.md: each leg gets max(time_limit_s, 2 x leg length / top speed), so every test case is
-feasible at the rover's 0.2 m/s.
+(docs/design.md): each leg gets max(time_limit_s, 2 x leg length / top speed), so every test
+case is feasible at the rover's 0.2 m/s.
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ class RewardWeights:
 
 @dataclass(frozen=True)
 class PpmcSettings:
-    """The PPMC training algorithm's knobs (DESIGN.md defaults)."""
+    """The PPMC training algorithm's knobs (the paper's defaults; docs/design.md)."""
 
     map: str = "1"
     layout: str = "ego-20"
@@ -99,7 +100,7 @@ class PpmcSettings:
     map_margin_m: float = 1.0
     start_jitter_m: float = 0.0
     # (low, high): each episode draws the wheels' friction uniformly from it (domain
-    # randomization; rl-anchors.md: 0.5-1.25); empty: always physics.wheel_friction.
+    # randomization, e.g. 0.5-1.25); empty: always physics.wheel_friction.
     wheel_friction_range: tuple[float, ...] = ()
     # The stall recovery (protocols.recovery) between the policy and the wheels; None: none.
     # A policy exported from this run carries it in its contract.

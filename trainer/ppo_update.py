@@ -3,7 +3,7 @@
 SB3's ``PPO.train`` runs each minibatch's forward and backward pass of both networks on one
 thread (training sets torch to one thread, so that the update does not fight the env workers
 during a rollout). During the update the workers wait, so on the 2-core training machine one core
-idles for about an eighth of training (README, "Benchmarks"). With separate actor and critic
+idles for about an eighth of training (docs/benchmarks.md). With separate actor and critic
 networks (the config's ``net_arch`` is ``{"pi": ..., "vf": ...}``) the two passes share no
 parameter: the actor's gradient comes from the clipped surrogate (and the entropy term), the
 critic's from the value loss alone. :meth:`ParallelUpdatePPO.train` runs the critic's pass on a

@@ -2,8 +2,8 @@
 
 The deterministic policy's failures are stalls: pivot turns on two diagonal wheels that its own
 action holds still, often with one wheel pair's mean far beyond the -1 clip (so training noise
-cannot move it). Driving straight gets out of them (models/clover_ppmc.md). RL learns to use
-the stall clock only slowly: it starts with zero weight and stalls are a few percent of the
+cannot move it). Driving straight gets out of them (docs/experiments/shipped-policy.md). RL learns
+to use the stall clock only slowly: it starts with zero weight and stalls are a few percent of the
 training episodes.
 
 The clock (``stalled_time``, the layout's last input) is 0 whenever the rover is not stalled,

@@ -1,10 +1,10 @@
 """Whole rollouts collected in the env workers, for SB3's on-policy algorithms (PPO, A2C, ACKTR).
 
-SB3's ``SubprocVecEnv`` steps in lockstep with the policy: at every step the main process runs
-the policy and sends each worker one action, and each worker blocks until it comes. On the
-2-core training machine that block-and-wake costs about as much as the physics (README,
-"Benchmarks"). Here each worker process holds a share of the envs and a copy of the
-actor, and runs a whole rollout of ``n_steps`` on its own, sending its steps back in chunks of
+SB3's ``SubprocVecEnv`` steps in lockstep with the policy: at every step the main process runs the
+policy and sends each worker one action, and each worker blocks until it comes. On the 2-core
+training machine that block-and-wake costs about as much as the physics (docs/benchmarks.md,
+"Training throughput"). Here each worker process holds a share of the envs and a copy of the actor,
+and runs a whole rollout of ``n_steps`` on its own, sending its steps back in chunks of
 ``CHUNK_STEPS``: a message per chunk instead of two per step.
 
 The algorithm is unchanged. The actor's weights go to the workers at the start of each rollout,

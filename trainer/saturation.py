@@ -1,9 +1,9 @@
 """Pull a Gaussian actor's means back inside the action bounds without changing what it does.
 
-The env clips actions to [-1, 1]. PPO's means drift far beyond that where full speed is right:
-in the stage-7 policy's visited states the left pair's mean was above 1 in magnitude in 94 % of
-them and above 3 in 55 % (models/clover_ppmc.md). The deterministic policy does not care, but
-fine-tuning does: with a std of 0.1, a mean of 3 never yields an action below 1, so in a stall
+The env clips actions to [-1, 1]. PPO's means drift far beyond that where full speed is right: in
+the shipped policy's visited states the left pair's mean was above 1 in magnitude in 94 % of them
+and above 3 in 55 % (docs/experiments/shipped-policy.md). The deterministic policy does not care,
+but fine-tuning does: with a std of 0.1, a mean of 3 never yields an action below 1, so in a stall
 (a pivot the terrain holds still) RL never tries anything but what fails.
 
 Fitting the actor to its own clipped means, ``clip(mean(obs), -1, 1)`` on visited states, keeps

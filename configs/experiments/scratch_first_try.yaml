@@ -1,51 +1,17 @@
-# From scratch in 30 minutes: the final recipe (ego-21 with the stall clock, the stall recovery
-# in the loop, terrain and friction randomization, stuck criterion and fail penalty, compliant
-# wheel contact) in one run from random weights, to measure how far 30 minutes of training on
-# the 2-core machine get (the issue's target: 360/360 within 30 minutes).
-# `ppmc-train --config configs/clover_ppo_scratch.yaml --out runs/clover_ppo_scratch`
-# Measured (models/clover_ppmc.md, "From scratch in 30 minutes"): 24.4 min, 320/360 on the test.
-algo: ppo
+# Tried, superseded by from_scratch.yaml: the shipped policy's final recipe (ego-21, the stall
+# recovery in the loop, terrain and friction randomization, stuck criterion, fail penalty) in one
+# run from random weights (docs/experiments/from-scratch.md).
+# `ppmc-train --config configs/experiments/scratch_first_try.yaml --out runs/clover_ppo_scratch`
+base: ../shipped/1_map1.yaml
 seed: 12
 total_timesteps: 700000
-n_envs: 8
 train_maps: ["1", "1", "random:195", "random:186", "random:134", "random:197", "random:148", "random:156"]
 eval_maps: ["1", "random:189"]
-net_arch: [80, 80, 80, 80, 80]   # the paper's 5 x 80 network
-activation: tanh
-normalize_reward: true
-checkpoint_every_steps: 50000
 eval_every_steps: 350000
-eval_cases: ["1", "2", "3", "4"]
-eval_trials: 1
 env:
-  map: "1"
   layout: ego-21
-  num_waypoints: 2
-  perimeter_half_m: 5.0
-  reach_box_m: [0.5, 0.5]
-  time_limit_s: 100.0
-  time_extension_s: 100.0
-  reward:            # eq. 2 of the paper, plus a bonus per reached waypoint and a fail penalty
-    velocity: 12.5
-    alive: 0.025
-    reverse: 0.01
-    torque: 0.002
-    turn: 0.0555556
-    reach: 10.0
+  reward:
     fail: 50.0
-  start_jitter_m: 0.03
   stuck_time_s: 2.0
   recovery: {}       # the default stall recovery (protocols/recovery.py)
   wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
-  physics:
-    solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
-hyperparams:
-  learning_rate: lin_3e-4
-  n_steps: 512
-  batch_size: 512
-  n_epochs: 10
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip_range: 0.2
-  ent_coef: 0.0
-  max_grad_norm: 0.5

@@ -1,6 +1,5 @@
-# The shipped CLOVER policy: PPO on Map 1 with goals relative to the rover (layout ego-20).
-# Stage 1 (see configs/clover_ppo_finetune.yaml for stage 2).
-# `ppmc-train --config configs/clover_ppo.yaml --out runs/clover_ppo`
+# Stage 1 of the shipped policy: PPO from random weights on Map 1, goals relative to the rover
+# (layout ego-20). `ppmc-train --config configs/shipped/1_map1.yaml --out runs/clover_ppo`
 algo: ppo
 seed: 1
 total_timesteps: 1500000
@@ -26,12 +25,12 @@ env:
     reverse: 0.01
     torque: 0.002
     turn: 0.0555556
-    reach: 10.0
+    reach: 10.0      # tuned
   start_jitter_m: 0.03
   physics:
-    solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
+    solver_iterations: 20   # tuned: 2x faster than the default 100; evaluation uses the default
 hyperparams:
-  learning_rate: lin_3e-4
+  learning_rate: lin_3e-4   # decays linearly to 0
   n_steps: 512
   batch_size: 512
   n_epochs: 10

@@ -1,45 +1,12 @@
-# Stage 2 of the shipped CLOVER policy: fine-tune stage 1 (configs/clover_ppo.yaml) on the
-# compliant wheel contact with the stuck fail criterion and a penalty on every fail criterion.
-# `ppmc-train --config configs/clover_ppo_finetune.yaml --out runs/clover_ppo_ft`
-algo: ppo
-seed: 1
+# Stage 2 of the shipped policy: stage 1 fine-tuned on the compliant wheel contact, with the stuck
+# fail criterion and a penalty on every fail criterion. Needs stage 1's run folder (init_from).
+# `ppmc-train --config configs/shipped/2_compliant_contact.yaml --out runs/clover_ppo_ft`
+base: 1_map1.yaml
 total_timesteps: 400000
 init_from: runs/clover_ppo/checkpoints/model_950000_steps.zip
-n_envs: 8
-net_arch: [80, 80, 80, 80, 80]   # the paper's 5 x 80 network
-activation: tanh
-normalize_reward: true
-checkpoint_every_steps: 50000
-eval_every_steps: 100000
-eval_cases: ["1", "2", "3", "4"]
-eval_trials: 1
 env:
-  map: "1"
-  layout: ego-20
-  num_waypoints: 2
-  perimeter_half_m: 5.0
-  reach_box_m: [0.5, 0.5]
-  time_limit_s: 100.0
-  time_extension_s: 100.0
-  reward:            # eq. 2 of the paper, plus a bonus per reached waypoint
-    velocity: 12.5
-    alive: 0.025
-    reverse: 0.01
-    torque: 0.002
-    turn: 0.0555556
-    reach: 10.0
-    fail: 50.0
-  start_jitter_m: 0.03
-  stuck_time_s: 2.0
-  physics:
-    solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
+  reward:
+    fail: 50.0       # tuned: a penalty on ending in any fail criterion
+  stuck_time_s: 2.0  # stalled this long: a fail
 hyperparams:
-  learning_rate: lin_1e-4
-  n_steps: 512
-  batch_size: 512
-  n_epochs: 10
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip_range: 0.2
-  ent_coef: 0.0
-  max_grad_norm: 0.5
+  learning_rate: lin_1e-4   # tuned: fine-tuning

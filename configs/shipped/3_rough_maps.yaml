@@ -1,50 +1,12 @@
-# Stage 3 of the shipped CLOVER policy: fine-tune stage 2 (configs/clover_ppo_finetune.yaml) on
-# Map 1 and six rough unseen-style maps (random:SEED with SEED in 100-199, the roughest of that
-# range), so that pivot turns on bumpy ground stop stalling. Model selection on Map 1 and a
-# held-out rough map (random:189); the test maps 2 and 3 and the random:1-99 evaluation maps are
-# never trained or selected on.
-# `ppmc-train --config configs/clover_ppo_rough.yaml --out runs/clover_ppo_rough`
-algo: ppo
+# Stage 3 of the shipped policy: stage 2 fine-tuned on Map 1 and six rough maps (random:100-199),
+# model selection on Map 1 and the held-out random:189 (the test maps 2, 3 and random:1-99 are
+# never trained or selected on). Needs stage 2's run folder (init_from).
+# `ppmc-train --config configs/shipped/3_rough_maps.yaml --out runs/clover_ppo_rough`
+base: 2_compliant_contact.yaml
 seed: 3
 total_timesteps: 500000
 init_from: runs/clover_ppo_ft/best_model.zip
-n_envs: 8
+# env i on train_maps[i]: two on Map 1, six on the roughest maps of seeds 100-199
 train_maps: ["1", "1", "random:195", "random:186", "random:134", "random:197", "random:148", "random:156"]
 eval_maps: ["1", "random:189"]
-net_arch: [80, 80, 80, 80, 80]   # the paper's 5 x 80 network
-activation: tanh
-normalize_reward: true
-checkpoint_every_steps: 50000
 eval_every_steps: 50000
-eval_cases: ["1", "2", "3", "4"]
-eval_trials: 1
-env:
-  map: "1"
-  layout: ego-20
-  num_waypoints: 2
-  perimeter_half_m: 5.0
-  reach_box_m: [0.5, 0.5]
-  time_limit_s: 100.0
-  time_extension_s: 100.0
-  reward:            # eq. 2 of the paper, plus a bonus per reached waypoint and a fail penalty
-    velocity: 12.5
-    alive: 0.025
-    reverse: 0.01
-    torque: 0.002
-    turn: 0.0555556
-    reach: 10.0
-    fail: 50.0
-  start_jitter_m: 0.03
-  stuck_time_s: 2.0
-  physics:
-    solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
-hyperparams:
-  learning_rate: lin_1e-4
-  n_steps: 512
-  batch_size: 512
-  n_epochs: 10
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip_range: 0.2
-  ent_coef: 0.0
-  max_grad_norm: 0.5

@@ -1,54 +1,10 @@
-# Stage 7: stage 6 (configs/clover_ppo_stallclock.yaml, ego-21) with a stall reflex fitted into
-# its weights before training (trainer/reflex.py): once the stall clock reads 1 s the action goes
-# to (-1, -1), backing up, which gets the rover out of most stalls it still drives into (pivots
-# on two wheels, and driving straight into a bump); only the clock's first-layer column is
-# fitted, so nothing changes while the rover moves. Then
-# RL as in stage 6 (std 0.1, same maps, reward, friction), from stage 6's weights and critic.
-# `ppmc-train --config configs/clover_ppo_reflex.yaml --out runs/clover_ppo_reflex`
-algo: ppo
+# Stage 7, the shipped policy's weights: stage 6 with a stall reflex fitted into its weights
+# (back up once stalled 1 s; trainer/reflex.py), then RL as in stage 6. Needs stage 6's run
+# folder. `ppmc-train --config configs/shipped/7_stall_reflex.yaml --out runs/clover_ppo_reflex`
+# `ppmc-export runs/clover_ppo_reflex/final_model.zip --out models/clover_ppmc.onnx --recovery`
+base: 6_stall_clock.yaml
 seed: 7
 total_timesteps: 300000
 init_from: runs/clover_ppo_stallclock/final_model.zip
-init_action_std: 0.1
+critic_warmup_steps: 0   # the critic comes with the weights
 stall_reflex: {action: [-1.0, -1.0], after_s: 1.0, keep_below_s: 0.3, steps: 2000}
-n_envs: 8
-train_maps: ["1", "1", "random:195", "random:186", "random:134", "random:197", "random:148", "random:156"]
-eval_maps: ["1", "random:189"]
-net_arch: [80, 80, 80, 80, 80]   # the paper's 5 x 80 network
-activation: tanh
-normalize_reward: true
-checkpoint_every_steps: 50000
-eval_every_steps: 50000
-eval_cases: ["1", "2", "3", "4"]
-eval_trials: 1
-env:
-  map: "1"
-  layout: ego-21
-  num_waypoints: 2
-  perimeter_half_m: 5.0
-  reach_box_m: [0.5, 0.5]
-  time_limit_s: 100.0
-  time_extension_s: 100.0
-  reward:            # eq. 2 of the paper, plus a bonus per reached waypoint and a fail penalty
-    velocity: 12.5
-    alive: 0.025
-    reverse: 0.01
-    torque: 0.002
-    turn: 0.0555556
-    reach: 10.0
-    fail: 50.0
-  start_jitter_m: 0.03
-  stuck_time_s: 2.0
-  wheel_friction_range: [0.5, 1.25]   # per episode; model selection: physics.wheel_friction
-  physics:
-    solver_iterations: 20   # 2x faster than the default 100; evaluation uses the default
-hyperparams:
-  learning_rate: lin_1e-4
-  n_steps: 512
-  batch_size: 512
-  n_epochs: 10
-  gamma: 0.99
-  gae_lambda: 0.95
-  clip_range: 0.2
-  ent_coef: 0.0
-  max_grad_norm: 0.5

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.stack import _env
+from sim_vehicle.stack import child_env as _env
 
 BIN = Path(sys.executable).parent
 

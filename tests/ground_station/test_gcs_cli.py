@@ -29,6 +29,8 @@ from tests.ground_station.helpers import SimulatedRover, free_udp_port, gcs_comm
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
+pytestmark = [pytest.mark.slow, pytest.mark.sim]
+
 MISSIONS = Path(__file__).resolve().parents[2] / "configs" / "missions"
 REACHED = re.compile(r"reached waypoint (\d+)/(\d+) \(seq \d+\) at (-?[\d.]+) m E, (-?[\d.]+) m N")
 BOX_M = 0.75

@@ -25,9 +25,11 @@ from protocols.geo import DEFAULT_ORIGIN
 from protocols.mission import MissionItem
 from protocols.wpl import read_wpl, write_wpl
 from runtime.persist import StateStore
+from sim_vehicle.stack import start_runtime, stop
 from tests.ground_station.helpers import free_udp_port, run_gcs
 from tests.lossy_udp_proxy import LossyUdpProxy
-from tests.stack import start_runtime, stop
+
+pytestmark = pytest.mark.slow
 
 LOSSY_ARGS = ("--reply-timeout", "0.3", "--retries", "8", "--plain")
 RUNS = 10

@@ -13,12 +13,15 @@ from pathlib import Path
 import pytest
 
 from protocols.contract import PolicyContract
+from sim_vehicle.stack import REPO, stack
+from sim_vehicle.stack import child_env as _env
 from tests.policy_fixture import p_controller_model
-from tests.stack import REPO, _env, stack
 
 STATUSTEXT_LINK_LOST = "Failsafe: vehicle link lost"
 
 
+@pytest.mark.slow
+@pytest.mark.sim
 def test_link_failsafe_reaction_with_a_frozen_simulator(p_controller_onnx: Path) -> None:
     """SIGSTOP the simulator mid-mission; the runtime must report the failsafe (and HOLD)
     within 1.5 x FS_LINK_TIMEOUT (0.75 s) plus scheduling slack of one control period."""
@@ -111,6 +114,7 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"junk": junk, "v9": v9, "shape": shape, "open_key": open_key, "file": a_file}
 
 
+@pytest.mark.slow
 def test_runtime_refuses_bad_models_keys_and_arguments(
     p_controller_onnx: Path, bad_files: dict[str, Path]
 ) -> None:
@@ -133,6 +137,7 @@ def test_runtime_refuses_bad_models_keys_and_arguments(
         assert "passphrase" not in reason
 
 
+@pytest.mark.slow
 def test_sim_sitl_and_gcs_refuse_bad_arguments(
     p_controller_onnx: Path, bad_files: dict[str, Path]
 ) -> None:

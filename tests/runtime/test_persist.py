@@ -14,8 +14,9 @@ import pytest
 
 from protocols.mission import MissionItem
 from runtime.persist import StateFileError, StateStore, atomic_write
+from sim_vehicle.stack import REPO, Gcs, start_runtime, stop, to_e7
+from sim_vehicle.stack import child_env as _env
 from tests.ground_station.helpers import free_udp_port
-from tests.stack import REPO, Gcs, _env, start_runtime, stop, to_e7
 
 
 def items(n: int, lat0: int = 352_900_000) -> list[MissionItem]:
@@ -63,6 +64,7 @@ while True:
 """
 
 
+@pytest.mark.slow
 def test_sigkill_during_writes_never_leaves_a_partial_mission(tmp_path: Path) -> None:
     """A process rewriting a 2000- and a 1999-item mission in turn, in a tight loop, is
     SIGKILLed at random moments (nearly all its time is spent inside a write); the file is
@@ -111,6 +113,7 @@ def upload_until(gcs: Gcs, mission: list[tuple[int, int]], kill_after: int, proc
     raise AssertionError("upload stalled")
 
 
+@pytest.mark.slow
 def test_sigkill_mid_upload_keeps_the_previous_or_the_new_mission_whole(
     p_controller_onnx: Path, tmp_path: Path
 ) -> None:

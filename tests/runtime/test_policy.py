@@ -14,8 +14,9 @@ from onnx import helper
 
 from protocols.contract import PAPER_29, PolicyContract
 from runtime.policy import Policy, PolicyError
+from sim_vehicle.stack import REPO
+from sim_vehicle.stack import child_env as _env
 from tests.policy_fixture import p_controller_model
-from tests.stack import REPO, _env
 
 
 def _save(model: onnx.ModelProto, path: Path, meta: dict[str, str] | None = None) -> Path:

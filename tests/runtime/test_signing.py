@@ -24,8 +24,8 @@ from protocols.mavlink import (
 )
 from runtime.persist import StateStore
 from runtime.signing import RESTART_MARGIN, LinkSigning, setup_signing_decision
+from sim_vehicle.stack import Gcs, start_runtime, stop
 from tests.ground_station.helpers import free_udp_port, run_gcs
-from tests.stack import Gcs, start_runtime, stop
 
 from pymavlink import mavutil  # isort: skip
 
@@ -146,6 +146,7 @@ def test_restart_continues_above_the_saved_timestamp(tmp_path: Path) -> None:
         conn.close()
 
 
+@pytest.mark.slow
 def test_runtime_and_gcs_with_signing(p_controller_onnx: Path, tmp_path: Path) -> None:
     """Same key: commands work. No key, or another key: every request is rejected (and
     counted), so the GCS times out. A key file others can read: the runtime refuses to start."""
@@ -189,6 +190,7 @@ def start_runtime_argv(model: Path, key: Path, state: Path) -> list[str]:
             "--state-dir", str(state)]  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_replayed_command_is_refused_after_a_restart(
     p_controller_onnx: Path, tmp_path: Path
 ) -> None:

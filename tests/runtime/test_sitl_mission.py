@@ -14,13 +14,15 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from tests.stack import as_commanded, as_flown, stack
+from sim_vehicle.stack import as_commanded, as_flown, stack
+
+pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_CMD_DO_SET_MODE = 176
 MISSION_STATE_COMPLETE = 5
 ACCEPTED = 0
-# the ninth try's exported recovery (configs/clover_ppo_scratch30_10ms.yaml)
+# the exported recovery of the from-scratch recipe (configs/from_scratch.yaml)
 NINTH_TRY_RECOVERY = (
     '{"maneuvers": [[[-1, -1, 2.5], [-1, 1, 1]]], "progress_window_s": 20, '
     '"stuck_trigger_s": 1, "mirror_stalled_s": 0.5}'

@@ -16,10 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from protocols.geo import zyx_rotation
 from protocols.sitl_json import ServoPacket, StateReply
 from runtime.vehicle_link import state_from_ned, state_from_reply
-from sim_vehicle.cli import _rotation
-from tests.stack import REPO, Gcs, _env, start_sim, stop
+from sim_vehicle.stack import REPO, Gcs, start_sim, stop
+from sim_vehicle.stack import child_env as _env
 
 
 class Client:
@@ -111,8 +112,8 @@ def test_ned_attitude_is_the_same_rotation() -> None:
     swap = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])  # ENU -> NED
     flip = np.diag([1, -1, -1])  # FRD -> FLU
     for roll, pitch, yaw in rng.uniform(-1.2, 1.2, (20, 3)):
-        enu = _rotation(roll, pitch, yaw)
-        ned = _rotation(roll, -pitch, math.pi / 2 - yaw)
+        enu = np.array(zyx_rotation(roll, pitch, yaw))
+        ned = np.array(zyx_rotation(roll, -pitch, math.pi / 2 - yaw))
         np.testing.assert_allclose(ned, swap @ enu @ flip, atol=1e-12)
 
 
@@ -142,6 +143,7 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")  # utime + stime
 
 
+@pytest.mark.slow
 def test_waits_for_fast_frames_spinning_and_for_slow_ones_asleep() -> None:
     """Lockstep frames that come quickly are awaited busy (Bullet runs slower on a CPU that
     was just woken); once a frame took longer than --busy-poll-ms the sim blocks again."""
@@ -193,6 +195,7 @@ def _alive(pid: int) -> bool:
     return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
 
 
+@pytest.mark.slow
 def test_sitl_runs_both_and_stops_both_on_ctrl_c(p_controller_onnx: Path) -> None:
     gcs = Gcs()
     proc = subprocess.Popen(

@@ -73,6 +73,7 @@ def test_wheels_pull_with_the_configured_friction(friction: float) -> None:
         assert world.wheel_friction == friction
 
 
+@pytest.mark.slow
 def test_random_commands_on_map3_never_go_through_the_terrain() -> None:
     rng = np.random.default_rng(0)
     with CloverWorld("3") as world:
@@ -90,6 +91,7 @@ def test_random_commands_on_map3_never_go_through_the_terrain() -> None:
         assert lowest > -0.02  # a wheel never sinks more than 2 cm into the surface
 
 
+@pytest.mark.slow
 def test_same_commands_give_identical_trajectories() -> None:
     def run() -> list[tuple[float, ...]]:
         rng = np.random.default_rng(5)
@@ -139,6 +141,7 @@ def test_defaults_are_the_papers_rover() -> None:
     assert s.top_speed_m_s == pytest.approx(0.2)
 
 
+@pytest.mark.slow
 def test_solver_tolerance_is_numerical_not_physical() -> None:
     """The default early exit of Bullet's solver drives where running all 100 iterations does."""
     ends = []

@@ -12,8 +12,9 @@ def fresh_policy(layout: str, net_arch: tuple[int, ...] = (80,) * 5) -> Any:
     """The SB3 actor-critic policy ``ppmc-train`` would start from, on the flat map."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
+    from trainer.config import TrainConfig
     from trainer.env import CloverPpmcEnv, PpmcSettings
-    from trainer.train import TrainConfig, new_model
+    from trainer.train import new_model
 
     config = TrainConfig(env=PpmcSettings(map="flat", layout=layout), net_arch=net_arch)
     return new_model(config, DummyVecEnv([lambda: CloverPpmcEnv(config.env)])).policy

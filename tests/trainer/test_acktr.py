@@ -16,6 +16,8 @@ from torch import nn
 from trainer.acktr import ACKTR
 from trainer.kfac import KFAC
 
+pytestmark = pytest.mark.slow
+
 TINY = {"net_arch": {"pi": [8], "vf": [8]}, "activation_fn": nn.Tanh}
 
 

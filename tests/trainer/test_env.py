@@ -14,7 +14,7 @@ from protocols.recovery import RecoverySettings
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.world import CloverWorld
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
-from trainer.evaluate import evaluation_settings, run_trial
+from trainer.evaluation.protocol import evaluation_settings, run_trial
 
 FORWARD = np.array([1.0, 1.0], dtype=np.float32)
 STOP = np.zeros(2, dtype=np.float32)

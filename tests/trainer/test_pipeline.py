@@ -16,6 +16,8 @@ import yaml
 from tests.trainer.helpers import EGO20_MODEL
 from trainer.export import parity, parity_observations
 
+pytestmark = pytest.mark.slow
+
 BIN = Path(sys.executable).parent
 TINY = {
     "algo": "ppo",
@@ -221,7 +223,7 @@ def test_a_desaturated_start_keeps_the_actions_with_its_means_inside_the_bounds(
 def test_training_logs_how_its_episodes_end_and_where_its_time_goes(tmp_path: Path) -> None:
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-    from trainer.train import OUTCOMES
+    from trainer.callbacks import OUTCOMES
 
     short = {**TINY, "total_timesteps": 512, "hyperparams": {"n_steps": 128, "batch_size": 64}}
     short["env"] = {**TINY["env"], "time_limit_s": 2.0}  # episodes of 20 steps

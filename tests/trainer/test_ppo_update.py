@@ -14,9 +14,13 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from trainer.config import TrainConfig
 from trainer.env import CloverPpmcEnv, PpmcSettings
+from trainer.finetune import ACTOR_PREFIXES
 from trainer.ppo_update import ParallelUpdatePPO, separate_networks
-from trainer.train import ACTOR_PREFIXES, TrainConfig, new_model
+from trainer.train import new_model
+
+pytestmark = pytest.mark.slow
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
 

@@ -12,9 +12,12 @@ import pytest
 import torch
 import yaml
 
+from trainer.config import TrainConfig
 from trainer.env import PpmcSettings
 from trainer.rollouts import Actor, RolloutWorkers, WorkerVecEnv
-from trainer.train import TrainConfig, make_vec_env, new_model, train
+from trainer.train import make_vec_env, new_model, train
+
+pytestmark = pytest.mark.slow
 
 ENV = PpmcSettings(map="1", layout="ego-21", time_limit_s=3.0, time_extension_s=0.0)
 """Short episodes, so that a few hundred steps cross episode ends (auto-reset, timeouts)."""

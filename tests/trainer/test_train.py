@@ -1,4 +1,4 @@
-"""TrainConfig: loading, validation and the per-env maps."""
+"""Training: starting from an ONNX actor, the low-noise phase, resuming, checkpoint times."""
 
 from __future__ import annotations
 
@@ -6,81 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from tests.trainer.helpers import EGO20_MODEL, fresh_policy
-from trainer.train import TrainConfig, checkpoint_wall_times
+from trainer.config import TrainConfig
+from trainer.train import checkpoint_wall_times
 
-
-def _load(tmp_path: Path, **raw: object) -> TrainConfig:
-    path = tmp_path / "config.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    return TrainConfig.load(path)
-
-
-def test_train_maps_go_round_robin_over_the_envs(tmp_path: Path) -> None:
-    config = _load(tmp_path, n_envs=5, train_maps=[1, "random:7"], env={"map": "2"})
-    assert [config.env_settings(i).map for i in range(5)] == ["1", "random:7"] * 2 + ["1"]
-    # everything but the map stays the env settings'
-    assert config.env_settings(1).reward == config.env.reward
-
-
-def test_no_train_maps_means_every_env_on_the_env_map(tmp_path: Path) -> None:
-    config = _load(tmp_path, env={"map": "3"})
-    assert {config.env_settings(i).map for i in range(4)} == {"3"}
-    assert config.eval_maps == ()
-
-
-@pytest.mark.parametrize("key", ["train_maps", "eval_maps"])
-def test_an_unknown_map_is_refused_when_loading(tmp_path: Path, key: str) -> None:
-    with pytest.raises(ValueError, match="unknown map 'moon'"):
-        _load(tmp_path, **{key: ["1", "moon"]})
-
-
-def test_unknown_keys_are_refused(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="unknown key"):
-        _load(tmp_path, train_map=["1"])
-
-
-def test_the_shipped_configs_load() -> None:
-    paths = sorted((Path(__file__).resolve().parents[2] / "configs").glob("clover_*.yaml"))
-    assert paths
-    for path in paths:
-        TrainConfig.load(path)
-
-
-@pytest.mark.parametrize(
-    "raw",
-    [
-        {"init_action_std": 0.1},  # nothing to fine-tune
-        {"init_action_std": 0.1, "init_from": "x.zip", "algo": "sac"},  # no Gaussian std
-        {"init_action_std": 0.0, "init_from": "x.zip"},
-        {"init_action_std": float("nan"), "init_from": "x.zip"},
-    ],
-)
-def test_a_bad_init_action_std_is_refused(tmp_path: Path, raw: dict[str, object]) -> None:
-    with pytest.raises(ValueError, match="init_action_std"):
-        _load(tmp_path, **raw)
-
-
-@pytest.mark.parametrize(
-    ("raw", "message"),
-    [
-        ({"critic_warmup_steps": -1}, "critic_warmup_steps must be >= 0"),
-        ({"critic_warmup_steps": 10, "algo": "sac"}, "critic_warmup_steps needs"),
-        ({"init_from": "m.onnx", "algo": "td3"}, "ONNX policy needs"),
-        ({"stall_reflex": {"after_s": 1.0}}, "stall_reflex needs init_from"),
-        ({"desaturate_steps": 100}, "desaturate_steps needs init_from"),
-        ({"desaturate_steps": -1, "init_from": "m.zip"}, "desaturate_steps must be >= 0"),
-        ({"stall_reflex": {"after": 1.0}, "init_from": "m.zip"}, "stall_reflex: .*unexpected"),
-        ({"stall_reflex": {"after_s": 0.1}, "init_from": "m.zip"}, "keep_below_s < after_s"),
-    ],
-)
-def test_bad_warm_start_settings_are_refused(
-    tmp_path: Path, raw: dict[str, object], message: str
-) -> None:
-    with pytest.raises(ValueError, match=message):
-        _load(tmp_path, **raw)
+pytestmark = pytest.mark.slow
 
 
 def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> None:
@@ -88,7 +19,7 @@ def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> No
 
     from runtime.policy import Policy
     from trainer.env import PpmcSettings
-    from trainer.train import init_actor_from_onnx
+    from trainer.finetune import init_actor_from_onnx
 
     policy = fresh_policy("ego-21")
     init_actor_from_onnx(policy, EGO20_MODEL, PpmcSettings(map="flat", layout="ego-21"))
@@ -113,7 +44,7 @@ def test_an_onnx_actor_that_does_not_fit_is_refused(
     layout: str, net_arch: tuple[int, ...], message: str
 ) -> None:
     from trainer.env import PpmcSettings
-    from trainer.train import init_actor_from_onnx
+    from trainer.finetune import init_actor_from_onnx
 
     policy = fresh_policy(layout, net_arch)
     before = {k: v.clone() for k, v in policy.state_dict().items()}
@@ -173,10 +104,3 @@ def test_a_run_resumed_where_the_low_noise_phase_begins_gets_it(tmp_path: Path) 
     times = checkpoint_wall_times(run)
     assert sorted(times) == [128, 256, 384]
     assert 0 < times[128] < times[256] < times[384]  # type: ignore[operator]
-
-
-def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="low_noise_std must be a positive number"):
-        _load(tmp_path, low_noise_from_steps=1000, low_noise_std=-0.1)
-    with pytest.raises(ValueError, match="low_noise_from_steps needs algo"):
-        _load(tmp_path, algo="td3", low_noise_from_steps=1000)

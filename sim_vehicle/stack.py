@@ -1,8 +1,10 @@
-"""Process-level helpers: real ppmc-sim / ppmc-runtime processes and a plain pymavlink GCS.
+"""Real ppmc-sim / ppmc-runtime processes and a plain pymavlink GCS, for tests and benchmarks.
 
-The GCS here uses pymavlink directly (MISSION_COUNT / MISSION_ITEM_INT / COMMAND_LONG), not the
-project's own ``protocols.mission`` client, so the tests check the vehicle against the wire
-protocol rather than against our reading of it.
+The processes are started as subprocesses (``python -m sim_vehicle.cli``, ``python -m
+runtime.cli``); the runtime is never imported here. The GCS uses pymavlink directly
+(MISSION_COUNT / MISSION_ITEM_INT / COMMAND_LONG), not the project's own ``protocols.mission``
+client, so what drives the vehicle through it is checked against the wire protocol rather than
+against our reading of it.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported: it reads it then
 import numpy as np
 import numpy.typing as npt
 from pymavlink import mavutil
@@ -27,12 +29,13 @@ from protocols.geo import DEFAULT_ORIGIN
 from protocols.sitl_json import command_to_pwm, pwm_to_command
 
 REPO = Path(__file__).resolve().parents[1]
+"""The checkout this module runs from: the children's working directory and first import path."""
 GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 
 
-def _env() -> dict[str, str]:
+def child_env() -> dict[str, str]:
     """The children's environment. Each call gets a fresh empty XDG_STATE_HOME, so a runtime
-    never restores a mission or key that another test left in ~/.local/state/ppmc."""
+    never restores a mission or key that another run left in ~/.local/state/ppmc."""
     state_home = tempfile.mkdtemp(prefix="ppmc-state-")
     env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1", XDG_STATE_HOME=state_home)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
@@ -46,7 +49,7 @@ def start_sim(*args: str) -> tuple[subprocess.Popen[str], int]:
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=_env(),
+        env=child_env(),
         cwd=REPO,
     )
     assert proc.stdout is not None
@@ -69,7 +72,7 @@ def start_runtime(model: Path, sim_port: int, gcs_port: int, *args: str) -> subp
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=_env(),
+        env=child_env(),
         cwd=REPO,
     )
 

@@ -1,29 +1,35 @@
-"""The evaluation protocol of DESIGN.md (the paper's Table II made precise), in one process.
+"""The evaluation protocol (the paper's Table II made precise) and the spec of one evaluation.
 
 A trial drives one test case on one map from the origin: its seed sets the start heading
 (uniform in [-pi, pi)) and a few centimetres of start jitter; the policy acts deterministically.
 Each leg's time budget is max(100 s, 2 x leg length / top speed) (``trainer.env.leg_budgets_s``).
 SPL follows Anderson et al. 2018 with the straight-line path origin -> waypoint 1 -> waypoint 2.
+An evaluation (``EvalSpec``) is every test case on every map, N trials each, trial seeds counted
+up from a base seed.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from sim_vehicle.settings import SimSettings
+from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
 
 Policy = Callable[[npt.NDArray[np.float32]], npt.NDArray[np.float32]]
 Waypoint = tuple[float, float]
+Cases = dict[str, tuple[Waypoint, ...]]
 
 # The paper's four test cases: intermediate then final waypoint, metres ENU from the origin.
-PAPER_CASES: dict[str, tuple[Waypoint, ...]] = {
+PAPER_CASES: Cases = {
     "1": ((12.0, 7.0), (-12.0, 7.0)),
     "2": ((-10.0, -10.0), (10.0, 10.0)),
     "3": ((7.0, -1.0), (-7.0, 9.0)),
@@ -32,7 +38,7 @@ PAPER_CASES: dict[str, tuple[Waypoint, ...]] = {
 START_JITTER_M = 0.03
 STUCK_TIME_S = 2.0
 """A trial stalled this long fails, as the runtime's stuck failsafe would stop the vehicle
-(DESIGN.md's protocol has no such criterion: ``ppmc-eval --stuck-time 0`` is that protocol)."""
+(the paper's protocol has no such criterion: ``ppmc-eval --stuck-time 0`` is that protocol)."""
 
 
 @dataclass(frozen=True)
@@ -131,3 +137,47 @@ def evaluation_settings(
         wheel_friction_range=(),
         stuck_time_s=stuck_time_s,
     )
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """One evaluation: MODEL on every case on every map, ``trials`` trials each with the seeds
+    ``seed`` .. ``seed + trials - 1``, and the stuck criterion and stall recovery to run with."""
+
+    model: str
+    maps: tuple[str, ...] = ("1", "2", "3")
+    trials: int = 30
+    seed: int = 0
+    cases: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = tuple(PAPER_CASES.items())
+    stuck_time_s: float = STUCK_TIME_S
+    recovery: bool = True  # run the stall recovery the model names; False: the policy alone
+
+    def __post_init__(self) -> None:
+        if self.trials < 1:
+            raise ValueError(f"--trials must be >= 1, got {self.trials}")
+        for m in self.maps:
+            map_params(m)
+        if not self.cases:
+            raise ValueError("no test cases")
+        if not (self.stuck_time_s >= 0 and math.isfinite(self.stuck_time_s)):
+            raise ValueError(f"--stuck-time must be >= 0, got {self.stuck_time_s}")
+
+
+def load_cases(path: Path) -> Cases:
+    """A cases file: JSON ``{"name": [[x1, y1], [x2, y2], ...], ...}`` in metres ENU."""
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read cases file {path}: {exc}") from None
+    if not isinstance(raw, dict) or not raw:
+        raise ValueError(f"{path}: expected an object of case name -> list of [x, y] waypoints")
+    cases: Cases = {}
+    for name, wps in raw.items():
+        try:
+            pts = tuple((float(x), float(y)) for x, y in wps)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: case {name!r} must be a list of [x, y] pairs") from None
+        if not pts or not all(np.isfinite(pts).flatten()):
+            raise ValueError(f"{path}: case {name!r} needs finite waypoints")
+        cases[str(name)] = pts
+    return cases

@@ -1,0 +1,138 @@
+"""Running an evaluation's trials: a policy of any MODEL form, on a pool of processes.
+
+MODEL is a run folder, an SB3 zip, an exported ONNX file (run through onnxruntime by the same
+``runtime.policy.Policy`` the vehicle flies) or ``scripted`` (the hand-written follower of
+``trainer.scripted``, a baseline with a known outcome). Each worker process loads the policy
+once and keeps one env per map, so a trial costs only its own steps.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from trainer.env import CloverPpmcEnv, PpmcSettings
+from trainer.evaluation.journal import open_journal, trial_record
+from trainer.evaluation.protocol import (
+    EvalSpec,
+    Policy,
+    TrialResult,
+    evaluation_settings,
+    run_trial,
+)
+
+
+def load_policy(model: str, recovery: bool = True) -> tuple[Policy, PpmcSettings, str]:
+    """(policy, env settings it expects, a description) for any MODEL form. The settings hold
+    the stall recovery the model was made with (its contract's, or its run's), unless
+    ``recovery`` is False."""
+    policy, settings, description = _load_policy(model)
+    if settings.recovery and not recovery:
+        return policy, replace(settings, recovery=None), description + " without its recovery"
+    if settings.recovery:
+        return policy, settings, description + " with its stall recovery"
+    return policy, settings, description
+
+
+def _load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
+    if model == "scripted":
+        from trainer.scripted import ego20_policy
+
+        return ego20_policy, PpmcSettings(layout="ego-20"), "scripted heading follower"
+    path = Path(model)
+    if path.suffix == ".onnx":
+        from runtime.policy import Policy as OnnxPolicy
+
+        onnx_policy = OnnxPolicy(path)
+        c = onnx_policy.contract
+        settings = PpmcSettings(layout=c.layout_name, recovery=c.recovery)
+        return onnx_policy.act, settings, f"ONNX {path.name}"
+    import torch
+
+    from trainer.export import deterministic_module, find_trained_model
+
+    torch.set_num_threads(1)
+    trained = find_trained_model(path)
+    module = deterministic_module(trained)
+
+    def act(obs: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+        with torch.no_grad():
+            out: npt.NDArray[np.float32] = module(torch.as_tensor(obs[None]))[0].numpy()
+        return out
+
+    return act, trained.settings, f"SB3 {trained.algo} {trained.model_path}"
+
+
+_worker: dict[str, Any] = {}
+"""A worker process's policy, its env settings, the stuck time and its env per map."""
+
+
+def _init_worker(model: str, stuck_time_s: float, recovery: bool) -> None:
+    _worker["policy"], _worker["settings"], _ = load_policy(model, recovery)
+    _worker["stuck_time_s"] = stuck_time_s
+    _worker["envs"] = {}
+
+
+def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> TrialResult:
+    case, waypoints, map_name, seed = task
+    envs = _worker["envs"]
+    if map_name not in envs:
+        settings = evaluation_settings(_worker["settings"], map_name, _worker["stuck_time_s"])
+        envs[map_name] = CloverPpmcEnv(settings)
+    return run_trial(envs[map_name], _worker["policy"], case, waypoints, seed)
+
+
+def evaluate(
+    spec: EvalSpec,
+    workers: int = 0,
+    progress: bool = True,
+    journal: Path | None = None,
+    resume: bool = False,
+    stop_at_failure: bool = False,
+) -> list[TrialResult]:
+    """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
+    it as it ends, and with ``resume`` keep the trials it already holds. ``stop_at_failure``
+    ends the evaluation at the first failed trial (or runs none if a kept one failed): to
+    screen checkpoints against a 100 % target, where one failure decides, in minutes rather
+    than the hour a full evaluation takes. Trials start in the spec's order (case, map, seed),
+    so put the cells most likely to fail first."""
+    tasks = [
+        (case, wps, m, spec.seed + i)
+        for case, wps in spec.cases
+        for m in spec.maps
+        for i in range(spec.trials)
+    ]
+    load_policy(spec.model)  # fail here, with the reason, not inside a worker
+    from tqdm import tqdm
+
+    with open_journal(journal, spec, resume) as (log, results):
+        held = {(r.case, r.map, r.seed) for r in results}
+        todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
+        if stop_at_failure and not all(r.success for r in results):
+            todo = []
+        workers = workers or os.cpu_count() or 1
+        kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
+        bar = tqdm(
+            total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress
+        )
+        init_args = (spec.model, spec.stuck_time_s, spec.recovery)
+        with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
+            for result in pool.imap_unordered(_run_task, todo):
+                results.append(result)
+                log.write(trial_record(result) + "\n")
+                log.flush()
+                done = sum(r.success for r in results)
+                bar.set_postfix_str(f"{done}/{len(results)} successful")
+                bar.update()
+                if stop_at_failure and not result.success:
+                    break  # leaving the pool's block terminates the trials still running
+        bar.close()
+    order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
+    results.sort(key=lambda r: (order[(r.case, r.map)], r.seed))
+    return results
