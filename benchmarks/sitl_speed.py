@@ -53,6 +53,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from protocols.mavlink import RoverMode, mavlink2  # noqa: E402
 from protocols.sitl_json import ServoPacket  # noqa: E402
 from sim_vehicle.stack import Gcs, as_commanded, as_flown, start_runtime, start_sim, stop  # noqa: E402
 
@@ -61,11 +62,6 @@ WAYPOINTS = [(12.0, 7.0), (-12.0, 7.0)]
 """The paper's test case 1, which the shipped policy flies to the end on map 1 through the stack
 (``make demo``); about 200 s of simulated time."""
 
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_SET_MODE = 176
-AUTO_MODE = 10
-MISSION_STATE_COMPLETE = 5
-ACCEPTED = 0
 
 TARGET_STACK_RTF = 20.0
 TARGET_STACK_RATIO = 0.70
@@ -75,11 +71,11 @@ TARGET_JITTER_P99_MS = 2.0
 
 def _start_mission(gcs: Gcs, waypoints: list[tuple[float, float]]) -> float:
     """Upload, arm, AUTO; returns the perf_counter time the AUTO ack arrived."""
-    if gcs.upload(waypoints) != ACCEPTED:
+    if gcs.upload(waypoints) != mavlink2.MAV_RESULT_ACCEPTED:
         raise RuntimeError("mission upload refused")
-    if gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) != ACCEPTED:
+    if gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) != mavlink2.MAV_RESULT_ACCEPTED:
         raise RuntimeError("arming refused")
-    if gcs.command(MAV_CMD_DO_SET_MODE, 1, AUTO_MODE) != ACCEPTED:
+    if gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, RoverMode.AUTO) != mavlink2.MAV_RESULT_ACCEPTED:
         raise RuntimeError("AUTO refused")
     return time.perf_counter()
 
@@ -88,7 +84,7 @@ def _is_done(msg: Any, last_seq: int) -> bool:
     kind = msg.get_type()
     if kind == "MISSION_ITEM_REACHED":
         return bool(msg.seq == last_seq)
-    return bool(kind == "MISSION_CURRENT" and msg.mission_state == MISSION_STATE_COMPLETE)
+    return bool(kind == "MISSION_CURRENT" and msg.mission_state == mavlink2.MISSION_STATE_COMPLETE)
 
 
 def _wait_heartbeat(gcs: Gcs, procs: list[Any], timeout_s: float = 60.0) -> None:

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from pymavlink import mavutil
 
 from protocols.geo import DEFAULT_ORIGIN
+from protocols.mavlink import mavlink2
 from protocols.sitl_json import command_to_pwm, pwm_to_command
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,7 +134,7 @@ class Gcs:
         now = time.monotonic()
         if now - self._last_heartbeat >= 1.0 and self.conn.last_address is not None:
             self._last_heartbeat = now
-            self.mav.heartbeat_send(6, 8, 0, 0, 0)  # MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID
+            self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
         got = []
         while msg is not None:

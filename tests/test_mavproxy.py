@@ -23,16 +23,13 @@ import pytest
 import ground_station  # noqa: F401  (MAVLink 2 before pymavlink.mavutil loads)
 from ground_station.missions import local_mission
 from protocols.geo import DEFAULT_ORIGIN
-from protocols.mavlink import RoverMode
+from protocols.mavlink import RoverMode, mavlink2
 from protocols.wpl import write_wpl
 from tests.ground_station.helpers import BIN, SimulatedRover, free_udp_port
 
 from pymavlink import mavutil  # isort: skip
 
 pytestmark = pytest.mark.slow
-
-MISSION_STATE_COMPLETE = 5
-MAV_MODE_FLAG_SAFETY_ARMED = 128
 
 
 def mavproxy() -> Path:
@@ -129,7 +126,7 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
             command("arm throttle")
             listener.wait(
                 "HEARTBEAT",
-                lambda m: bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
                 30,
                 "showing the vehicle armed",
                 context,
@@ -137,7 +134,7 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
             command("mode auto")
             listener.wait(
                 "MISSION_CURRENT",
-                lambda m: m.mission_state == MISSION_STATE_COMPLETE,
+                lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE,
                 120,
                 "with mission_state COMPLETE",
                 context,
@@ -185,7 +182,9 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
             command("arm throttle")
             listener.wait(
                 "HEARTBEAT",
-                lambda m: m.get_signed() and bool(m.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                lambda m: (
+                    m.get_signed() and bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+                ),
                 30,
                 "signed and armed (MAVProxy's signed command accepted)",
                 context,

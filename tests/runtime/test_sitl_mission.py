@@ -14,16 +14,13 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
+from protocols.mavlink import RoverMode, mavlink2
 from sim_vehicle.stack import as_commanded, as_flown, stack
 
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_DO_SET_MODE = 176
-MISSION_STATE_COMPLETE = 5
-ACCEPTED = 0
 # the exported recovery of the from-scratch recipe (configs/from_scratch.yaml)
-NINTH_TRY_RECOVERY = (
+FROM_SCRATCH_RECOVERY = (
     '{"maneuvers": [[[-1, -1, 2.5], [-1, 1, 1]]], "progress_window_s": 20, '
     '"stuck_trigger_s": 1, "mirror_stalled_s": 0.5}'
 )
@@ -35,11 +32,12 @@ def _read_log(path: Path) -> list[dict[str, float]]:
 
 
 def _fly(gcs, waypoints, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
-    assert gcs.upload(waypoints) == ACCEPTED
-    assert gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-    assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED  # ArduPilot-style AUTO
+    assert gcs.upload(waypoints) == mavlink2.MAV_RESULT_ACCEPTED
+    assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+    auto = RoverMode.AUTO  # ArduPilot's number, as MAVProxy sends it
+    assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, auto) == mavlink2.MAV_RESULT_ACCEPTED
     return gcs.wait(
-        "MISSION_CURRENT", lambda m: m.mission_state == MISSION_STATE_COMPLETE, timeout_s
+        "MISSION_CURRENT", lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE, timeout_s
     )
 
 
@@ -144,8 +142,8 @@ def test_lockstep_trajectory_matches_the_env(
 
 @pytest.mark.parametrize(
     "recovery",
-    [None, "{}", NINTH_TRY_RECOVERY],
-    ids=["policy", "policy+recovery", "policy+ninth-try-recovery"],
+    [None, "{}", FROM_SCRATCH_RECOVERY],
+    ids=["policy", "policy+recovery", "policy+from-scratch-recovery"],
 )
 def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     tmp_path: Path, recovery: str | None
@@ -153,7 +151,7 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     """An ego-21 policy that acts on nothing but the stall clock: the stack's path equals the
     env's only if the runtime's clock is the env's, step for step. With a stall recovery in
     its contract, only if the runtime also runs the recovery as the env does: its maneuvers, or
-    with the ninth try's options the progress watch's drive toward the waypoint."""
+    with the from-scratch recipe's options the progress watch's drive toward the waypoint."""
     from protocols.recovery import RecoverySettings
     from tests.policy_fixture import write_stall_escape_onnx
 
@@ -161,9 +159,9 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     model = write_stall_escape_onnx(tmp_path / "stall.onnx", settings)
     log = tmp_path / "path.csv"
     with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
-        assert gcs.upload([(8.0, 8.0)]) == ACCEPTED
-        assert gcs.command(MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
-        assert gcs.command(MAV_CMD_DO_SET_MODE, 1, 10) == ACCEPTED
+        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
     acted = [t for t in texts if t.startswith(("Stalled: recovery maneuver", "No progress:"))]
