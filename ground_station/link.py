@@ -9,6 +9,7 @@ and errors surface as one exception type with a message fit to print.
 
 from __future__ import annotations
 
+import collections
 import struct
 import time
 from collections.abc import Callable, Iterable
@@ -18,7 +19,7 @@ from typing import Any, BinaryIO
 from pymavlink import mavutil  # MAVLink 2: ground_station/__init__.py set MAVLINK20
 
 from ground_station.settings import GcsSettings
-from protocols.mavlink import allow_unsigned, mavlink2
+from protocols.mavlink import allow_unsigned, mavlink2, receive
 from protocols.mission import GroundMissionClient, TransferResult
 
 _HEARTBEAT_PERIOD_S = 1.0
@@ -91,6 +92,7 @@ class VehicleLink:
         self.settings = settings
         self._clock = clock
         self._conn: Any = None
+        self._pending: collections.deque[Any] = collections.deque()
         self._tlog: TlogWriter | None = None
         self._next_heartbeat_s = 0.0
         self.vehicle: Vehicle | None = None
@@ -186,7 +188,7 @@ class VehicleLink:
         deadline = self._clock() + timeout_s
         while True:
             self._heartbeat_tick()
-            msg = self._conn.recv_msg()
+            msg = self._next_message()
             if msg is not None:
                 if msg.get_type() == "BAD_DATA":
                     continue
@@ -199,6 +201,13 @@ class VehicleLink:
             if remaining <= 0:
                 return None
             self._conn.select(min(remaining, 0.05))
+
+    def _next_message(self) -> Any:
+        """One message, or None; a UDP datagram's messages are parsed together, on their own
+        (``protocols.mavlink.receive``), and handed out one at a time."""
+        if not self._pending:
+            self._pending.extend(receive(self._conn))
+        return self._pending.popleft() if self._pending else None
 
     def from_vehicle(self, msg: Any) -> bool:
         """Whether ``msg`` came from the connected vehicle (any of its components)."""

@@ -15,6 +15,7 @@ import hashlib
 import math
 import os
 import re
+import socket
 import stat
 from enum import IntEnum
 from pathlib import Path
@@ -40,8 +41,10 @@ __all__ = [
     "heartbeat",
     "mavlink2",
     "mission_result_name",
+    "parse_datagram",
     "parse_signing_key",
     "read_signing_key",
+    "receive",
     "signing_timestamp",
     "statustext",
 ]
@@ -97,6 +100,50 @@ class RoverMode(IntEnum):
     AUTO = 10
     RTL = 11
     GUIDED = 15
+
+
+def _reset_parser(mav: Any) -> None:
+    """Forget a partly received frame: pymavlink's parser state, as its constructor sets it."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def parse_datagram(mav: Any, datagram: bytes) -> list[Any]:
+    """Every message in one UDP datagram, the datagram parsed on its own.
+
+    MAVLink over UDP puts whole frames in a datagram (one or several), never part of one, so a
+    partial frame left at the end is dropped rather than kept for the next datagram: a
+    truncated or corrupted datagram costs only itself, not the valid frame that comes next.
+    ``mav`` is a pymavlink ``MAVLink`` parser (a connection's ``.mav``: its signing state
+    applies) with ``robust_parsing`` on, as every pymavlink connection has it: what fails to
+    parse comes back as BAD_DATA messages.
+    """
+    _reset_parser(mav)
+    try:
+        return mav.parse_buffer(datagram) or []
+    finally:
+        _reset_parser(mav)
+
+
+def receive(conn: Any) -> list[Any]:
+    """What a pymavlink connection has ready now, [] when nothing is waiting.
+
+    On a UDP link, the messages of one datagram, parsed on its own (:func:`parse_datagram`).
+    On a stream link (TCP, serial) one message, from pymavlink's stream parser, which after a
+    frame whose CRC fails resynchronizes on the next frame start. The connection does the IO;
+    this decides how its bytes become messages, for the runtime and ``ppmc-gcs`` alike.
+    """
+    port = getattr(conn, "port", None)
+    if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
+        data = conn.recv()
+        messages = parse_datagram(conn.mav, data) if data else []
+        for msg in messages:
+            conn.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
+        return messages
+    msg = conn.recv_msg()
+    return [] if msg is None else [msg]
 
 
 STATUSTEXT_MAX_CHARS = 50
