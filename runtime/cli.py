@@ -54,11 +54,13 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_SYSTEM_ID,
     mavlink2,
     read_signing_key,
+    receive,
     statustext,
 )
 from protocols.mission import MissionResult
 from protocols.recovery import StallRecovery
 from protocols.state import StallClock, VehicleState
+from runtime.budget import ReplyBudget
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning
@@ -81,6 +83,10 @@ class RuntimeSettings:
     signing_key_file: Path | None = None
     """MAVLink 2 signing key file (``protocols.mavlink.parse_signing_key``); None: signing off
     until a SETUP_SIGNING sets a key (or one saved in the state directory is used)."""
+    accept_signing_setup: bool = False
+    """Let an unsigned SETUP_SIGNING set the first key while none is set (provisioning, e.g.
+    MAVProxy's ``signing setup``); off, only a SETUP_SIGNING signed with the current key is
+    taken (``runtime.signing``)."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.vehicle_port <= 65535:
@@ -142,6 +148,25 @@ def wheel_command(action: Any, mapping: ActionMapping) -> tuple[float, float] | 
     return (left, right)
 
 
+MAX_GCS_MESSAGES_PER_PERIOD = 1000
+"""Bounded, so a flood cannot starve the control loop; above what 5 000 frames/s bring in a
+0.1 s period, so such a flood is drained each period rather than left to fill the socket's
+buffer, where the operator's datagrams would be dropped with the flooder's."""
+
+
+class _DoublingReport:
+    """A stderr line when a running count reaches 1, 2, 4, 8, ...: visible without flooding
+    the log."""
+
+    def __init__(self) -> None:
+        self._reported = 0
+
+    def update(self, count: int, text: str) -> None:
+        if count > self._reported and (self._reported == 0 or count >= 2 * self._reported):
+            self._reported = count
+            print(f"ppmc-runtime: {text.format(count)}", file=sys.stderr, flush=True)
+
+
 class Runtime:
     """The process loop; ``step`` is one control period."""
 
@@ -177,7 +202,9 @@ class Runtime:
         self._state_time_s: float | None = None
         self._startup_notes = self._restore()
         self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
-        self._rejected_reported = 0
+        self.budget = ReplyBudget()
+        self._report_rejected = _DoublingReport()
+        self._report_refused = _DoublingReport()
 
     def _restore(self) -> list[Any]:
         """Parameters first (the fence they set judges the mission), then the mission."""
@@ -199,7 +226,9 @@ class Runtime:
         return notes
 
     def _persist(self) -> None:
-        """Save what changed, before the messages that acknowledge it are sent."""
+        """Save what changed, before the messages that acknowledge it are sent. A write that
+        fails (here, in the signing timestamp's save or at start) turns persistence off
+        without stopping the rover (``runtime.persist``); the GCS and stderr hear of it once."""
         v = self.vehicle
         mission_id, params_version = v.mission_server.mission_id, v.params_version
         if mission_id != self._saved[0]:
@@ -207,6 +236,17 @@ class Runtime:
         if params_version != self._saved[1]:
             self.store.save_params(v.params)
         self._saved = (mission_id, params_version)
+        failure = self.store.take_write_failure()
+        if failure is not None:
+            print(
+                f"ppmc-runtime: state: {failure}; persistence is off until a restart "
+                "(missions and parameters changed from now on are not saved)",
+                file=sys.stderr,
+                flush=True,
+            )
+            self.gcs.mav.send(
+                statustext(mavlink2.MAV_SEVERITY_WARNING, f"Persistence off: {failure.reason}")
+            )
 
     def _send(self, messages: list[Any]) -> None:
         self._persist()
@@ -219,42 +259,49 @@ class Runtime:
             self.gcs.mav.send(msg)
 
     def _gcs_messages(self) -> list[Any]:
-        out = []
-        for _ in range(200):  # bounded: a flood must not starve the control loop
-            msg = self.gcs.recv_msg()
-            if msg is None:
+        """What the ground-station link brought since the last period; each UDP datagram is
+        parsed on its own (``protocols.mavlink.receive``)."""
+        out: list[Any] = []
+        while len(out) < MAX_GCS_MESSAGES_PER_PERIOD:
+            messages = receive(self.gcs)
+            if not messages:
                 break
-            if msg.get_type() == "BAD_DATA":
-                self.signing.count_rejected(msg)
-            else:
-                out.append(msg)
+            for msg in messages:
+                if msg.get_type() == "BAD_DATA":
+                    self.signing.count_rejected(msg)
+                else:
+                    out.append(msg)
         return out
 
     def _handle_gcs(self, now: float, wall: float) -> list[Any]:
         out: list[Any] = []
         for msg in self._gcs_messages():
-            if msg.get_type() == "SETUP_SIGNING":
-                out += self._setup_signing(msg)
+            kind = msg.get_type()
+            sender = (msg.get_srcSystem(), msg.get_srcComponent())
+            if kind != "HEARTBEAT" and not self.budget.allow(sender, wall):
+                continue  # this sender's replies are over budget (runtime.budget)
+            if kind == "SETUP_SIGNING":
+                replies = self._setup_signing(msg)
             else:
-                out += self.vehicle.handle(msg, now, wall)
-        rejected = self.signing.rejected
-        if rejected >= self._rejected_reported + 1 and (
-            self._rejected_reported == 0 or rejected >= 2 * self._rejected_reported
-        ):  # 1, 2, 4, 8, ...: visible without flooding the log
-            self._rejected_reported = rejected
-            print(
-                f"ppmc-runtime: signing: {rejected} unsigned or badly signed messages rejected",
-                file=sys.stderr,
-                flush=True,
-            )
+                replies = self.vehicle.handle(msg, now, wall)
+            self.budget.spend(sender, len(replies))
+            out += replies
+        self._report_rejected.update(
+            self.signing.rejected, "signing: {} unsigned or badly signed messages rejected"
+        )
+        self._report_refused.update(
+            self.budget.refused, "{} requests not answered: their sender was over its budget"
+        )
         self.signing.tick(wall)
         return out
 
     def _setup_signing(self, msg: Any) -> list[Any]:
+        """Apply or refuse a SETUP_SIGNING (``runtime.signing``); refusals come back as a
+        STATUSTEXT only at the first of a burst and then every few seconds."""
         s = self.vehicle.settings
         try:
-            decision = self.signing.handle_setup(
-                msg, s.system_id, s.component_id, self.vehicle.armed
+            decision, report = self.signing.handle_setup(
+                msg, s.system_id, s.component_id, self.vehicle.armed, time.monotonic()
             )
         except OSError as error:
             return [
@@ -262,8 +309,10 @@ class Runtime:
                     mavlink2.MAV_SEVERITY_WARNING, f"Signing: cannot save key: {error.strerror}"
                 )
             ]
+        if report is None:
+            return []
         severity = mavlink2.MAV_SEVERITY_INFO if decision.accept else mavlink2.MAV_SEVERITY_WARNING
-        return [statustext(severity, decision.reason)]
+        return [statustext(severity, report)]
 
     def step(self) -> None:
         frame_wall_s = time.monotonic()
@@ -361,6 +410,12 @@ class Runtime:
                     f"ppmc-runtime: signing: {self.signing.rejected} messages rejected in all",
                     file=sys.stderr,
                 )
+            if self.signing.refusals.count:
+                print(
+                    f"ppmc-runtime: signing: {self.signing.refusals.count} SETUP_SIGNING "
+                    "refused in all",
+                    file=sys.stderr,
+                )
             self.link.close()
             self.gcs.close()
 
@@ -427,6 +482,14 @@ def _parser() -> argparse.ArgumentParser:
         "as for MAVProxy's `signing setup`); FILE must not be readable by group or others "
         "(default: off, or the key a SETUP_SIGNING left in the state directory)",
     )
+    parser.add_argument(
+        "--accept-signing-setup",
+        action="store_true",
+        help="while no signing key is set, let an unsigned SETUP_SIGNING set one (to provision "
+        "a key, e.g. with MAVProxy's `signing setup`; then restart without this option). "
+        "Without it only a SETUP_SIGNING signed with the current key is accepted; never while "
+        "armed",
+    )
     return parser
 
 
@@ -444,6 +507,7 @@ def main(argv: list[str] | None = None) -> int:
             realtime=args.realtime,
             state_dir=args.state_dir,
             signing_key_file=args.signing_key,
+            accept_signing_setup=args.accept_signing_setup,
         )
         store = StateStore(settings.state_dir or default_state_dir())
         store.prepare()
@@ -473,7 +537,9 @@ def main(argv: list[str] | None = None) -> int:
             source_component=VEHICLE_COMPONENT_ID,
             dialect="common",
         )
-        signing = LinkSigning(gcs, store, key, settings.signing_key_file)
+        signing = LinkSigning(
+            gcs, store, key, settings.signing_key_file, settings.accept_signing_setup
+        )
         runtime = Runtime(settings, policy, link, gcs, store, signing)
     except (ValueError, OSError) as error:
         print(f"ppmc-runtime: {error}", file=sys.stderr)

@@ -8,6 +8,14 @@ is synced so the rename itself survives a power cut. A reader sees the old file 
 one, never a mix. Files are JSON with a format tag so a file from elsewhere is refused, not
 guessed at.
 
+Reading and writing fail differently, on purpose. Saved state that exists but cannot be read
+or trusted stops the runtime at start (``StateFileError``): flying a guess is worse than not
+flying. Writing that fails (a read-only or full disk, a directory that cannot be created) only
+turns persistence off: the rover keeps running and can still be commanded and brought home,
+the first failure is kept in ``write_failure`` for the runtime to report once, and later saves
+are skipped until a restart, so the files on disk stay the last ones written whole. A failed
+write removes its temporary file.
+
 Layout of ``--state-dir``::
 
     mission.json     {"format": "ppmc-mission/1", "items": [{MissionItem fields}, ...]}
@@ -24,6 +32,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -56,14 +65,19 @@ def atomic_write(path: Path, data: bytes, mode: int = 0o644) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, mode)
     try:
-        os.fchmod(fd, mode)  # an old temporary file keeps its mode through O_CREAT
-        view = memoryview(data)
-        while view:
-            view = view[os.write(fd, view) :]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
+        try:
+            os.fchmod(fd, mode)  # an old temporary file keeps its mode through O_CREAT
+            view = memoryview(data)
+            while view:
+                view = view[os.write(fd, view) :]
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:  # a full disk, a directory in the way: leave no half-written file
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     dir_fd = os.open(path.parent, os.O_RDONLY)
     try:
         os.fsync(dir_fd)
@@ -74,7 +88,7 @@ def atomic_write(path: Path, data: bytes, mode: int = 0o644) -> None:
 def _read_json(path: Path, fmt: str) -> Any | None:
     try:
         text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    except (FileNotFoundError, NotADirectoryError):  # no such file, or no such directory
         return None
     except (OSError, UnicodeDecodeError) as error:
         raise StateFileError(f"cannot read {path}: {error}") from None
@@ -92,8 +106,23 @@ def _write_json(path: Path, data: dict[str, Any], mode: int = 0o644) -> None:
     atomic_write(path, text.encode("utf-8"), mode)
 
 
+@dataclass(frozen=True)
+class WriteFailure:
+    """The write that turned persistence off: the file (or directory) and the OS's reason."""
+
+    path: Path
+    reason: str
+
+    def __str__(self) -> str:
+        return f"cannot write {self.path}: {self.reason}"
+
+
 class StateStore:
     """The files of one state directory (see the module docstring)."""
+
+    WRITE_PROBE = ".ppmc-write-test"
+    """Written and removed by ``prepare``: the one check that the directory takes a file.
+    ``os.access`` says yes to root whatever the mode, and knows nothing of read-only mounts."""
 
     def __init__(self, directory: Path) -> None:
         self.directory = directory
@@ -101,25 +130,57 @@ class StateStore:
         self.params_path = directory / "params.json"
         self.signing_path = directory / "signing.json"
         self.key_path = directory / "signing.key"
+        self.write_failure: WriteFailure | None = None
+        """The first failed write; from then on nothing more is written (module docstring)."""
+        self._failure_taken = False
 
     def prepare(self) -> None:
-        """Create the directory (private: it may hold a signing key) or say why not."""
+        """Create the directory (private: it may hold a signing key) and check that it takes a
+        file. StateFileError if ``directory`` is something else than a directory (no state can
+        be read from it); a directory that cannot be created or written only turns persistence
+        off (``write_failure``)."""
+        if self.directory.exists() and not self.directory.is_dir():
+            raise StateFileError(f"--state-dir {self.directory} is not a directory")
         try:
             self.directory.mkdir(parents=True, exist_ok=True, mode=0o700)
         except OSError as error:
-            raise StateFileError(
-                f"cannot create --state-dir {self.directory}: {error.strerror}"
-            ) from None
-        if not self.directory.is_dir():
-            raise StateFileError(f"--state-dir {self.directory} is not a directory")
-        if not os.access(self.directory, os.W_OK):
-            raise StateFileError(f"--state-dir {self.directory} is not writable")
+            self._failed(self.directory, error)
+            return
+        probe = self.directory / self.WRITE_PROBE
+        try:
+            atomic_write(probe, b"")
+            probe.unlink()
+        except OSError as error:
+            self._failed(self.directory, error)
+
+    def _failed(self, path: Path, error: OSError) -> None:
+        if self.write_failure is None:
+            self.write_failure = WriteFailure(path, error.strerror or str(error))
+
+    def take_write_failure(self) -> WriteFailure | None:
+        """The write failure, the first time it is asked for after it happened; else None.
+        The runtime reports it from here, once."""
+        if self.write_failure is None or self._failure_taken:
+            return None
+        self._failure_taken = True
+        return self.write_failure
+
+    def _save(self, path: Path, data: dict[str, Any]) -> bool:
+        """Write one state file unless persistence is off; False if it is (or just went) off."""
+        if self.write_failure is not None:
+            return False
+        try:
+            _write_json(path, data)
+        except OSError as error:
+            self._failed(path, error)
+            return False
+        return True
 
     # --- mission ---------------------------------------------------------------------------
 
-    def save_mission(self, items: Sequence[MissionItem]) -> None:
+    def save_mission(self, items: Sequence[MissionItem]) -> bool:
         rows = [dataclasses.asdict(item) for item in items]
-        _write_json(self.mission_path, {"format": MISSION_FORMAT, "items": rows})
+        return self._save(self.mission_path, {"format": MISSION_FORMAT, "items": rows})
 
     def load_mission(self) -> list[MissionItem] | None:
         """The saved mission, None if there is none; StateFileError if it is damaged."""
@@ -141,8 +202,8 @@ class StateStore:
 
     # --- parameters ------------------------------------------------------------------------
 
-    def save_params(self, params: dict[str, float]) -> None:
-        _write_json(self.params_path, {"format": PARAMS_FORMAT, "params": dict(params)})
+    def save_params(self, params: dict[str, float]) -> bool:
+        return self._save(self.params_path, {"format": PARAMS_FORMAT, "params": dict(params)})
 
     def load_params(self) -> dict[str, float]:
         data = _read_json(self.params_path, PARAMS_FORMAT)
@@ -158,8 +219,9 @@ class StateStore:
 
     # --- signing ---------------------------------------------------------------------------
 
-    def save_signing_timestamp(self, timestamp: int) -> None:
-        _write_json(self.signing_path, {"format": SIGNING_FORMAT, "timestamp": int(timestamp)})
+    def save_signing_timestamp(self, timestamp: int) -> bool:
+        data = {"format": SIGNING_FORMAT, "timestamp": int(timestamp)}
+        return self._save(self.signing_path, data)
 
     def load_signing_timestamp(self) -> int:
         data = _read_json(self.signing_path, SIGNING_FORMAT)

@@ -4,7 +4,7 @@ Usage::
 
     ppmc-sitl --map 1 --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--realtime]
               [--log path.csv] [--home LAT,LON] [--start-x M --start-y M --start-yaw RAD]
-              [--state-dir DIR] [--signing-key FILE]
+              [--state-dir DIR] [--signing-key FILE] [--accept-signing-setup]
 
 The simulator binds a free port (it prints it) and the runtime is pointed at it, so several
 stacks can run side by side. Ctrl-C or SIGTERM stops both (SIGTERM, then SIGKILL after 10 s);
@@ -62,6 +62,12 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         metavar="FILE",
         help="MAVLink 2 signing key file for the runtime (see ppmc-runtime --help; default: off)",
+    )
+    parser.add_argument(
+        "--accept-signing-setup",
+        action="store_true",
+        help="let the runtime take an unsigned SETUP_SIGNING while it has no key, to provision "
+        "one (see ppmc-runtime --help)",
     )
     return parser
 
@@ -148,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
             runtime_cmd += ["--state-dir", str(args.state_dir)]
         if args.signing_key is not None:
             runtime_cmd += ["--signing-key", str(args.signing_key)]
+        if args.accept_signing_setup:
+            runtime_cmd.append("--accept-signing-setup")
         runtime = subprocess.Popen(runtime_cmd)
         while True:
             for proc, name in ((sim, "ppmc-sim"), (runtime, "ppmc-runtime")):

@@ -153,8 +153,8 @@ def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> No
 
 def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_path: Path) -> None:
     """`signing setup PASSPHRASE` sends SETUP_SIGNING (key = sha256(passphrase)); the runtime,
-    which had no key, takes it (trust on first use), saves it mode 0600 and signs from then on;
-    MAVProxy's signed commands still work."""
+    which had no key and was started with --accept-signing-setup (provisioning), takes it,
+    saves it mode 0600 and signs from then on; MAVProxy's signed commands still work."""
     import hashlib
 
     key = hashlib.sha256(b"rover-pass").digest()
@@ -165,7 +165,10 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
     mp_log = tmp_path / "mavproxy.out"
     with (
         SimulatedRover(
-            p_controller_onnx, vehicle_port, tmp_path, runtime_args=("--state-dir", str(state))
+            p_controller_onnx,
+            vehicle_port,
+            tmp_path,
+            runtime_args=("--state-dir", str(state), "--accept-signing-setup"),
         ) as rover,
         open(mp_log, "w") as log,
     ):
@@ -199,3 +202,43 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
     assert saved.stat().st_mode & 0o777 == 0o600
     assert key.hex() not in logs and "rover-pass" not in logs
     assert "Signing key set" in logs
+
+
+def test_mavproxy_signing_setup_is_refused_without_the_option(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """Without --accept-signing-setup the runtime refuses MAVProxy's unsigned SETUP_SIGNING:
+    it says why, writes no key and keeps sending unsigned. (MAVProxy, which signs from the
+    command on, then drops the vehicle's unsigned messages: the checks read the runtime's own
+    log and the listener's view up to the command.)"""
+    state = tmp_path / "state"
+    vehicle_port, out_port = free_udp_port(), free_udp_port()
+    listener = Listener(out_port)
+    mp_log = tmp_path / "mavproxy.out"
+    with (
+        SimulatedRover(
+            p_controller_onnx, vehicle_port, tmp_path, runtime_args=("--state-dir", str(state))
+        ) as rover,
+        open(mp_log, "w") as log,
+    ):
+        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
+
+        def context() -> str:
+            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
+
+        try:
+            listener.wait("HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", context)
+            console.command("signing setup rover-pass")
+            deadline = time.monotonic() + 30
+            while "Key setup refused" not in rover.logs() and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert "Key setup refused: no --accept-signing-setup" in rover.logs(), context()
+        finally:
+            console.close()
+            listener.close()
+        rover.check_alive()
+    logs = rover.logs()
+    assert not (state / "signing.key").exists()
+    assert "Signing key set" not in logs
+    assert not any(m.get_header().incompat_flags & 1 for m in listener.seen)  # none signed
+    assert "1 SETUP_SIGNING refused in all" in logs, logs

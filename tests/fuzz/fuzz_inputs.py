@@ -5,15 +5,23 @@
 corpus of valid frames) through:
 
 * MAVLink: pymavlink's parser, as the runtime's GCS link uses it (unsigned and with a signing
-  key), then ``RoverVehicle.handle`` for whatever parses; ``poll`` runs after every input;
+  key, and then with the runtime's ``allow_unsigned_or_setup``), then ``RoverVehicle.handle``
+  for whatever parses, except SETUP_SIGNING, which goes where the runtime sends it: to
+  ``setup_signing_decision``, with and without ``--accept-signing-setup``. The corpus holds
+  SETUP_SIGNINGs unsigned, signed with the link's key and with another one, addressed
+  elsewhere, with the all-zero key and with random bytes for key and timestamp;
+  ``poll`` runs after every input;
 * JSON-SITL state replies: ``StateReply.decode`` + ``state_from_reply`` (what ``SitlLink``
   does), then ``RoverVehicle.update`` for whatever decodes;
 * servo packets: ``ServoPacket.decode`` (what ``ppmc-sim`` does).
 
 Checked after every input: no exception other than the parsers' documented ones; an input
 the parser refuses leaves the vehicle exactly as it was; the heartbeat keeps flowing (one per
-simulated second). The vehicle is reset every 2000 inputs so a lucky arm or mode change does
-not mask later ones. The pytest wrapper (``tests/fuzz/test_fuzz.py``) runs the same loop.
+simulated second); a SETUP_SIGNING is accepted only when addressed to the vehicle, disarmed,
+and either signed with the link's key (pymavlink's ``get_signed()``) or, with no key, with
+``--accept-signing-setup``. The vehicle is reset every 2000 inputs so a lucky arm or mode
+change does not mask later ones. The pytest wrapper (``tests/fuzz/test_fuzz.py``) runs the
+same loop.
 """
 
 from __future__ import annotations
@@ -27,14 +35,38 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocols.geo import DEFAULT_ORIGIN
-from protocols.mavlink import allow_unsigned, mavlink2, signing_timestamp
+from protocols.mavlink import allow_unsigned, mavlink2, parse_datagram, signing_timestamp
 from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
 from protocols.state import VehicleState
+from runtime.signing import allow_unsigned_or_setup, setup_signing_decision
 from runtime.vehicle import RoverVehicle
 from runtime.vehicle_link import state_from_reply
 
 GCS = (255, 190)
 KEY = bytes(range(32))
+OTHER_KEY = bytes(32 * [0x5A])
+
+
+def _setup_corpus() -> list[bytes]:
+    """SETUP_SIGNINGs a stranger or the operator might send: unsigned, signed with the link's
+    key, signed with another key; a new key, the all-zero key (signing off), random bytes
+    (key and timestamp), and one addressed to another vehicle."""
+    rng = random.Random(7)
+    m = mavlink2
+    msgs = [
+        m.MAVLink_setup_signing_message(1, 1, bytes(32 * [3]), signing_timestamp(time.time())),
+        m.MAVLink_setup_signing_message(1, 0, bytes(32), 0),
+        m.MAVLink_setup_signing_message(1, 1, rng.randbytes(32), rng.randrange(2**64)),
+        m.MAVLink_setup_signing_message(2, 1, bytes(32 * [3]), 0),
+    ]
+    frames = []
+    for sign_with in (None, KEY, OTHER_KEY):
+        packer = mavlink2.MAVLink(None, srcSystem=GCS[0], srcComponent=GCS[1])
+        if sign_with is not None:
+            packer.signing.secret_key, packer.signing.sign_outgoing = sign_with, True
+            packer.signing.timestamp = signing_timestamp(time.time())
+        frames += [bytes(msg.pack(packer)) for msg in msgs]
+    return frames
 
 
 def _mavlink_corpus(signed: bool) -> list[bytes]:
@@ -68,7 +100,7 @@ def _mavlink_corpus(signed: bool) -> list[bytes]:
         m.MAVLink_setup_signing_message(1, 1, KEY, 0),
         m.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0),
     ]
-    return [bytes(msg.pack(packer)) for msg in msgs]
+    return [bytes(msg.pack(packer)) for msg in msgs] + _setup_corpus()
 
 
 def _state(t: float) -> VehicleState:
@@ -96,7 +128,7 @@ def mutate(rng: random.Random, data: bytes, corpus: list[bytes]) -> bytes:
     """One of a handful of classic mutations (AFL's havoc stage, much simplified)."""
     b = bytearray(data)
     for _ in range(rng.choice((1, 1, 1, 2, 4))):
-        op = rng.randrange(8)
+        op = rng.randrange(9)
         if op == 0 and b:
             i = rng.randrange(len(b))
             b[i] ^= 1 << rng.randrange(8)
@@ -117,6 +149,8 @@ def mutate(rng: random.Random, data: bytes, corpus: list[bytes]) -> bytes:
         elif op == 7 and len(b) > 4:
             i = rng.randrange(len(b) - 4)
             b[i : i + 4] = rng.choice((b"\xff\xff\xff\x7f", b"\x00\x00\xc0\x7f", b"NaN,"))
+        elif op == 8:  # whole frames glued into one datagram
+            b += b"".join(rng.choice(corpus) for _ in range(rng.choice((1, 1, 2))))
     return bytes(b)
 
 
@@ -130,6 +164,9 @@ class FuzzReport:
     servo_accepted: int = 0
     servo_rejected: int = 0
     heartbeats: int = 0
+    split_datagrams: int = 0
+    setup_accepted: int = 0
+    setup_refused: int = 0
     seconds: float = 0.0
     by_target: dict[str, int] = field(default_factory=dict)
 
@@ -137,6 +174,19 @@ class FuzzReport:
 def _snapshot(v: RoverVehicle) -> tuple[Any, ...]:
     return (v.mode, v.armed, v.mission_server.mission, dict(v.params), v.executor.state,
             v.mission_server.state, v.state)  # fmt: skip
+
+
+def _judge_setup(
+    msg: Any, armed: bool, key_set: bool, accept_setup: bool, report: FuzzReport
+) -> None:
+    """The runtime's SETUP_SIGNING policy on one fuzzed message, and what it may accept."""
+    decision = setup_signing_decision(msg, 1, 1, armed, key_set, accept_setup=accept_setup)
+    if not decision.accept:
+        report.setup_refused += 1
+        return
+    report.setup_accepted += 1
+    assert not armed and msg.target_system == 1 and msg.target_component in (0, 1)
+    assert msg.get_signed() if key_set else accept_setup, "a SETUP_SIGNING got in unchecked"
 
 
 def run(count: int, seed: int = 0) -> FuzzReport:
@@ -153,11 +203,15 @@ def run(count: int, seed: int = 0) -> FuzzReport:
         if i % 2000 == 0:
             vehicle = RoverVehicle()
             use_key = (i // 2000) % 2 == 1
+            accept_setup = (i // 4000) % 2 == 1  # --accept-signing-setup, with and without a key
             parser = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
             parser.robust_parsing = True  # as mavutil's connections, the runtime's, set it
             if use_key:
                 parser.signing.secret_key = KEY
-                parser.signing.allow_unsigned_callback = allow_unsigned
+                # Every other keyed block as the runtime's link: SETUP_SIGNING let through.
+                runtime_link = (i // 8000) % 2 == 1
+                callback = allow_unsigned_or_setup if runtime_link else allow_unsigned
+                parser.signing.allow_unsigned_callback = callback
                 parser.signing.timestamp = signing_timestamp(time.time())
             corpus = signed if use_key else plain
             next_beat = now
@@ -167,16 +221,28 @@ def run(count: int, seed: int = 0) -> FuzzReport:
         before = _snapshot(vehicle)
         if target == "mavlink":
             data = mutate(rng, rng.choice(corpus), corpus)
-            parser.buf, parser.buf_index = bytearray(), 0  # each datagram parsed on its own
-            parser.expected_length = 8
-            msgs = parser.parse_buffer(bytearray(data)) or []
+            datagrams = [data]
+            if len(data) > 1 and rng.random() < 0.1:  # one frame split across two datagrams
+                cut = rng.randrange(1, len(data))
+                datagrams = [data[:cut], data[cut:]]
+                report.split_datagrams += 1
+            msgs = []
+            for datagram in datagrams:
+                parsed = parse_datagram(parser, datagram)  # as the runtime's link parses them
+                for msg in parsed:
+                    if msg.get_type() != "BAD_DATA":
+                        assert bytes(msg.get_msgbuf()) in datagram, "a frame spanned datagrams"
+                msgs += parsed
             good = [m for m in msgs if m.get_type() != "BAD_DATA"]
             report.mavlink_rejected += len(msgs) - len(good)
             if not good:
                 assert _snapshot(vehicle) == before, "a refused frame changed the vehicle"
             for msg in good:
                 report.mavlink_messages += 1
-                vehicle.handle(msg, now)
+                if msg.get_type() == "SETUP_SIGNING":
+                    _judge_setup(msg, vehicle.armed, use_key, accept_setup, report)
+                else:
+                    vehicle.handle(msg, now)
         elif target == "json":
             data = mutate(rng, rng.choice(json_corpus), json_corpus)
             try:

@@ -1,24 +1,28 @@
 """Fuzzed input against the runtime's parsers and state machines.
 
 * ``test_100k_mutated_inputs``: the loop of ``tests/fuzz/fuzz_inputs.py`` over 100 000 mutated
-  MAVLink frames (plain and signed), JSON state replies and servo packets.
+  MAVLink frames (plain and signed, frames glued in one datagram and cut across two), JSON
+  state replies and servo packets.
 * hypothesis: well-formed MAVLink messages with arbitrary field values (what survives the CRC
-  and reaches the state machines), and invalid mission items, each of which must get its
-  MAV_MISSION_RESULT and leave the stored mission as it was.
+  and reaches the state machines), SETUP_SIGNINGs with arbitrary fields, unsigned or signed
+  with the key or another one, against the signing policy, and invalid mission items, each of
+  which must get its MAV_MISSION_RESULT and leave the stored mission as it was.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from typing import Any
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from protocols.geo import DEFAULT_ORIGIN
-from protocols.mavlink import mavlink2
+from protocols.mavlink import mavlink2, signing_timestamp
+from runtime.signing import allow_unsigned_or_setup, setup_signing_decision
 from runtime.vehicle import RoverVehicle
-from tests.fuzz.fuzz_inputs import run
+from tests.fuzz.fuzz_inputs import KEY, run
 from tests.runtime.test_vehicle import of, state, upload, wire
 
 FUZZ_COUNT = 100_000
@@ -32,6 +36,9 @@ def test_100k_mutated_inputs() -> None:
     assert report.mavlink_messages > 1000 and report.mavlink_rejected > 10 * 1000
     assert report.states_accepted > 100 and report.states_rejected > 1000
     assert report.servo_accepted > 100 and report.servo_rejected > 1000
+    assert report.split_datagrams > 1000  # frames cut across two datagrams, parsed apart
+    # SETUP_SIGNINGs reach the policy; it accepts some (run() checks each was allowed to be).
+    assert report.setup_accepted > 10 and report.setup_refused > 100
     # One per simulated second, each up to one 0.05 s step late (the vehicle polls per input).
     assert report.heartbeats >= FUZZ_COUNT * 0.05 / 1.05
 
@@ -85,6 +92,47 @@ def test_arbitrary_well_formed_messages_never_break_the_vehicle(msgs: list[Any])
     for name, value in v.params.items():  # nothing out of range got in
         spec = next(p for p in v.settings.parameters if p.name == name)
         assert spec.low <= value <= spec.high and math.isfinite(value)
+
+
+SIGNERS = st.sampled_from([None, "key", "other"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    TARGET, TARGET, st.binary(min_size=32, max_size=32) | st.just(bytes(32)),
+    st.integers(0, 2**64 - 1), SIGNERS, st.booleans(), st.booleans(),
+)  # fmt: skip
+def test_setup_signing_gets_in_only_signed_or_when_allowed(
+    target: int, component: int, new_key: bytes, stamp: int, signer: str | None,
+    armed: bool, accept_setup: bool,
+) -> None:  # fmt: skip
+    """Any SETUP_SIGNING, through the runtime's parser and policy: with a key it is taken
+    only when signed with that key, without one only with --accept-signing-setup, never while
+    armed or addressed elsewhere, and the all-zero key only turns an existing key off."""
+    sender = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+    if signer is not None:
+        sender.signing.secret_key = KEY if signer == "key" else bytes(32 * [0x5A])
+        sender.signing.sign_outgoing = True
+        sender.signing.timestamp = signing_timestamp(time.time())
+    frame = bytes(mavlink2.MAVLink_setup_signing_message(target, component, new_key, stamp)
+                  .pack(sender))  # fmt: skip
+    for key_set in (False, True):
+        parser = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+        if key_set:
+            parser.signing.secret_key = KEY
+            parser.signing.allow_unsigned_callback = allow_unsigned_or_setup
+            parser.signing.timestamp = signing_timestamp(time.time())
+        (msg,) = parser.parse_buffer(bytearray(frame)) or []
+        assert msg.get_type() == "SETUP_SIGNING"  # whatever its signature: the policy judges
+        decision = setup_signing_decision(msg, 1, 1, armed, key_set, accept_setup=accept_setup)
+        allowed = (signer == "key") if key_set else accept_setup
+        expected = (
+            allowed and not armed and target == 1 and component in (0, 1)
+            and (key_set or new_key != bytes(32))
+        )  # fmt: skip
+        assert decision.accept == expected, (decision, key_set)
+        if decision.accept:
+            assert decision.key == (None if new_key == bytes(32) else new_key)
 
 
 def item(seq: int, frame: int = 3, command: int = 16, x: int | None = None, y: int | None = None,

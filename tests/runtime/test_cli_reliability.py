@@ -162,9 +162,22 @@ def test_sim_sitl_and_gcs_refuse_bad_arguments(
 @pytest.mark.parametrize(
     ("module", "options"),
     [
-        ("runtime.cli", ["--gcs", "--vehicle", "--home", "--state-dir", "--signing-key"]),
+        (
+            "runtime.cli",
+            [
+                "--gcs",
+                "--vehicle",
+                "--home",
+                "--state-dir",
+                "--signing-key",
+                "--accept-signing-setup",
+            ],
+        ),
         ("sim_vehicle.cli", ["--host", "--port", "--start-x"]),
-        ("sim_vehicle.sitl", ["--gcs", "--state-dir", "--signing-key", "--start-yaw"]),
+        (
+            "sim_vehicle.sitl",
+            ["--gcs", "--state-dir", "--signing-key", "--accept-signing-setup", "--start-yaw"],
+        ),
         ("ground_station.cli", ["--connect", "--timeout", "--retries", "--signing-key"]),
     ],
 )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import random
 import subprocess
 import sys
@@ -45,6 +47,68 @@ def test_atomic_write_sets_the_mode_before_any_byte_is_written(tmp_path: Path) -
     path = tmp_path / "key"
     atomic_write(path, b"secret", 0o600)
     assert path.stat().st_mode & 0o777 == 0o600 and path.read_bytes() == b"secret"
+
+
+def leftovers(directory: Path) -> list[str]:
+    return sorted(p.name for p in directory.iterdir() if p.name.endswith(".tmp"))
+
+
+def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two failures that happen as root too (root ignores permission bits, so a read-only
+    directory proves nothing here): a full disk (os.write raising ENOSPC, as it would) and a
+    directory where the file should go (rename(2) onto a directory fails with EISDIR)."""
+    path = tmp_path / "mission.json"
+    atomic_write(path, b"old")
+
+    def full(fd: int, data: Any) -> int:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with monkeypatch.context() as m:
+        m.setattr(os, "write", full)
+        with pytest.raises(OSError, match="No space left"):
+            atomic_write(path, b"new")
+    assert path.read_bytes() == b"old" and leftovers(tmp_path) == []
+    (tmp_path / "dir").mkdir()
+    with pytest.raises(IsADirectoryError):
+        atomic_write(tmp_path / "dir", b"new")
+    assert leftovers(tmp_path) == []
+
+
+def test_the_first_failed_write_turns_persistence_off(tmp_path: Path) -> None:
+    store = StateStore(tmp_path / "s")
+    store.prepare()
+    assert store.write_failure is None and store.take_write_failure() is None
+    assert store.save_mission(items(2))
+    store.mission_path.unlink()
+    store.mission_path.mkdir()  # the rename onto it fails, even for root
+    assert not store.save_mission(items(3))
+    failure = store.take_write_failure()
+    assert failure is not None and failure.path == store.mission_path
+    assert str(failure) == f"cannot write {store.mission_path}: Is a directory"
+    assert store.take_write_failure() is None  # reported once
+    assert not store.save_params({"WP_BOX_M": 0.7})  # off: not even tried
+    assert not store.params_path.exists() and leftovers(store.directory) == []
+
+
+def test_prepare_refuses_a_file_but_runs_on_without_a_directory(tmp_path: Path) -> None:
+    """A --state-dir that is a file holds no state that could be read: refused. One that
+    cannot be created (its parent is a file: ENOTDIR, as root too) holds nothing to read:
+    the store works without persistence."""
+    a_file = tmp_path / "file"
+    a_file.write_text("")
+    with pytest.raises(StateFileError, match="is not a directory"):
+        StateStore(a_file).prepare()
+    store = StateStore(a_file / "state")
+    store.prepare()
+    assert store.write_failure is not None and store.write_failure.reason == "Not a directory"
+    assert store.load_mission() is None and store.load_params() == {}
+    assert store.load_signing_timestamp() == 0
+    assert not store.save_mission(items(1)) and not store.save_signing_timestamp(5)
+    ready = StateStore(tmp_path / "fine")
+    ready.prepare()
+    assert ready.write_failure is None and list(ready.directory.iterdir()) == []
 
 
 WRITER = """
@@ -150,3 +214,56 @@ def test_sigkill_mid_upload_keeps_the_previous_or_the_new_mission_whole(
                 stop(proc)
             gcs.close()
     assert "new" in outcomes and "old" in outcomes, outcomes
+
+
+@pytest.mark.slow
+def test_the_runtime_runs_on_when_saving_fails(p_controller_onnx: Path, tmp_path: Path) -> None:
+    """mission.json turned into a directory under the running runtime: the upload is still
+    accepted and flown from memory, the GCS gets one STATUSTEXT and stderr one line, a second
+    upload gets neither, and no temporary file is left. A restart then refuses the state it
+    cannot read (exit 2) rather than flying without it."""
+    state = tmp_path / "state"
+    gcs = Gcs()
+    sim_port = free_udp_port()
+    proc = start_runtime(p_controller_onnx, sim_port, gcs.port, "--state-dir", str(state))
+    try:
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        (state / "mission.json").mkdir()
+        assert gcs.upload([(2.0, 0.0)]) == 0  # the warning came just before the ACK
+        assert any(m.get_type() == "STATUSTEXT" and "Persistence off" in m.text for m in gcs.seen)
+        assert gcs.upload([(1.0, 0.0), (2.0, 1.0)]) == 0
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=5)
+        gcs.mav.mission_request_list_send(1, 1, 0)
+        assert gcs.wait("MISSION_COUNT").count == 2  # the vehicle has it, in memory
+    finally:
+        code, _, err = stop(proc)
+        gcs.close()
+    assert code == 0, err
+    texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
+    assert texts.count("Persistence off: Is a directory") == 1, texts
+    assert err.count("cannot write") == 1 and "persistence is off" in err, err
+    assert sorted(p.name for p in state.iterdir()) == ["mission.json"]  # no temporary files
+    again = start_runtime(p_controller_onnx, sim_port, free_udp_port(), "--state-dir", str(state))
+    _, err = again.communicate(timeout=60)
+    code = again.returncode
+    assert code == 2 and "cannot read" in err and "mission.json" in err, err
+
+
+@pytest.mark.slow
+def test_the_runtime_starts_without_persistence_when_the_state_dir_cannot_be_made(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """--state-dir below a regular file (mkdir fails with ENOTDIR, as root too): the runtime
+    starts, warns once, and takes commands."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    gcs = Gcs()
+    state = blocker / "state"
+    proc = start_runtime(p_controller_onnx, free_udp_port(), gcs.port, "--state-dir", str(state))
+    try:
+        gcs.wait("STATUSTEXT", lambda m: m.text == "Persistence off: Not a directory", 60)
+        assert gcs.upload([(2.0, 0.0)]) == 0
+    finally:
+        code, _, err = stop(proc)
+        gcs.close()
+    assert code == 0 and err.count(f"cannot write {state}: Not a directory") == 1, err
