@@ -205,9 +205,12 @@ class VehicleLink:
     def _next_message(self) -> Any:
         """One message, or None; a UDP datagram's messages are parsed together, on their own
         (``protocols.mavlink.receive``), and handed out one at a time."""
-        if not self._pending:
-            self._pending.extend(receive(self._conn))
-        return self._pending.popleft() if self._pending else None
+        while not self._pending:
+            messages = receive(self._conn)
+            if messages is None:
+                return None
+            self._pending.extend(messages)
+        return self._pending.popleft()
 
     def from_vehicle(self, msg: Any) -> bool:
         """Whether ``msg`` came from the connected vehicle (any of its components)."""

@@ -17,6 +17,7 @@ import os
 import re
 import socket
 import stat
+from collections.abc import Callable
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ __all__ = [
     "allow_unsigned",
     "command_ack",
     "decode_do_set_mode",
+    "frame_header",
     "heartbeat",
     "mavlink2",
     "mission_result_name",
@@ -127,23 +129,42 @@ def parse_datagram(mav: Any, datagram: bytes) -> list[Any]:
         _reset_parser(mav)
 
 
-def receive(conn: Any) -> list[Any]:
-    """What a pymavlink connection has ready now, [] when nothing is waiting.
+def frame_header(datagram: bytes) -> tuple[int, int, int] | None:
+    """(system id, component id, message id) of the MAVLink 2 frame a datagram starts with,
+    read from its header without parsing or checking it; None if it does not start with one.
 
-    On a UDP link, the messages of one datagram, parsed on its own (:func:`parse_datagram`).
-    On a stream link (TCP, serial) one message, from pymavlink's stream parser, which after a
-    frame whose CRC fails resynchronizes on the next frame start. The connection does the IO;
-    this decides how its bytes become messages, for the runtime and ``ppmc-gcs`` alike.
+    For deciding cheaply what to do with a datagram before paying for its parse: the header is
+    unverified (its CRC and signature are checked by the parse), so it may only ever make the
+    receiver do less.
+    """
+    if len(datagram) < 10 or datagram[0] != mavlink2.PROTOCOL_MARKER_V2:
+        return None
+    return datagram[5], datagram[6], int.from_bytes(datagram[7:10], "little")
+
+
+def receive(conn: Any, admit: Callable[[bytes], bool] | None = None) -> list[Any] | None:
+    """What a pymavlink connection has ready now; None when nothing is waiting.
+
+    On a UDP link, the messages of one datagram, parsed on its own (:func:`parse_datagram`):
+    [] for a datagram that held no whole frame, which is not the same as an empty socket, and
+    for one that ``admit`` refused, which is dropped without being parsed. On a stream link
+    (TCP, serial) one message, from pymavlink's stream parser, which after a frame whose CRC
+    fails resynchronizes on the next frame start (``admit`` is not consulted). The connection
+    does the IO; this decides how its bytes become messages, for the runtime and ``ppmc-gcs``.
     """
     port = getattr(conn, "port", None)
     if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
         data = conn.recv()
-        messages = parse_datagram(conn.mav, data) if data else []
+        if not data:
+            return None
+        if admit is not None and not admit(data):
+            return []
+        messages = parse_datagram(conn.mav, data)
         for msg in messages:
             conn.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
         return messages
     msg = conn.recv_msg()
-    return [] if msg is None else [msg]
+    return None if msg is None else [msg]
 
 
 STATUSTEXT_MAX_CHARS = 50

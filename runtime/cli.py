@@ -39,6 +39,7 @@ import argparse
 import contextlib
 import math
 import signal
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -52,6 +53,7 @@ from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, parse_home
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
     VEHICLE_SYSTEM_ID,
+    frame_header,
     mavlink2,
     read_signing_key,
     receive,
@@ -148,10 +150,10 @@ def wheel_command(action: Any, mapping: ActionMapping) -> tuple[float, float] | 
     return (left, right)
 
 
-MAX_GCS_MESSAGES_PER_PERIOD = 1000
-"""Bounded, so a flood cannot starve the control loop; above what 5 000 frames/s bring in a
-0.1 s period, so such a flood is drained each period rather than left to fill the socket's
-buffer, where the operator's datagrams would be dropped with the flooder's."""
+MAX_GCS_DATAGRAMS_PER_PERIOD = 1000
+"""Bounded, so a flood cannot starve the control loop; above the 500 datagrams that 5 000 a
+second bring in a 0.1 s period, so such a flood is drained each period rather than left to fill
+the socket's buffer, where the operator's datagrams would be dropped with the flooder's."""
 
 
 class _DoublingReport:
@@ -258,13 +260,23 @@ class Runtime:
                 print(f"ppmc-runtime: {text.rstrip(chr(0))}", file=sys.stderr, flush=True)
             self.gcs.mav.send(msg)
 
-    def _gcs_messages(self) -> list[Any]:
+    def _gcs_messages(self, wall: float) -> list[Any]:
         """What the ground-station link brought since the last period; each UDP datagram is
-        parsed on its own (``protocols.mavlink.receive``)."""
+        parsed on its own (``protocols.mavlink.receive``). A datagram from a sender over its
+        reply budget is dropped before it is parsed (its heartbeats excepted), so a flood
+        costs a read and a header check per datagram, and the socket is drained each period
+        instead of overflowing with the operator's datagrams in it."""
+
+        def admit(datagram: bytes) -> bool:
+            header = frame_header(datagram)
+            if header is None or header[2] == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+                return True
+            return self.budget.allow(header[:2], wall)
+
         out: list[Any] = []
-        while len(out) < MAX_GCS_MESSAGES_PER_PERIOD:
-            messages = receive(self.gcs)
-            if not messages:
+        for _ in range(MAX_GCS_DATAGRAMS_PER_PERIOD):
+            messages = receive(self.gcs, admit)
+            if messages is None:
                 break
             for msg in messages:
                 if msg.get_type() == "BAD_DATA":
@@ -275,7 +287,7 @@ class Runtime:
 
     def _handle_gcs(self, now: float, wall: float) -> list[Any]:
         out: list[Any] = []
-        for msg in self._gcs_messages():
+        for msg in self._gcs_messages(wall):
             kind = msg.get_type()
             sender = (msg.get_srcSystem(), msg.get_srcComponent())
             if kind != "HEARTBEAT" and not self.budget.allow(sender, wall):
@@ -420,6 +432,28 @@ class Runtime:
             self.gcs.close()
 
 
+GCS_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+"""Asked of the kernel for a UDP ground-station link. The runtime reads the link once per
+control period; a default buffer (about 200 KB) holds only a few hundred datagrams, so under a
+flood it overflows between two reads and drops the operator's datagrams with the flooder's.
+Linux caps the size at ``net.core.rmem_max``."""
+
+
+def _enlarge_receive_buffer(gcs: Any) -> None:
+    port = getattr(gcs, "port", None)
+    if not (isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM):
+        return
+    with contextlib.suppress(OSError):
+        port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, GCS_RECEIVE_BUFFER_BYTES)
+    granted = port.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+    if granted < GCS_RECEIVE_BUFFER_BYTES:  # Linux reports twice what it was asked for
+        print(
+            f"ppmc-runtime: the ground-station socket got a {granted // 1024} KB receive buffer "
+            "(net.core.rmem_max); a flood may crowd out the operator's datagrams",
+            file=sys.stderr,
+        )
+
+
 def _parse_host_port(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit():
@@ -537,6 +571,7 @@ def main(argv: list[str] | None = None) -> int:
             source_component=VEHICLE_COMPONENT_ID,
             dialect="common",
         )
+        _enlarge_receive_buffer(gcs)
         signing = LinkSigning(
             gcs, store, key, settings.signing_key_file, settings.accept_signing_setup
         )

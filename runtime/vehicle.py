@@ -366,12 +366,13 @@ class RoverVehicle:
             out += self.link_lost(now)
         out += self._check_gcs_failsafe(now if wall_s is None else wall_s)
         if now >= self._next_heartbeat_s:
-            self._next_heartbeat_s = now + self.settings.heartbeat_interval_s
+            interval_s = self.settings.heartbeat_interval_s
+            self._next_heartbeat_s = _next_due(self._next_heartbeat_s, now, interval_s)
             out.append(self.heartbeat())
         for msg_id, stream in self._streams.items():
             if stream.interval_s is None or now < stream.next_s:
                 continue
-            stream.next_s = now + stream.interval_s
+            stream.next_s = _next_due(stream.next_s, now, stream.interval_s)
             msg = self._telemetry(msg_id, now)
             if msg is not None:
                 out.append(msg)
@@ -785,6 +786,15 @@ class RoverVehicle:
                 0.0, 0.0, bearing, bearing, min(65535, round(dist)), 0.0, 0.0, 0.0
             )
         return None
+
+
+def _next_due(due_s: float, now: float, interval_s: float) -> float:
+    """When a periodic message is next due: on its own schedule, so that it goes out at
+    1 / interval on average whatever the polling period (``now + interval`` would round every
+    interval up to the next poll); restarted from ``now`` after a gap of more than one interval.
+    """
+    due_s += interval_s
+    return due_s if due_s > now else now + interval_s
 
 
 def _cm(v_m_s: float) -> int:

@@ -132,7 +132,7 @@ class Gcs:
     def pump(self, timeout_s: float = 0.05) -> list[Any]:
         """Receive for up to ``timeout_s``; sends our own 1 Hz heartbeat while at it."""
         now = time.monotonic()
-        if now - self._last_heartbeat >= 1.0 and self.conn.last_address is not None:
+        if now - self._last_heartbeat >= 1.0 and self.conn.clients:  # udpin: who was heard
             self._last_heartbeat = now
             self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)

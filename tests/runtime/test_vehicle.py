@@ -233,3 +233,17 @@ def test_vehicle_link_loss_holds() -> None:
     assert v.system_status == 5
     v.update(state(), 2.0)
     assert v.system_status == 4
+
+
+def test_streams_keep_their_nominal_rates_whatever_the_polling_period() -> None:
+    """Polled at 10 Hz for 20 s, the 4 Hz streams send 80 messages and the heartbeat 20: each
+    stream runs on its own schedule instead of rounding its interval up to the next poll."""
+    v = RoverVehicle()
+    v.update(state(), 0.0)
+    out: list[Any] = []
+    for i in range(200):
+        now = round(i * 0.1, 6)
+        v.update(state(t=now), now)
+        out += v.poll(now)
+    assert len(of(out, "GLOBAL_POSITION_INT")) == 80
+    assert len(of(out, "HEARTBEAT")) == 20
