@@ -1,0 +1,965 @@
+"""The onboard state estimator: sensor readings in, a :class:`~protocols.state.VehicleState` out.
+
+A real rover knows itself only through its drivers (IMU, wheel encoders, a position fix at its
+own rate and latency, a heading sensor where it has one; :mod:`protocols.sensors`). This turns
+those readings into the state the policy contract reads, so the runtime and the trainer's env
+can build the observation from an estimate rather than from the simulator's exact state. It is
+pure: numpy only, no clock (``now`` is passed in), no I/O, deterministic to the bit.
+
+**The model.** Two filters, split where the physics splits:
+
+- *Tilt* (roll, pitch): a complementary filter. The gyro's Euler-rate kinematics carry it
+  between samples; the accelerometer's gravity direction pulls it back with time constant
+  ``tilt_time_constant_s``, only while ``| |a| - g |`` is under ``accel_gate_m_s2`` (a rover is
+  mostly not accelerating hard; bumps and starts are what the gate keeps out), and its
+  integral learns the x and y gyro biases. The centripetal term of the known speed and yaw
+  rate is removed first; forward acceleration is not (it is brief, and the gate and the time
+  constant bound its effect to a fraction of a degree). Tilt is observable from gravity
+  alone, so it needs no covariance and no replay.
+- *Planar motion* (plus height): an extended Kalman filter on ``[x, y, z, yaw, v, b]``: ENU
+  position, heading, forward speed and the z gyro's bias. It is propagated with the yaw rate
+  from the gyro through the tilt (``yaw' = (q sin(roll) + (r - b) cos(roll)) / cos(pitch)``)
+  and the forward speed along the body's x axis (``x' = v cos(yaw) cos(pitch)``, ...,
+  ``z' = -v sin(pitch)``; pitch is positive nose down, as PyBullet's Euler angles). Its
+  measurements are the encoders' mean wheel speed x wheel radius for ``v`` (noise: the
+  quantization plus a slip allowance of ``wheel_slip_fraction`` of the speed), the fix for
+  ``x, y`` and ``z`` (gated by the Mahalanobis distance of the innovation against chi-square
+  thresholds) and the heading sensor for ``yaw`` (innovation wrapped, gated the same way).
+  The gyro bias is observable from fixes or headings while the rover moves, so the filter
+  learns it and dead-reckons on the corrected rate when fixes stop.
+
+Body velocity is ``(v, 0, 0)``: skid-steer lateral slip is not modelled (it is a random walk
+of the position, ``position_random_walk_m_sqrt_s``), nor is the wheels' effective rolling radius
+(sinkage on soft ground scales the encoders' speed; that error goes straight into dead
+reckoning, and fixes absorb it).
+
+**Latency.** A fix is valid at ``t_m`` but arrives later. The filter keeps ``history_s`` of
+steps (time, inputs, the measurements accepted there, the posterior state and covariance); a
+measurement valid at ``t_m`` is applied at ``t_m`` (splitting the step it falls in) and the later
+steps are propagated again, their measurements re-applied. A measurement older than the history,
+or valid in the future (beyond ``max_future_s``), is refused and counted. Encoders and headings
+take the same path, so any sensor may be stamped before the latest IMU sample. The returned
+state is the newest step's mean carried forward to ``now`` (at most ``max_reading_age_s``) on
+its inputs, so its ``time_s`` is the caller's clock.
+
+**Cost.** A step is a 6x6 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
+The history is capped at ``max_history_steps``, which bounds the worst call.
+
+**Robustness.** Every refusal is counted by reason in :attr:`Estimator.health` (the names are
+below). NaN fields are dropped and the rest of the reading used; a reading whose arrival time,
+or a sensor whose own time, does not increase is refused; a fix or heading outside the gate is
+rejected (after ``reset_after_rejections`` in a row the filter follows the sensor instead: it
+has moved, as after a base station's relocation or a datum change); with no fix the filter
+dead-reckons on IMU and encoders while the covariance grows, which is what lets a true fix pass
+the gate after a long outage. With no gyro the yaw rate comes from the wheel differential (``r
+(w_r - w_l) / track``, trusted to ``encoder_yaw_rate_fraction``), or is held. Without a heading
+sensor or a reset pose the heading starts unknown and is set from the course over ground between
+two fixes ``course_init_distance_m`` apart while driving straight; until then position is a
+random walk around the fixes (dead reckoning along a guessed heading would run the wrong way and
+be gated out), and position innovations leave the heading alone.
+
+Count names: ``reading_*`` (the arrival time: ``time_nan``, ``from_future``, ``too_old``,
+``time_repeated``, ``time_backwards``), the same suffixes for ``imu_``, ``encoders_``, ``fix_``
+and ``heading_``; ``imu_missing``, ``encoders_missing`` (readings without them); ``imu_nan``,
+``encoders_nan``, ``encoders_implausible``, ``fix_nan``, ``heading_nan``, ``torques_nan``
+(fields dropped); ``fix_accepted``, ``fix_rejected``, ``fix_z_rejected``, ``fix_reset``,
+``heading_accepted``, ``heading_rejected``, ``heading_reset``, ``course_init``,
+``yaw_rate_from_encoders``, ``yaw_rate_held``, ``numeric_fault``, ``now_nan``, ``now_backwards``,
+``resets``.
+
+Unusable reasons (:attr:`EstimatorHealth.reasons`, all must be absent for ``usable``):
+``not_started`` (no IMU sample yet), ``no_imu`` (none for ``imu_timeout_s``), ``heading_unknown``,
+``heading_std``, ``position_std``, ``no_fix`` (none accepted for ``max_fix_gap_s`` while
+``fix_expected``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from types import MappingProxyType
+
+import numpy as np
+import numpy.typing as npt
+
+from protocols.sensors import SensorReading
+from protocols.state import Vec3, Vec4, VehicleState, wrap_angle
+
+Array = npt.NDArray[np.float64]
+
+# State indices.
+_X, _Y, _Z, _YAW, _V, _B = range(6)
+_N = 6
+_EPS_S = 1e-9
+"""Two times this close are the same instant (fixes stamped on IMU ticks, up to rounding)."""
+_YAW_UNKNOWN_STD_RAD = 1.0
+"""A heading this uncertain is unknown: position innovations do not steer it (a linearization
+that far off would teach the filter a wrong heading with confidence)."""
+_MAX_TILT_RAD = math.radians(85.0)
+"""Pitch clamp for the Euler kinematics (1 / cos(pitch)); the rover rolls over at 60 deg."""
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """Noise figures, gates, time windows and the limits of a usable estimate."""
+
+    # --- the robot ---
+    wheel_radius_m: float = 0.1  # CLOVER (sim_vehicle/settings.py)
+    track_m: float = 0.42  # CLOVER's left-to-right wheel centres (sim_vehicle/settings.py)
+    gravity_m_s2: float = 9.81  # Earth, the simulator's default; 1.62 on the Moon
+    max_wheel_speed_rad_s: float = 6.0  # 3x CLOVER's 2 rad/s motor limit: faster is a glitch
+    # --- IMU ---
+    gyro_noise_rad_s_sqrt_hz: float = 5e-4  # 0.005 rad/s per sample at 100 Hz: MEMS class
+    # (BMI088 datasheet 0.014 deg/s/sqrt(Hz) = 2.4e-4, doubled for motor vibration)
+    gyro_bias_std_rad_s: float = 0.01  # initial zero-rate offset: datasheets' +-0.5 deg/s
+    gyro_bias_random_walk_rad_s_sqrt_s: float = 1e-4  # bias instability, a few deg/h
+    tilt_time_constant_s: float = 1.0  # gyro below ~1 s, accelerometer gravity above
+    accel_gate_m_s2: float = 0.5  # 5 % of g: the accelerometer corrects tilt only near 1 g
+    tilt_bias_time_constant_s: float = 20.0  # x, y gyro biases learned over ~20 s: slower
+    # than the tilt, so a start's forward acceleration barely reaches them
+    # --- motion model ---
+    speed_random_walk_m_s_sqrt_s: float = 0.5  # CLOVER reaches 0.2 m/s in ~0.1 s
+    position_random_walk_m_sqrt_s: float = 0.01  # skid-steer lateral slip, unmodelled
+    height_random_walk_m_sqrt_s: float = 0.01  # terrain under the chassis beyond pitch x speed
+    initial_speed_std_m_s: float = 0.5  # unknown start: 2.5x top speed
+    initial_position_std_m: float = 100.0  # unknown start: the first fix sets it
+    # --- encoders ---
+    encoder_speed_std_rad_s: float = 0.05  # 4096 counts/rev differenced at 100 Hz:
+    # a 0.15 rad/s step, / sqrt(12)
+    wheel_slip_fraction: float = 0.05  # slip allowance: ground speed within ~5 % of wheel speed
+    encoder_yaw_rate_fraction: float = 0.5  # skid-steer turns at 50-100 % of r dw / track
+    # --- yaw rate without a gyro ---
+    gyro_hold_s: float = 0.05  # a gyro sample stands for the yaw rate this long (5 samples)
+    held_yaw_rate_std_rad_s: float = 0.2  # a held rate drifts by CLOVER's turn rates' order
+    # --- fixes and headings ---
+    min_fix_std_m: float = 0.005  # floor on a receiver's claim: RTK is 1-2 cm at best
+    fix_gate_chi2: float = 13.82  # chi-square, 2 degrees of freedom: 1 in 1000 true fixes out
+    fix_z_gate_chi2: float = 10.83  # chi-square, 1 degree of freedom, 1 in 1000
+    min_heading_std_rad: float = 0.002  # floor: dual-antenna GNSS is ~0.1 deg at best
+    heading_gate_chi2: float = 10.83  # chi-square, 1 degree of freedom, 1 in 1000
+    reset_after_rejections: int = 10  # 1 s of 10 Hz fixes all disagreeing: the sensor moved
+    course_init_distance_m: float = 0.5  # course from 2 fixes this far apart: 1.5 cm noise
+    # gives ~2.5 deg
+    course_init_max_turn_rad: float = 0.3  # ... while the gyro saw it turn less (17 deg: a
+    # steady arc's chord is its mean heading; more, and turns in place or S-bends spoil it)
+    # --- time ---
+    history_s: float = 1.0  # fixes up to 1 s late are applied at their time (RTK: 0.1-0.3 s)
+    max_history_steps: int = 256  # caps replay cost: 100 Hz IMU + two 10 Hz sensors is 120/s
+    max_reading_age_s: float = 0.5  # five control periods: an older reading is stale
+    max_future_s: float = 0.01  # clock jitter between the drivers and ``now``
+    # --- reset to a known state ---
+    reset_position_std_m: float = 0.01  # a VehicleState reset: the pose is known to ~1 cm
+    reset_yaw_std_rad: float = 0.01  # ... and ~0.6 deg
+    # --- when the estimate is unusable (what a failsafe reads) ---
+    max_position_std_m: float = 0.5  # the reach box's half-width: beyond it waypoints mislead
+    max_heading_std_rad: float = 0.17  # 10 deg
+    fix_expected: bool = True  # the profile has a position sensor
+    max_fix_gap_s: float = 10.0  # 2 m at top speed without a fix: pause the mission
+    imu_timeout_s: float = 0.5  # five control periods without a gyro
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "fix_expected":
+                if not isinstance(value, bool):
+                    raise ValueError(f"estimator fix_expected must be a bool, got {value!r}")
+            elif f.name in ("reset_after_rejections", "max_history_steps"):
+                minimum = 0 if f.name == "reset_after_rejections" else 2
+                if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+                    raise ValueError(
+                        f"estimator {f.name} must be an integer >= {minimum}, got {value!r}"
+                    )
+            elif isinstance(value, bool) or not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
+                raise ValueError(
+                    f"estimator {f.name} must be a positive finite number, got {value!r}"
+                )
+        if self.course_init_max_turn_rad >= math.pi:
+            raise ValueError(
+                "estimator course_init_max_turn_rad must be under pi, got "
+                f"{self.course_init_max_turn_rad!r}"
+            )
+        if self.max_reading_age_s > self.history_s:
+            raise ValueError(
+                f"estimator max_reading_age_s ({self.max_reading_age_s}) must not exceed "
+                f"history_s ({self.history_s}): a reading it accepts must land in the history"
+            )
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A known pose to reset to; ``yaw_rad=None``: heading unknown (set from the course)."""
+
+    time_s: float
+    position_m: Vec3
+    yaw_rad: float | None = None
+    position_std_m: float = 0.01
+    yaw_std_rad: float = 0.01
+
+
+@dataclass(frozen=True)
+class EstimatorHealth:
+    """How far to trust the estimate, and what the estimator refused (``counts`` by reason)."""
+
+    counts: Mapping[str, int]
+    position_std_m: float  # horizontal, along the worst axis
+    heading_std_rad: float
+    speed_std_m_s: float
+    gyro_bias_rad_s: float
+    since_fix_s: float  # since the valid time of the newest accepted fix (inf: never)
+    since_imu_s: float  # since the newest gyro sample (inf: never)
+    usable: bool
+    reasons: tuple[str, ...]  # why not usable (empty when usable)
+
+
+_Measurement = tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]
+"""(state indices, values, variances) of a direct observation of state components."""
+
+
+class _Step:
+    """One instant of the history: the yaw-rate input over the interval ending here
+    (``offset + gain * (gyro_z - b)``; a fallback's rate error of variance ``rate_var`` is
+    correlated over about a second, so the heading's variance grows by ``rate_var x dt``),
+    the pitch the speed was resolved with, the measurements accepted here, the posterior."""
+
+    __slots__ = ("gain", "gyro_z", "meas", "offset", "p", "pitch", "rate_var", "t", "x")
+
+    def __init__(
+        self,
+        t: float,
+        offset: float,
+        gain: float,
+        gyro_z: float,
+        rate_var: float,
+        pitch: float,
+        x: Array,
+        p: Array,
+    ) -> None:
+        self.t = t
+        self.offset = offset
+        self.gain = gain
+        self.gyro_z = gyro_z
+        self.rate_var = rate_var
+        self.pitch = pitch
+        self.meas: list[_Measurement] = []
+        self.x = x
+        self.p = p
+
+
+def _finite(values: tuple[float, ...]) -> bool:
+    return all(map(math.isfinite, values))
+
+
+class Estimator:
+    """Feed it every :class:`~protocols.sensors.SensorReading` with the current time; it
+    returns the estimated :class:`~protocols.state.VehicleState` at ``now``."""
+
+    def __init__(self, settings: EstimatorSettings | None = None) -> None:
+        self.settings = settings if settings is not None else EstimatorSettings()
+        self._counts: dict[str, int] = {}
+        s = self.settings
+        self._q_pos = s.position_random_walk_m_sqrt_s**2
+        self._q_z = s.height_random_walk_m_sqrt_s**2
+        self._q_gyro = s.gyro_noise_rad_s_sqrt_hz**2
+        self._q_v = s.speed_random_walk_m_s_sqrt_s**2
+        self._q_b = s.gyro_bias_random_walk_rad_s_sqrt_s**2
+        self._now = -math.inf
+        self._roll = self._pitch = 0.0
+        self._tilt_known = False
+        self._tilt_bias = (0.0, 0.0)
+        self._wheels: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._torques: Vec4 = (0.0, 0.0, 0.0, 0.0)
+        self._fix_t: float | None = None
+        self._steps: list[_Step] = []
+        self._times: list[float] = []
+        self._started = False
+        self._last_t: dict[str, float] = {}
+        self._gyro: Vec3 | None = None
+        self._gyro_t: float | None = None
+        self._tilt_t: float | None = None
+        self._enc_rate: float | None = None
+        self._enc_t = -math.inf
+        self._rejections = {"fix": 0, "heading": 0}
+        self._anchor: tuple[float, float, float] | None = None  # fix x, y; yaw state there
+        self._reset(None)
+
+    # ----------------------------------------------------------------------------- public
+
+    def reset(self, at: VehicleState | Pose | None = None) -> None:
+        """Forget everything but the counts and start again: from a known state (the
+        simulator's, at a restart), from a pose (a surveyed start), or unknown (``None``).
+
+        Raises ValueError for a non-finite state or pose: this is code, not wire data.
+        """
+        self._count("resets")
+        self._reset(at)
+
+    def update(self, reading: SensorReading, now: float) -> VehicleState:
+        """Use what is good in ``reading`` and return the estimate at ``now``."""
+        if not math.isfinite(now) or now < self._now:
+            self._count("now_nan" if not math.isfinite(now) else "now_backwards")
+            return self._output(self._now)
+        self._now = now
+        t = reading.time_s
+        if self._check_time("reading", t, now, now - self.settings.max_reading_age_s):
+            self._last_t["reading"] = t
+            self._use_imu(reading, now)
+            self._use_encoders(reading, now)
+            self._use_fix(reading, now)
+            self._use_heading(reading, now)
+            torques = reading.wheel_torques_nm
+            if torques is not None:
+                if _finite(torques):
+                    self._torques = torques
+                else:
+                    self._count("torques_nan")
+                    self._torques = (0.0, 0.0, 0.0, 0.0)
+            else:
+                self._torques = (0.0, 0.0, 0.0, 0.0)
+            head = self._steps[-1]
+            if not (math.isfinite(float(head.x.sum())) and math.isfinite(float(head.p.sum()))):
+                # Unreachable with finite inputs and positive noise floors; if it ever happens,
+                # an unknown estimate (unusable, so the failsafe acts) beats a poisoned one.
+                self._count("numeric_fault")
+                self._reset(None)
+        return self._output(now)
+
+    @property
+    def health(self) -> EstimatorHealth:
+        """The estimate's uncertainty and usability at the last ``now``, and the counts."""
+        s = self.settings
+        now = self._now
+        head = self._steps[-1]
+        p = head.p
+        # Largest eigenvalue of the horizontal 2x2 block, in closed form.
+        a, b, c = p[_X, _X], p[_X, _Y], p[_Y, _Y]
+        position_std = math.sqrt(max(0.0, 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)))
+        heading_std = math.sqrt(max(0.0, float(p[_YAW, _YAW])))
+        since_fix = now - self._fix_t if self._fix_t is not None else math.inf
+        since_imu = now - self._gyro_t if self._gyro_t is not None else math.inf
+        reasons: list[str] = []
+        if self._gyro_t is None:
+            reasons.append("not_started")
+        elif since_imu > s.imu_timeout_s:
+            reasons.append("no_imu")
+        if heading_std > _YAW_UNKNOWN_STD_RAD:
+            reasons.append("heading_unknown")
+        elif heading_std > s.max_heading_std_rad:
+            reasons.append("heading_std")
+        if position_std > s.max_position_std_m:
+            reasons.append("position_std")
+        if s.fix_expected and since_fix > s.max_fix_gap_s:
+            reasons.append("no_fix")
+        return EstimatorHealth(
+            counts=MappingProxyType(dict(self._counts)),
+            position_std_m=position_std,
+            heading_std_rad=heading_std,
+            speed_std_m_s=math.sqrt(max(0.0, float(p[_V, _V]))),
+            gyro_bias_rad_s=float(head.x[_B]),
+            since_fix_s=since_fix,
+            since_imu_s=since_imu,
+            usable=not reasons,
+            reasons=tuple(reasons),
+        )
+
+    # ----------------------------------------------------------------------------- setup
+
+    def _reset(self, at: VehicleState | Pose | None) -> None:
+        s = self.settings
+        x = np.zeros(_N)
+        diag = [
+            s.initial_position_std_m**2,
+            s.initial_position_std_m**2,
+            s.initial_position_std_m**2,
+            math.pi**2,
+            s.initial_speed_std_m_s**2,
+            s.gyro_bias_std_rad_s**2,
+        ]
+        self._roll = self._pitch = 0.0
+        self._tilt_known = False
+        self._tilt_bias = (0.0, 0.0)
+        self._wheels = (0.0, 0.0, 0.0, 0.0)
+        self._torques = (0.0, 0.0, 0.0, 0.0)
+        self._fix_t = None
+        t0 = -math.inf
+        if isinstance(at, VehicleState):
+            if not at.is_finite():
+                raise ValueError(f"estimator reset state must be finite, got {at!r}")
+            x[:] = (*at.position_m, wrap_angle(at.yaw_rad), at.velocity_body_m_s[0], 0.0)
+            diag[:5] = [s.reset_position_std_m**2] * 3 + [s.reset_yaw_std_rad**2, 0.05**2]
+            self._roll, self._pitch, self._tilt_known = at.roll_rad, at.pitch_rad, True
+            self._wheels = at.wheel_speeds_rad_s
+            t0 = self._fix_t = at.time_s
+        elif isinstance(at, Pose):
+            values = (at.time_s, *at.position_m, at.position_std_m, at.yaw_std_rad)
+            if not _finite(values) or at.position_std_m <= 0 or at.yaw_std_rad <= 0:
+                raise ValueError(f"estimator reset pose must be finite, stds > 0, got {at!r}")
+            if at.yaw_rad is not None and not math.isfinite(at.yaw_rad):
+                raise ValueError(f"estimator reset yaw must be finite or None, got {at!r}")
+            x[:3] = at.position_m
+            diag[:3] = [at.position_std_m**2] * 3
+            if at.yaw_rad is not None:
+                x[_YAW] = wrap_angle(at.yaw_rad)
+                diag[_YAW] = at.yaw_std_rad**2
+            t0 = self._fix_t = at.time_s
+        elif at is not None:
+            raise ValueError(f"estimator reset takes a VehicleState, a Pose or None, got {at!r}")
+        self._steps = [_Step(t0, 0.0, 0.0, 0.0, 0.0, self._pitch, x, np.diag(diag))]
+        self._times = [t0]
+        self._started = at is not None
+        self._now = t0 if at is not None else -math.inf
+        self._last_t = {}
+        self._gyro = None
+        self._gyro_t = None
+        self._tilt_t = None
+        self._enc_rate = None
+        self._enc_t = -math.inf
+        self._rejections = {"fix": 0, "heading": 0}
+        self._anchor = None
+
+    def _count(self, reason: str) -> None:
+        self._counts[reason] = self._counts.get(reason, 0) + 1
+
+    def _check_time(self, kind: str, t: float, now: float, oldest: float) -> bool:
+        """Whether ``t`` is finite, not in the future, not older than ``oldest`` and after the
+        last accepted time of its kind; counts the reason when not."""
+        if not math.isfinite(t):
+            self._count(f"{kind}_time_nan")
+            return False
+        if t > now + self.settings.max_future_s:
+            self._count(f"{kind}_from_future")
+            return False
+        if t < oldest:
+            self._count(f"{kind}_too_old")
+            return False
+        last = self._last_t.get(kind)
+        if last is not None and t <= last:
+            self._count(f"{kind}_time_repeated" if t == last else f"{kind}_time_backwards")
+            return False
+        return True
+
+    def _start(self, t: float) -> None:
+        """Anchor an unstarted filter's clock at the first time a sensor reports."""
+        if not self._started:
+            self._started = True
+            head = self._steps[0]
+            head.t = t
+            self._times[0] = t
+
+    # ----------------------------------------------------------------------------- sensors
+
+    def _use_imu(self, reading: SensorReading, now: float) -> None:
+        imu = reading.imu
+        if imu is None:
+            self._count("imu_missing")
+            return
+        if not self._check_time("imu", imu.time_s, now, now - self.settings.max_reading_age_s):
+            return
+        gyro_ok, accel_ok = _finite(imu.gyro_rad_s), _finite(imu.accel_m_s2)
+        if not (gyro_ok and accel_ok):
+            self._count("imu_nan")
+            if not (gyro_ok or accel_ok):
+                return
+        t = imu.time_s
+        self._last_t["imu"] = t
+        self._start(t)
+        self._update_tilt(t, imu.gyro_rad_s if gyro_ok else None, imu.accel_m_s2, accel_ok)
+        if gyro_ok:
+            self._gyro, self._gyro_t = imu.gyro_rad_s, t
+            if t > self._steps[-1].t + _EPS_S:
+                self._advance(t, self._gyro_input(imu.gyro_rad_s))
+
+    def _update_tilt(self, t: float, gyro: Vec3 | None, accel: Vec3, accel_ok: bool) -> None:
+        """The complementary filter, proportional-integral: the accelerometer's tilt error
+        pulls the angles back (time constant ``tilt_time_constant_s``) and, integrated, learns
+        the x and y gyro biases (``tilt_bias_time_constant_s``), which would otherwise leave
+        a standing error of bias x time constant (0.003 rad/s: 0.17 deg)."""
+        s = self.settings
+        dt = 0.0 if self._tilt_t is None else min(max(t - self._tilt_t, 0.0), s.gyro_hold_s)
+        self._tilt_t = t
+        roll, pitch = self._roll, self._pitch
+        head = self._steps[-1]
+        bias = float(head.x[_B])
+        bx, by = self._tilt_bias
+        if gyro is not None and dt > 0.0:
+            p, q, r = gyro[0] - bx, gyro[1] - by, gyro[2] - bias
+            sr, cr = math.sin(roll), math.cos(roll)
+            tp = math.tan(max(-_MAX_TILT_RAD, min(_MAX_TILT_RAD, pitch)))
+            roll = wrap_angle(roll + (p + (q * sr + r * cr) * tp) * dt)
+            pitch = pitch + (q * cr - r * sr) * dt
+        if accel_ok:
+            v = float(head.x[_V])
+            ax, ay, az = accel
+            if gyro is not None:  # remove the centripetal term: (0, r v, -q v)
+                ay -= (gyro[2] - bias) * v
+                az += (gyro[1] - by) * v
+            if abs(math.sqrt(ax * ax + ay * ay + az * az) - s.gravity_m_s2) < s.accel_gate_m_s2:
+                roll_g = math.atan2(ay, az)
+                pitch_g = math.atan2(-ax, math.hypot(ay, az))
+                if not self._tilt_known:
+                    roll, pitch, self._tilt_known = roll_g, pitch_g, True
+                else:
+                    e_roll, e_pitch = wrap_angle(roll_g - roll), pitch_g - pitch
+                    k = dt / (s.tilt_time_constant_s + dt)
+                    roll = wrap_angle(roll + k * e_roll)
+                    pitch = pitch + k * e_pitch
+                    # Small-tilt mapping: roll error <- x gyro, pitch error <- y gyro.
+                    ki = dt / (s.tilt_time_constant_s * s.tilt_bias_time_constant_s)
+                    limit = s.gyro_bias_std_rad_s * 3.0
+                    bx = max(-limit, min(limit, bx - ki * e_roll))
+                    by = max(-limit, min(limit, by - ki * e_pitch))
+                    self._tilt_bias = (bx, by)
+        self._roll, self._pitch = roll, max(-_MAX_TILT_RAD, min(_MAX_TILT_RAD, pitch))
+
+    def _use_encoders(self, reading: SensorReading, now: float) -> None:
+        s = self.settings
+        enc = reading.encoders
+        if enc is None:
+            self._count("encoders_missing")
+            return
+        if not self._check_time("encoders", enc.time_s, now, now - s.max_reading_age_s):
+            return
+        wheels = list(self._wheels)
+        good: list[bool] = []
+        for i, w in enumerate(enc.wheel_speeds_rad_s):
+            ok = math.isfinite(w) and abs(w) <= s.max_wheel_speed_rad_s
+            if ok:
+                wheels[i] = w
+            good.append(ok)
+        if not all(good):
+            finite = _finite(enc.wheel_speeds_rad_s)
+            self._count("encoders_nan" if not finite else "encoders_implausible")
+        if not any(good):
+            return
+        t = enc.time_s
+        self._last_t["encoders"] = t
+        self._wheels = (wheels[0], wheels[1], wheels[2], wheels[3])
+        left = [w for w, ok in zip(enc.wheel_speeds_rad_s[:2], good[:2], strict=True) if ok]
+        right = [w for w, ok in zip(enc.wheel_speeds_rad_s[2:], good[2:], strict=True) if ok]
+        if not (left and right):
+            return  # one side alone is not the rover's speed in a turn
+        r = s.wheel_radius_m
+        mean_l, mean_r = sum(left) / len(left), sum(right) / len(right)
+        speed = r * 0.5 * (mean_l + mean_r)
+        self._enc_rate = r * (mean_r - mean_l) / s.track_m
+        self._enc_t = t
+        var = (0.5 * r * s.encoder_speed_std_rad_s) ** 2 * (1 / len(left) + 1 / len(right))
+        var += (s.wheel_slip_fraction * speed) ** 2
+        self._start(t)
+        self._measure(t, [((_V,), (speed,), (var,))], None)
+
+    def _use_fix(self, reading: SensorReading, now: float) -> None:
+        s = self.settings
+        fix = reading.fix
+        if fix is None:
+            return
+        oldest = max(now - s.history_s, self._steps[0].t) if self._started else -math.inf
+        if not self._check_time("fix", fix.time_s, now, oldest):
+            return
+        px, py, pz = fix.position_m
+        if not (_finite((px, py, fix.std_m)) and fix.std_m > 0):
+            self._count("fix_nan")
+            return
+        t = fix.time_s
+        self._last_t["fix"] = t
+        var = max(fix.std_m, s.min_fix_std_m) ** 2
+        specs: list[_Measurement] = [((_X, _Y), (px, py), (var, var))]
+        gates = [s.fix_gate_chi2]
+        if math.isfinite(pz):
+            specs.append(((_Z,), (pz,), (var,)))
+            gates.append(s.fix_z_gate_chi2)
+        else:
+            self._count("fix_nan")
+        self._start(t)
+        accepted = self._measure(t, specs, gates)
+        if accepted is None:
+            self._count("fix_too_old")
+            return
+        if accepted[0]:
+            self._count("fix_accepted")
+            self._rejections["fix"] = 0
+            self._fix_t = t if self._fix_t is None else max(self._fix_t, t)
+            if len(accepted) > 1 and not accepted[1]:
+                self._count("fix_z_rejected")
+            self._course_init(t, px, py)
+        else:
+            self._count("fix_rejected")
+            self._rejections["fix"] += 1
+            if 0 < s.reset_after_rejections <= self._rejections["fix"]:
+                self._count("fix_reset")
+                self._follow(t, specs)
+                self._fix_t = t if self._fix_t is None else max(self._fix_t, t)
+                self._rejections["fix"] = 0
+                self._anchor = None
+
+    def _use_heading(self, reading: SensorReading, now: float) -> None:
+        s = self.settings
+        heading = reading.heading
+        if heading is None:
+            return
+        oldest = max(now - s.history_s, self._steps[0].t) if self._started else -math.inf
+        if not self._check_time("heading", heading.time_s, now, oldest):
+            return
+        if not (_finite((heading.yaw_rad, heading.std_rad)) and heading.std_rad > 0):
+            self._count("heading_nan")
+            return
+        t = heading.time_s
+        self._last_t["heading"] = t
+        var = max(heading.std_rad, s.min_heading_std_rad) ** 2
+        spec: _Measurement = ((_YAW,), (wrap_angle(heading.yaw_rad),), (var,))
+        self._start(t)
+        accepted = self._measure(t, [spec], [s.heading_gate_chi2])
+        if accepted is None:
+            self._count("heading_too_old")
+        elif accepted[0]:
+            self._count("heading_accepted")
+            self._rejections["heading"] = 0
+        else:
+            self._count("heading_rejected")
+            self._rejections["heading"] += 1
+            if 0 < s.reset_after_rejections <= self._rejections["heading"]:
+                self._count("heading_reset")
+                self._follow(t, [spec])
+                self._rejections["heading"] = 0
+
+    # ----------------------------------------------------------------------------- filter
+
+    def _gyro_input(self, gyro: Vec3) -> tuple[float, float, float, float]:
+        """(offset, gain, gyro_z, rate_var) of the Euler yaw rate through the current tilt."""
+        cp = math.cos(self._pitch)
+        return (
+            gyro[1] * math.sin(self._roll) / cp,
+            math.cos(self._roll) / cp,
+            gyro[2],
+            0.0,
+        )
+
+    def _held_input(self, t: float) -> tuple[float, float, float, float]:
+        """The yaw-rate input up to ``t`` without a gyro sample there: the last sample while
+        fresh, else the wheel differential, else the last sample (or zero) held, uncertain."""
+        s = self.settings
+        if (
+            self._gyro is not None
+            and self._gyro_t is not None
+            and t - self._gyro_t <= s.gyro_hold_s
+        ):
+            return self._gyro_input(self._gyro)
+        if self._enc_rate is not None and t - self._enc_t <= s.gyro_hold_s:
+            self._count("yaw_rate_from_encoders")
+            rate = self._enc_rate
+            var = (s.encoder_yaw_rate_fraction * rate) ** 2 + self._q_gyro / s.gyro_hold_s
+            return (rate, 0.0, 0.0, var)
+        self._count("yaw_rate_held")
+        held = self._gyro_input(self._gyro) if self._gyro is not None else (0.0, 0.0, 0.0, 0.0)
+        return (held[0], held[1], held[2], s.held_yaw_rate_std_rad_s**2)
+
+    def _mean(self, x: list[float], dt: float, step: _Step, heading_known: bool) -> list[float]:
+        """The motion model's mean over ``dt`` with ``step``'s inputs (midpoint heading); with
+        the heading unknown the rover is not moved: it went somewhere within ``v dt``."""
+        rate = step.offset + step.gain * (step.gyro_z - x[_B])
+        yaw_mid = x[_YAW] + 0.5 * rate * dt
+        vdt = x[_V] * dt
+        horizontal = vdt * math.cos(step.pitch) if heading_known else 0.0
+        return [
+            x[_X] + horizontal * math.cos(yaw_mid),
+            x[_Y] + horizontal * math.sin(yaw_mid),
+            x[_Z] - vdt * math.sin(step.pitch),
+            wrap_angle(x[_YAW] + rate * dt),
+            x[_V],
+            x[_B],
+        ]
+
+    def _propagate(self, x: Array, p: Array, dt: float, step: _Step) -> tuple[Array, Array]:
+        """Mean and covariance over ``dt`` with ``step``'s inputs."""
+        xs = x.tolist()
+        rate = step.offset + step.gain * (step.gyro_z - xs[_B])
+        yaw_mid = xs[_YAW] + 0.5 * rate * dt
+        c_yaw, s_yaw = math.cos(yaw_mid), math.sin(yaw_mid)
+        c_pitch, s_pitch = math.cos(step.pitch), math.sin(step.pitch)
+        known = float(p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2
+        vdt = xs[_V] * dt * c_pitch if known else 0.0
+        xn = np.array(self._mean(xs, dt, step, known))
+        g = step.gain
+        # With the heading unknown the displacement's direction is too: a random walk of
+        # v^2 x 1 s per second, wide enough for the gate (0.1 s at 0.2 m/s: 6 cm against 2 cm).
+        q_pos = self._q_pos if known else self._q_pos + xs[_V] ** 2
+        # The Jacobian, rows x, y, z, yaw, v, b.
+        f = np.array(
+            [
+                [
+                    1.0,
+                    0.0,
+                    0.0,
+                    -vdt * s_yaw,
+                    dt * c_pitch * c_yaw * known,
+                    0.5 * vdt * dt * g * s_yaw,
+                ],
+                [
+                    0.0,
+                    1.0,
+                    0.0,
+                    vdt * c_yaw,
+                    dt * c_pitch * s_yaw * known,
+                    -0.5 * vdt * dt * g * c_yaw,
+                ],
+                [0.0, 0.0, 1.0, 0.0, -dt * s_pitch, 0.0],
+                [0.0, 0.0, 0.0, 1.0, 0.0, -g * dt],
+                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            ]
+        )
+        pn = f @ p @ f.T
+        pn.flat[:: _N + 1] += np.array(
+            [
+                q_pos * dt,
+                q_pos * dt,
+                self._q_z * dt,
+                g * g * self._q_gyro * dt + step.rate_var * dt,
+                self._q_v * dt,
+                self._q_b * dt,
+            ]
+        )
+        # An unknown heading is unknown, not more: keep its variance at most pi^2.
+        if pn[_YAW, _YAW] > math.pi**2:
+            scale = math.pi / math.sqrt(pn[_YAW, _YAW])
+            pn[_YAW, :] *= scale
+            pn[:, _YAW] *= scale
+        return xn, pn
+
+    def _correct(
+        self, x: Array, p: Array, meas: _Measurement, gate: float | None
+    ) -> tuple[Array, Array] | None:
+        """Kalman update with a direct observation; None when gated out.
+
+        The gate reads the joint Mahalanobis distance; the update then takes the components one
+        at a time (the same result for a diagonal noise, without matrix inverses). Each is in
+        Joseph form, which stays symmetric positive semi-definite for any gain, so the gain may
+        leave the heading and the bias alone while the heading is unknown.
+        """
+        idx, values, variances = meas
+        xs = x.tolist()
+        nu = [values[j] - xs[i] for j, i in enumerate(idx)]
+        for j, i in enumerate(idx):
+            if i == _YAW:
+                nu[j] = wrap_angle(nu[j])
+        if len(idx) == 1:
+            d2 = nu[0] * nu[0] / (float(p[idx[0], idx[0]]) + variances[0])
+        else:  # two components (x, y): the 2x2 inverse in closed form
+            i0, i1 = idx
+            s00 = float(p[i0, i0]) + variances[0]
+            s11 = float(p[i1, i1]) + variances[1]
+            s01 = float(p[i0, i1])
+            d2 = (s11 * nu[0] * nu[0] - 2.0 * s01 * nu[0] * nu[1] + s00 * nu[1] * nu[1]) / (
+                s00 * s11 - s01 * s01
+            )
+        if not math.isfinite(d2) or (gate is not None and d2 > gate):
+            return None
+        free = float(p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2
+        for j, i in enumerate(idx):
+            innovation = values[j] - float(x[i])
+            if i == _YAW:
+                innovation = wrap_angle(innovation)
+            col = p[:, i]
+            s = float(col[i]) + variances[j]
+            k = col / s
+            if not free and i != _YAW:
+                k[_YAW] = 0.0
+                k[_B] = 0.0
+            x = x + k * innovation
+            # Joseph: (I - k e_i') P (I - k e_i')' + r k k' = P + k (s k - col)' - col k'
+            p = p + k[:, None] * (s * k - col)[None, :] - col[:, None] * k[None, :]
+        x[_YAW] = wrap_angle(float(x[_YAW]))
+        return x, p
+
+    def _advance(self, t: float, rate_input: tuple[float, float, float, float]) -> None:
+        """Append a step at ``t`` (after the head) with the yaw-rate input over the gap."""
+        head = self._steps[-1]
+        step = _Step(t, *rate_input, self._pitch, head.x, head.p)
+        step.x, step.p = self._propagate(head.x, head.p, t - head.t, step)
+        self._steps.append(step)
+        self._times.append(t)
+        self._prune()
+
+    def _prune(self) -> None:
+        """Keep one step at or before ``now - history_s`` (the base) and everything after."""
+        horizon = self._now - self.settings.history_s
+        cut = bisect.bisect_right(self._times, horizon) - 1
+        cut = max(cut, len(self._steps) - self.settings.max_history_steps)
+        cut = min(cut, len(self._steps) - 1)
+        if cut > 0:
+            del self._steps[:cut]
+            del self._times[:cut]
+
+    def _measure(
+        self, t: float, specs: list[_Measurement], gates: list[float] | None
+    ) -> list[bool] | None:
+        """Apply measurements valid at ``t`` there and re-run the steps after it.
+
+        Each spec is gated by its entry in ``gates`` (None: not gated); a spec after the first
+        is tried only if the first was accepted. Returns which were accepted, or None when
+        ``t`` lies before the history.
+        """
+        if t > self._steps[-1].t + _EPS_S:
+            self._advance(t, self._held_input(t))
+        i = bisect.bisect_left(self._times, t - _EPS_S)
+        if i >= len(self._steps):  # pragma: no cover - t <= head time after the advance
+            i = len(self._steps) - 1
+        existing = abs(self._times[i] - t) <= _EPS_S
+        if existing:
+            x, p = self._steps[i].x, self._steps[i].p
+        elif i == 0:
+            return None
+        else:
+            after = self._steps[i]
+            before = self._steps[i - 1]
+            split = _Step(
+                t,
+                after.offset,
+                after.gain,
+                after.gyro_z,
+                after.rate_var,
+                after.pitch,
+                after.x,
+                after.p,
+            )
+            x, p = self._propagate(before.x, before.p, t - before.t, split)
+        accepted: list[bool] = []
+        applied: list[_Measurement] = []
+        for k, spec in enumerate(specs):
+            if k > 0 and not accepted[0]:
+                accepted.append(False)
+                continue
+            out = self._correct(x, p, spec, gates[k] if gates is not None else None)
+            accepted.append(out is not None)
+            if out is not None:
+                x, p = out
+                applied.append(spec)
+        if not applied:
+            return accepted
+        if existing:
+            step = self._steps[i]
+            step.meas.extend(applied)
+        else:
+            step = split
+            step.meas = applied
+            self._steps.insert(i, step)
+            self._times.insert(i, t)
+        step.x, step.p = x, p
+        self._replay(i + 1)
+        return accepted
+
+    def _replay(self, start: int) -> None:
+        """Propagate again from step ``start`` to the head, re-applying each step's
+        measurements (already accepted: not gated again)."""
+        for j in range(start, len(self._steps)):
+            prev, step = self._steps[j - 1], self._steps[j]
+            x, p = self._propagate(prev.x, prev.p, step.t - prev.t, step)
+            for meas in step.meas:
+                out = self._correct(x, p, meas, None)
+                if out is not None:
+                    x, p = out
+            step.x, step.p = x, p
+
+    def _step_at(self, t: float) -> int:
+        """The index of the first step at or after ``t`` (the head if none)."""
+        return min(bisect.bisect_left(self._times, t - _EPS_S), len(self._steps) - 1)
+
+    def _rebase_at(self, i: int, x: Array, p: Array) -> None:
+        """A discontinuity at step ``i`` (its state replaced by ``x``, ``p``): nothing before it
+        can be re-run, so it becomes the base; the steps after it are propagated again."""
+        del self._steps[:i]
+        del self._times[:i]
+        base = self._steps[0]
+        base.meas = []
+        base.x, base.p = x, p
+        self._replay(1)
+
+    def _follow(self, t: float, specs: list[_Measurement]) -> None:
+        """Give in to a sensor that has disagreed ``reset_after_rejections`` times in a row:
+        at its time ``t``, take its values with its variances, uncorrelated."""
+        i = self._step_at(t)
+        x, p = self._steps[i].x.copy(), self._steps[i].p.copy()
+        for ix, values, variances in specs:
+            for j, value, var in zip(ix, values, variances, strict=True):
+                x[j] = wrap_angle(value) if j == _YAW else value
+                p[j, :] = 0.0
+                p[:, j] = 0.0
+                p[j, j] = var
+        self._rebase_at(i, x, p)
+
+    def _course_init(self, t: float, px: float, py: float) -> None:
+        """While the heading is unknown: set it from the course between two accepted fixes
+        ``course_init_distance_m`` apart, if the gyro saw the rover turn less than
+        ``course_init_max_turn_rad`` in between (the chord then points along the mean heading).
+
+        While unknown, the heading state is the gyro's integral (no measurement steers it), so
+        its change between the fixes is the turn, and the offset to the course applies to it.
+        """
+        i = self._step_at(t)
+        at = self._steps[i]
+        if at.p[_YAW, _YAW] <= _YAW_UNKNOWN_STD_RAD**2:
+            self._anchor = None
+            return
+        s = self.settings
+        yaw_t = float(at.x[_YAW])
+        if self._anchor is None:
+            self._anchor = (px, py, yaw_t)
+            return
+        ax, ay, a_yaw = self._anchor
+        distance = math.hypot(px - ax, py - ay)
+        if distance < s.course_init_distance_m:
+            return
+        turn = wrap_angle(yaw_t - a_yaw)
+        speed = float(at.x[_V])
+        if abs(turn) > s.course_init_max_turn_rad or abs(speed) < 0.02:
+            self._anchor = (px, py, yaw_t)  # turned or stopped: start the chord again
+            return
+        course = math.atan2(py - ay, px - ax) + (math.pi if speed < 0 else 0.0)
+        x, p = at.x.copy(), at.p.copy()
+        x[_YAW] = wrap_angle(course + 0.5 * turn)
+        # Two fixes' noise across the chord, plus half the turn (the chord's own ambiguity).
+        std = 2.0 * math.sqrt(p[_X, _X] + p[_Y, _Y]) / distance + 0.5 * abs(turn) + 0.02
+        p[_YAW, :] = 0.0
+        p[:, _YAW] = 0.0
+        p[_YAW, _YAW] = std**2
+        self._anchor = None
+        self._count("course_init")
+        self._rebase_at(i, x, p)
+
+    # ----------------------------------------------------------------------------- output
+
+    def _output(self, now: float) -> VehicleState:
+        head = self._steps[-1]
+        x = head.x
+        dt = 0.0
+        if math.isfinite(now) and math.isfinite(head.t):
+            dt = min(max(now - head.t, 0.0), self.settings.max_reading_age_s)
+        xs = x.tolist()
+        if dt > 0.0:  # extrapolate the mean on the head's inputs
+            xs = self._mean(xs, dt, head, float(head.p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2)
+        v, yaw, bias = xs[_V], xs[_YAW], xs[_B]
+        cp = math.cos(self._pitch)
+        gyro = self._gyro if self._gyro is not None else (*self._tilt_bias, bias)
+        return VehicleState(
+            time_s=now if math.isfinite(now) else 0.0,
+            position_m=(xs[_X], xs[_Y], xs[_Z]),
+            velocity_world_m_s=(
+                v * cp * math.cos(yaw),
+                v * cp * math.sin(yaw),
+                -v * math.sin(self._pitch),
+            ),
+            velocity_body_m_s=(v, 0.0, 0.0),
+            angular_velocity_body_rad_s=(
+                gyro[0] - self._tilt_bias[0],
+                gyro[1] - self._tilt_bias[1],
+                gyro[2] - bias,
+            ),
+            roll_rad=self._roll,
+            pitch_rad=self._pitch,
+            yaw_rad=wrap_angle(yaw),
+            wheel_speeds_rad_s=self._wheels,
+            wheel_torques_nm=self._torques,
+        )
