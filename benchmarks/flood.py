@@ -86,6 +86,8 @@ from protocols.mavlink import RoverMode, mavlink2  # noqa: E402
 from sim_vehicle.stack import (  # noqa: E402
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
+    Figure,
+    print_figures,
     start_runtime,
     start_sim,
     stop,
@@ -616,7 +618,7 @@ def _fmt(value: float | None, spec: str, unit: str = "") -> str:
     return "n/a" if value is None else f"{value:{spec}}{unit}"
 
 
-def report(f: dict[str, Any], args: argparse.Namespace) -> list[tuple[str, str, str, bool | None]]:
+def report(f: dict[str, Any], args: argparse.Namespace) -> list[Figure]:
     base, flood, fl = f["baseline"], f["flood"], f["flooder"]
     control = f["control"]
     rss_growth = (
@@ -633,7 +635,7 @@ def report(f: dict[str, Any], args: argparse.Namespace) -> list[tuple[str, str, 
     # request for it: the figures are then lower bounds, not judged; the command probes are.
     ambiguous = flood["foreign_param_values"] > 0
     note = " (lower bound)" if ambiguous else ""
-    rows: list[tuple[str, str, str, bool | None]] = [
+    rows: list[Figure] = [
         ("flood sent", _fmt(fl.get("sent_rate"), ".0f", " frames/s") if fl else "n/a",
          f"{args.rate:g} frames/s", None),
         ("heartbeat gap max", _fmt(f["heartbeat_gap_max_s"], ".2f", " s"),
@@ -676,15 +678,6 @@ def report(f: dict[str, Any], args: argparse.Namespace) -> list[tuple[str, str, 
         ("runtime still running", str(f["runtime_alive"]), "True", f["runtime_alive"]),
     ]  # fmt: skip
     return rows
-
-
-def print_rows(rows: list[tuple[str, str, str, bool | None]]) -> None:
-    width = max(len(r[0]) for r in rows)
-    vwidth = max(12, *(len(r[1]) for r in rows))
-    print(f"{'figure':<{width}}  {'value':>{vwidth}}  {'target':>18}  pass")
-    for name, value, target, ok in rows:
-        verdict = "-" if ok is None else ("yes" if ok else "NO")
-        print(f"{name:<{width}}  {value:>{vwidth}}  {target:>18}  {verdict}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -774,7 +767,7 @@ def main(argv: list[str] | None = None) -> int:
         print("operator received: " + ", ".join(f"{k} {v}" for k, v in top))
         print(f"runtime exit {figures['runtime_exit']}; stderr tail: "
               + " | ".join(figures["runtime_stderr_tail"][-3:]))  # fmt: skip
-        print_rows(report(figures, args))
+        print_figures(report(figures, args))
         print(flush=True)
     if args.json is not None:
         record = {"args": {k: str(v) for k, v in vars(args).items()}, "modes": results}

@@ -60,7 +60,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from protocols.mavlink import RoverMode, mavlink2  # noqa: E402
-from sim_vehicle.stack import Gcs, start_runtime, start_sim, stop  # noqa: E402
+from sim_vehicle.stack import (  # noqa: E402
+    Figure,
+    Gcs,
+    print_figures,
+    start_runtime,
+    start_sim,
+    stop,
+)
 
 DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
 TARGET_RSS_GROWTH_MB = 10.0
@@ -321,12 +328,12 @@ def soak_missions(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def report_missions(f: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
+def report_missions(f: dict[str, Any]) -> list[Figure]:
     rss = [r for r in f["rss_mb"] if r is not None]
     growth = rss[-1] - rss[0] if len(rss) >= 2 else None
     slope_kb = float(np.polyfit(np.arange(len(rss)), rss, 1)[0] * 1024) if len(rss) >= 3 else None
     walls = f["mission_wall_s"]
-    rows: list[tuple[str, str, str, bool | None]] = [
+    rows: list[Figure] = [
         ("missions flown", f"{f['missions']} in {f['wall_s']:.0f} s", "-", None),
         ("mission wall time p50 / max",
          f"{np.median(walls):.1f} / {max(walls):.1f} s" if walls else "n/a", "-", None),
@@ -400,14 +407,14 @@ def soak_idle(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
-def report_idle(f: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
+def report_idle(f: dict[str, Any]) -> list[Figure]:
     growth = (
         None
         if None in (f["rss_start_mb"], f["rss_end_mb"])
         else f["rss_end_mb"] - f["rss_start_mb"]
     )
     rates = [w["heartbeat_per_s"] for w in f["windows"]]
-    rows: list[tuple[str, str, str, bool | None]] = [
+    rows: list[Figure] = [
         ("idle seconds", f"{f['seconds']:.0f}", "-", None),
         ("heartbeat rate min / max of windows", f"{min(rates):.2f} / {max(rates):.2f} /s",
          "1 /s", None),
@@ -431,15 +438,6 @@ def report_idle(f: dict[str, Any]) -> list[tuple[str, str, str, bool | None]]:
          f"< {TARGET_RSS_GROWTH_MB:g} MB", growth is not None and growth < TARGET_RSS_GROWTH_MB)
     )  # fmt: skip
     return rows
-
-
-def print_rows(rows: list[tuple[str, str, str, bool | None]]) -> None:
-    width = max(len(r[0]) for r in rows)
-    vwidth = max(12, *(len(r[1]) for r in rows))
-    print(f"{'figure':<{width}}  {'value':>{vwidth}}  {'target':>14}  pass")
-    for name, value, target, ok in rows:
-        verdict = "-" if ok is None else ("yes" if ok else "NO")
-        print(f"{name:<{width}}  {value:>{vwidth}}  {target:>14}  {verdict}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -512,7 +510,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"soak.py: {error}", file=sys.stderr)
         return 1
     print()
-    print_rows(rows)
+    print_figures(rows)
     if args.json is not None:
         args.json.write_text(json.dumps(figures, indent=2, default=str) + "\n")
     return 0

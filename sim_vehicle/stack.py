@@ -199,3 +199,19 @@ def stack(
         results["runtime"] = stop(runtime)
         results["sim"] = stop(sim)
         gcs.close()
+
+
+Figure = tuple[str, str, str, bool | None]
+"""One row of a benchmark's figures: name, value, target, and whether it passed (None: no
+target)."""
+
+
+def print_figures(rows: list[Figure]) -> None:
+    """The benchmarks' figures as an aligned table: figure, value, target, pass."""
+    width = max(len(r[0]) for r in rows)
+    vwidth = max(12, *(len(r[1]) for r in rows))
+    twidth = max(10, *(len(r[2]) for r in rows))
+    print(f"{'figure':<{width}}  {'value':>{vwidth}}  {'target':>{twidth}}  pass")
+    for name, value, target, ok in rows:
+        verdict = "-" if ok is None else ("yes" if ok else "NO")
+        print(f"{name:<{width}}  {value:>{vwidth}}  {target:>{twidth}}  {verdict}")
