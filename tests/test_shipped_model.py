@@ -34,7 +34,7 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
 @pytest.mark.slow
 def test_shipped_policy_drives_a_short_mission_on_an_unseen_map() -> None:
     """Ten start headings, not one: policies of this project have failed up to one trial in
-    ten (stage 3: 317/360 in the model card), so one trial would test luck."""
+    ten (317/360 for an earlier stage: docs/results.md), so one trial would test luck."""
     policy = Policy(MODELS / "clover_ppmc.onnx")
     c = policy.contract
     env = CloverPpmcEnv(PpmcSettings(map="random:7", layout=c.layout_name, recovery=c.recovery))
