@@ -87,7 +87,9 @@ from sim_vehicle.stack import (  # noqa: E402
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
     Figure,
+    free_udp_port,
     print_figures,
+    rss_mb,
     start_runtime,
     start_sim,
     stop,
@@ -136,23 +138,6 @@ FLOOD_MIX: tuple[tuple[str, float], ...] = (
     ("bad CRC", 0.15),
 )
 """What the flooder sends, by share of frames."""
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def rss_mb(pid: int) -> float | None:
-    """VmRSS of a process in MB (None once it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
 
 
 def udp_drops(port: int) -> int | None:

@@ -45,7 +45,6 @@ import argparse
 import json
 import math
 import random
-import socket
 import subprocess
 import sys
 import threading
@@ -63,7 +62,9 @@ from protocols.mavlink import RoverMode, mavlink2  # noqa: E402
 from sim_vehicle.stack import (  # noqa: E402
     Figure,
     Gcs,
+    free_udp_port,
     print_figures,
+    rss_mb,
     start_runtime,
     start_sim,
     stop,
@@ -83,23 +84,6 @@ STREAM_INTERVALS_S = {
 }
 """The runtime's default telemetry (runtime/vehicle.py DEFAULT_STREAM_INTERVALS_S)."""
 MAP_HALF_INSIDE_M = 15.0
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def rss_mb(pid: int) -> float | None:
-    """VmRSS of a process in MB (None once it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    except OSError:
-        return None
-    return None
 
 
 class Drained:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -199,6 +200,24 @@ def stack(
         results["runtime"] = stop(runtime)
         results["sim"] = stop(sim)
         gcs.close()
+
+
+def free_udp_port() -> int:
+    """A port nothing listens on now; each caller takes its own so runs do not collide."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def rss_mb(pid: int) -> float | None:
+    """VmRSS of a process in MB (None once it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        return None
+    return None
 
 
 Figure = tuple[str, str, str, bool | None]

@@ -25,7 +25,8 @@ from ground_station.missions import local_mission
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mavlink import RoverMode, mavlink2
 from protocols.wpl import write_wpl
-from tests.ground_station.helpers import BIN, SimulatedRover, free_udp_port
+from sim_vehicle.stack import free_udp_port
+from tests.ground_station.helpers import BIN, SimulatedRover
 
 from pymavlink import mavutil  # isort: skip
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -10,13 +9,6 @@ from pathlib import Path
 from sim_vehicle.stack import child_env as _env
 
 BIN = Path(sys.executable).parent
-
-
-def free_udp_port() -> int:
-    """A port nothing listens on now; each test takes its own so tests run in any order."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 def gcs_command() -> list[str]:

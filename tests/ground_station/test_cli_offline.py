@@ -11,7 +11,8 @@ import pytest
 from ground_station.cli import _mission_to_upload, build_parser, main, parse_mode
 from ground_station.link import EXIT_TIMEOUT, EXIT_USAGE, GcsError
 from protocols.mavlink import RoverMode
-from tests.ground_station.helpers import free_udp_port, gcs_command, run_gcs
+from sim_vehicle.stack import free_udp_port
+from tests.ground_station.helpers import gcs_command, run_gcs
 
 GOOD_ROW = "0\t1\t3\t16\t0\t0\t0\t0\t35.29\t-111.45\t0\t1"
 

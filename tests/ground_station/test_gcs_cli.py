@@ -24,7 +24,8 @@ from ground_station.missions import local_mission
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mission import MissionItem
 from protocols.wpl import format_wpl, read_wpl
-from tests.ground_station.helpers import SimulatedRover, free_udp_port, gcs_command, run_gcs
+from sim_vehicle.stack import free_udp_port
+from tests.ground_station.helpers import SimulatedRover, gcs_command, run_gcs
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil

@@ -25,8 +25,8 @@ from protocols.geo import DEFAULT_ORIGIN
 from protocols.mission import MissionItem
 from protocols.wpl import read_wpl, write_wpl
 from runtime.persist import StateStore
-from sim_vehicle.stack import start_runtime, stop
-from tests.ground_station.helpers import free_udp_port, run_gcs
+from sim_vehicle.stack import free_udp_port, start_runtime, stop
+from tests.ground_station.helpers import run_gcs
 from tests.lossy_udp_proxy import LossyUdpProxy
 
 pytestmark = pytest.mark.slow

@@ -19,8 +19,14 @@ import ground_station  # noqa: F401  (MAVLink 2 before pymavlink.mavutil loads)
 from ground_station.link import VehicleLink
 from ground_station.settings import GcsSettings
 from protocols.mavlink import VEHICLE_COMPONENT_ID, VEHICLE_SYSTEM_ID, mavlink2, parse_datagram
-from sim_vehicle.stack import GCS_COMPONENT_ID, GCS_SYSTEM_ID, Gcs, start_runtime, stop
-from tests.ground_station.helpers import free_udp_port
+from sim_vehicle.stack import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    Gcs,
+    free_udp_port,
+    start_runtime,
+    stop,
+)
 
 
 def frame(msg: Any, system_id: int = GCS_SYSTEM_ID, component_id: int = GCS_COMPONENT_ID) -> bytes:

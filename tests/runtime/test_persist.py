@@ -16,9 +16,8 @@ import pytest
 
 from protocols.mission import MissionItem
 from runtime.persist import StateFileError, StateStore, atomic_write
-from sim_vehicle.stack import REPO, Gcs, start_runtime, stop, to_e7
+from sim_vehicle.stack import REPO, Gcs, free_udp_port, start_runtime, stop, to_e7
 from sim_vehicle.stack import child_env as _env
-from tests.ground_station.helpers import free_udp_port
 
 
 def items(n: int, lat0: int = 352_900_000) -> list[MissionItem]:

@@ -30,8 +30,8 @@ from runtime.signing import (
     SetupRefusals,
     setup_signing_decision,
 )
-from sim_vehicle.stack import Gcs, stack, start_runtime, stop
-from tests.ground_station.helpers import free_udp_port, run_gcs
+from sim_vehicle.stack import Gcs, free_udp_port, stack, start_runtime, stop
+from tests.ground_station.helpers import run_gcs
 
 from pymavlink import mavutil  # isort: skip
 
