@@ -19,7 +19,7 @@ from typing import Any, BinaryIO
 from pymavlink import mavutil  # MAVLink 2: ground_station/__init__.py set MAVLINK20
 
 from ground_station.settings import GcsSettings
-from protocols.mavlink import allow_unsigned, mavlink2, receive
+from protocols.mavlink import allow_unsigned, mavlink2, parse_datagram
 from protocols.mission import GroundMissionClient, TransferResult
 
 _HEARTBEAT_PERIOD_S = 1.0
@@ -203,13 +203,18 @@ class VehicleLink:
             self._conn.select(min(remaining, 0.05))
 
     def _next_message(self) -> Any:
-        """One message, or None; a UDP datagram's messages are parsed together, on their own
-        (``protocols.mavlink.receive``), and handed out one at a time."""
+        """One message, or None. A UDP datagram's messages are parsed together, on their own
+        (``protocols.mavlink.parse_datagram``), and handed out one at a time; a stream link
+        (TCP, serial) keeps pymavlink's stream parser."""
+        if not isinstance(self._conn, mavutil.mavudp):
+            return self._conn.recv_msg()
         while not self._pending:
-            messages = receive(self._conn)
-            if messages is None:
+            data = self._conn.recv()
+            if not data:
                 return None
-            self._pending.extend(messages)
+            for msg in parse_datagram(self._conn.mav, data):
+                self._conn.post_message(msg)  # pymavlink's bookkeeping, as in its recv_msg
+                self._pending.append(msg)
         return self._pending.popleft()
 
     def from_vehicle(self, msg: Any) -> bool:

@@ -15,9 +15,7 @@ import hashlib
 import math
 import os
 import re
-import socket
 import stat
-from collections.abc import Callable
 from enum import IntEnum
 from pathlib import Path
 from typing import Any
@@ -46,7 +44,6 @@ __all__ = [
     "parse_datagram",
     "parse_signing_key",
     "read_signing_key",
-    "receive",
     "signing_timestamp",
     "statustext",
 ]
@@ -133,38 +130,13 @@ def frame_header(datagram: bytes) -> tuple[int, int, int] | None:
     """(system id, component id, message id) of the MAVLink 2 frame a datagram starts with,
     read from its header without parsing or checking it; None if it does not start with one.
 
-    For deciding cheaply what to do with a datagram before paying for its parse: the header is
-    unverified (its CRC and signature are checked by the parse), so it may only ever make the
-    receiver do less.
+    For deciding cheaply what to do with a datagram before paying for its parse (the runtime
+    drops a flooding sender's datagrams on it): the header is unverified (its CRC and signature
+    are checked by the parse), so it may only ever make the receiver do less.
     """
     if len(datagram) < 10 or datagram[0] != mavlink2.PROTOCOL_MARKER_V2:
         return None
     return datagram[5], datagram[6], int.from_bytes(datagram[7:10], "little")
-
-
-def receive(conn: Any, admit: Callable[[bytes], bool] | None = None) -> list[Any] | None:
-    """What a pymavlink connection has ready now; None when nothing is waiting.
-
-    On a UDP link, the messages of one datagram, parsed on its own (:func:`parse_datagram`):
-    [] for a datagram that held no whole frame, which is not the same as an empty socket, and
-    for one that ``admit`` refused, which is dropped without being parsed. On a stream link
-    (TCP, serial) one message, from pymavlink's stream parser, which after a frame whose CRC
-    fails resynchronizes on the next frame start (``admit`` is not consulted). The connection
-    does the IO; this decides how its bytes become messages, for the runtime and ``ppmc-gcs``.
-    """
-    port = getattr(conn, "port", None)
-    if isinstance(port, socket.socket) and port.type == socket.SOCK_DGRAM:
-        data = conn.recv()
-        if not data:
-            return None
-        if admit is not None and not admit(data):
-            return []
-        messages = parse_datagram(conn.mav, data)
-        for msg in messages:
-            conn.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
-        return messages
-    msg = conn.recv_msg()
-    return None if msg is None else [msg]
 
 
 STATUSTEXT_MAX_CHARS = 50

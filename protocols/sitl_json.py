@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocols.state import VehicleState
+from protocols.state import Vec3, Vec4, VehicleState
 
 SERVO_MAGIC_16 = 18458
 SERVO_MAGIC_32 = 29569
@@ -121,9 +121,6 @@ class ServoPacket:
         _, frame_rate_hz, frame_count, *pwm = layout.unpack(data)
         return cls(frame_rate_hz, frame_count, tuple(pwm))
 
-
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
 
 _MANDATORY = ("timestamp", "imu", "position", "velocity")
 _KNOWN = {*_MANDATORY, "attitude", "quaternion", "wheel_speeds_rad_s", "wheel_torques_nm"}

@@ -55,8 +55,8 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_SYSTEM_ID,
     frame_header,
     mavlink2,
+    parse_datagram,
     read_signing_key,
-    receive,
     statustext,
 )
 from protocols.mission import MissionResult
@@ -205,6 +205,7 @@ class Runtime:
         self._startup_notes = self._restore()
         self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
         self.budget = ReplyBudget()
+        self._gcs_datagrams = isinstance(gcs, mavutil.mavudp)
         self._report_rejected = _DoublingReport()
         self._report_refused = _DoublingReport()
 
@@ -261,21 +262,15 @@ class Runtime:
             self.gcs.mav.send(msg)
 
     def _gcs_messages(self, wall: float) -> list[Any]:
-        """What the ground-station link brought since the last period; each UDP datagram is
-        parsed on its own (``protocols.mavlink.receive``). A datagram from a sender over its
-        reply budget is dropped before it is parsed (its heartbeats excepted), so a flood
-        costs a read and a header check per datagram, and the socket is drained each period
-        instead of overflowing with the operator's datagrams in it."""
-
-        def admit(datagram: bytes) -> bool:
-            header = frame_header(datagram)
-            if header is None or header[2] == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-                return True
-            return self.budget.allow(header[:2], wall)
-
+        """What the ground-station link brought since the last period. A UDP link's datagrams
+        are parsed one at a time (``protocols.mavlink.parse_datagram``), and one from a sender
+        over its reply budget is dropped on its header before it is parsed (its heartbeats
+        excepted), so a flood costs a read and a header check per datagram and the socket is
+        drained each period instead of overflowing with the operator's datagrams in it. A
+        stream link (TCP, serial) keeps pymavlink's stream parser."""
         out: list[Any] = []
         for _ in range(MAX_GCS_DATAGRAMS_PER_PERIOD):
-            messages = receive(self.gcs, admit)
+            messages = self._receive_gcs(wall)
             if messages is None:
                 break
             for msg in messages:
@@ -284,6 +279,26 @@ class Runtime:
                 else:
                     out.append(msg)
         return out
+
+    def _receive_gcs(self, wall: float) -> list[Any] | None:
+        """One datagram's messages, or one stream message; None when nothing is waiting."""
+        if not self._gcs_datagrams:
+            msg = self.gcs.recv_msg()
+            return None if msg is None else [msg]
+        data = self.gcs.recv()
+        if not data:
+            return None
+        header = frame_header(data)
+        if not (
+            header is None
+            or header[2] == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
+            or self.budget.allow(header[:2], wall)
+        ):
+            return []
+        messages = parse_datagram(self.gcs.mav, data)
+        for msg in messages:
+            self.gcs.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
+        return messages
 
     def _handle_gcs(self, now: float, wall: float) -> list[Any]:
         out: list[Any] = []

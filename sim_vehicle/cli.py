@@ -39,9 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-import numpy as np
-
-from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading, zyx_rotation
+from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
 from protocols.sitl_json import (
     EXACT_STATE_KEY,
     ServoPacket,
@@ -50,6 +48,7 @@ from protocols.sitl_json import (
     exact_state_to_json,
 )
 from protocols.state import VehicleState
+from sim_vehicle.sensors import specific_force_body_m_s2
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 
@@ -87,23 +86,15 @@ def state_reply(
 ) -> StateReply:
     """The JSON-SITL reply for ``state``: NED / body FRD as ArduPilot expects, plus extras.
 
-    The accelerometer reads specific force (acceleration minus gravity) in the body frame; the
-    acceleration is the velocity change since ``previous`` (zero on the first frame).
+    The accelerometer reads specific force (``sim_vehicle.sensors.specific_force_body_m_s2``:
+    the velocity change since ``previous`` minus gravity, in the body frame).
     """
-    ax = ay = az = 0.0
-    if previous is not None and state.time_s > previous.time_s:
-        dt = state.time_s - previous.time_s
-        ax, ay, az = (
-            (v - u) / dt
-            for v, u in zip(state.velocity_world_m_s, previous.velocity_world_m_s, strict=True)
-        )
-    rot = np.array(zyx_rotation(state.roll_rad, state.pitch_rad, state.yaw_rad))  # FLU -> ENU
-    f_flu = rot.T @ np.array([ax, ay, az + gravity_m_s2])
+    fx, fy, fz = specific_force_body_m_s2(state, previous, gravity_m_s2)
     wx, wy, wz = state.angular_velocity_body_rad_s
     return StateReply(
         timestamp_s=state.time_s,
         gyro_rad_s=(wx, -wy, -wz),
-        accel_body_m_s2=(float(f_flu[0]), -float(f_flu[1]), -float(f_flu[2])),
+        accel_body_m_s2=(fx, -fy, -fz),
         position_ned_m=enu_to_ned(*state.position_m),
         velocity_ned_m_s=enu_to_ned(*state.velocity_world_m_s),
         attitude_rad=(state.roll_rad, -state.pitch_rad, enu_yaw_to_ned_heading(state.yaw_rad)),

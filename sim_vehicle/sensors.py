@@ -306,8 +306,8 @@ def specific_force_body_m_s2(
     """What an accelerometer at the body origin reads: (acceleration - gravity) in body FLU.
 
     The acceleration is the world velocity's change since ``previous`` (zero without one, or if
-    no time passed), so at rest on flat ground it is (0, 0, +g). This is the computation of
-    ``ppmc-sim``'s JSON reply, in FLU rather than FRD.
+    no time passed), so at rest on flat ground it is (0, 0, +g). ``ppmc-sim``'s JSON reply sends
+    it too, in FRD.
     """
     ax = ay = az = 0.0
     if previous is not None and state.time_s > previous.time_s:
