@@ -327,6 +327,15 @@ class Estimator:
                 self._reset(None)
         return self._output(now)
 
+    def estimate(self, now: float) -> VehicleState:
+        """The estimate at ``now`` without a new reading (the control tick between samples);
+        ``now`` earlier than the last one is refused and counted, as in :meth:`update`."""
+        if not math.isfinite(now) or now < self._now:
+            self._count("now_nan" if not math.isfinite(now) else "now_backwards")
+            return self._output(self._now)
+        self._now = now
+        return self._output(now)
+
     @property
     def health(self) -> EstimatorHealth:
         """The estimate's uncertainty and usability at the last ``now``, and the counts."""
