@@ -4,7 +4,7 @@ A real rover knows itself only through its drivers (IMU, wheel encoders, a posit
 own rate and latency, a heading sensor where it has one; :mod:`protocols.sensors`). This turns
 those readings into the state the policy contract reads, so the runtime and the trainer's env
 can build the observation from an estimate rather than from the simulator's exact state. It is
-pure: numpy only, no clock (``now`` is passed in), no I/O, deterministic to the bit.
+pure: plain Python floats, no clock (``now`` is passed in), no I/O, deterministic to the bit.
 
 **The model.** Two filters, split where the physics splits:
 
@@ -43,7 +43,14 @@ state is the newest step's mean carried forward to ``now`` (at most ``max_readin
 its inputs, so its ``time_s`` is the caller's clock.
 
 **Cost.** A step is a 6x6 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
-The history is capped at ``max_history_steps``, which bounds the worst call.
+The history is capped at ``max_history_steps``, which bounds the worst call. It runs about 20
+times per 0.1 s control period, onboard and in the training env, so the arithmetic is written
+for CPython: numpy's per-call overhead on 6x6 arrays costs more than the arithmetic, so the
+state is a list of six floats and the covariance, symmetric, a list of its 21 upper-triangle
+entries (row by row, ``_IJ``); the propagation ``F P F' + Q`` is written out for the Jacobian's
+few non-zero entries, and an update takes one scalar component at a time (``_correct``).
+``benchmarks/estimator_cost.py`` measures it (about 20 us per reading, a tenth of the numpy
+version's cost per control period).
 
 **Robustness.** Every refusal is counted by reason in :attr:`Estimator.health` (the names are
 below). NaN fields are dropped and the rest of the reading used; a reading whose arrival time,
@@ -77,17 +84,13 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from types import MappingProxyType
 
-import numpy as np
-import numpy.typing as npt
-
 from protocols.sensors import SensorReading
 from protocols.state import Vec3, Vec4, VehicleState, wrap_angle
-
-Array = npt.NDArray[np.float64]
 
 # State indices.
 _X, _Y, _Z, _YAW, _V, _B = range(6)
@@ -97,8 +100,26 @@ _EPS_S = 1e-9
 _YAW_UNKNOWN_STD_RAD = 1.0
 """A heading this uncertain is unknown: position innovations do not steer it (a linearization
 that far off would teach the filter a wrong heading with confidence)."""
+_YAW_UNKNOWN_VAR = _YAW_UNKNOWN_STD_RAD**2
 _MAX_TILT_RAD = math.radians(85.0)
 """Pitch clamp for the Euler kinematics (1 / cos(pitch)); the rover rolls over at 60 deg."""
+
+_Mean = list[float]
+"""The state ``[x, y, z, yaw, v, b]``; not changed in place once stored (steps share them)."""
+_Cov = list[float]
+"""The covariance's upper triangle, row by row (``p[_IJ[i][j]]`` is entry i, j, 21 entries);
+not changed in place once stored, as a :data:`_Mean`."""
+_IJ = tuple(
+    tuple(min(i, j) * _N - min(i, j) * (min(i, j) - 1) // 2 + abs(j - i) for j in range(_N))
+    for i in range(_N)
+)
+"""Where entry (i, j) of the covariance lies in its packed list; ``_IJ[i]`` is column i."""
+_UPPER = tuple((i, j) for i in range(_N) for j in range(i, _N))
+"""The (row, column) of each packed entry, in order."""
+_COLUMN = tuple(operator.itemgetter(*_IJ[i]) for i in range(_N))
+"""``_COLUMN[i](p)``: column i of the covariance as a tuple."""
+_PXX, _PXY, _PYY = _IJ[_X][_X], _IJ[_X][_Y], _IJ[_Y][_Y]
+_PYAW, _PYB, _PVV, _PBB = _IJ[_YAW][_YAW], _IJ[_YAW][_B], _IJ[_V][_V], _IJ[_B][_B]
 
 
 @dataclass(frozen=True)
@@ -223,9 +244,21 @@ class _Step:
     """One instant of the history: the yaw-rate input over the interval ending here
     (``offset + gain * (gyro_z - b)``; a fallback's rate error of variance ``rate_var`` is
     correlated over about a second, so the heading's variance grows by ``rate_var x dt``),
-    the pitch the speed was resolved with, the measurements accepted here, the posterior."""
+    the cosine and sine of the pitch the speed was resolved with (kept, not recomputed at every
+    replay), the measurements accepted here, the posterior."""
 
-    __slots__ = ("gain", "gyro_z", "meas", "offset", "p", "pitch", "rate_var", "t", "x")
+    __slots__ = (
+        "cos_pitch",
+        "gain",
+        "gyro_z",
+        "meas",
+        "offset",
+        "p",
+        "rate_var",
+        "sin_pitch",
+        "t",
+        "x",
+    )
 
     def __init__(
         self,
@@ -234,16 +267,18 @@ class _Step:
         gain: float,
         gyro_z: float,
         rate_var: float,
-        pitch: float,
-        x: Array,
-        p: Array,
+        cos_pitch: float,
+        sin_pitch: float,
+        x: _Mean,
+        p: _Cov,
     ) -> None:
         self.t = t
         self.offset = offset
         self.gain = gain
         self.gyro_z = gyro_z
         self.rate_var = rate_var
-        self.pitch = pitch
+        self.cos_pitch = cos_pitch
+        self.sin_pitch = sin_pitch
         self.meas: list[_Measurement] = []
         self.x = x
         self.p = p
@@ -260,12 +295,14 @@ class Estimator:
     def __init__(self, settings: EstimatorSettings | None = None) -> None:
         self.settings = settings if settings is not None else EstimatorSettings()
         self._counts: dict[str, int] = {}
+        self._frozen_counts: Mapping[str, int] | None = None
         s = self.settings
         self._q_pos = s.position_random_walk_m_sqrt_s**2
         self._q_z = s.height_random_walk_m_sqrt_s**2
         self._q_gyro = s.gyro_noise_rad_s_sqrt_hz**2
         self._q_v = s.speed_random_walk_m_s_sqrt_s**2
         self._q_b = s.gyro_bias_random_walk_rad_s_sqrt_s**2
+        self._enc_var = (0.5 * s.wheel_radius_m * s.encoder_speed_std_rad_s) ** 2
         self._now = -math.inf
         self._roll = self._pitch = 0.0
         self._tilt_known = False
@@ -308,8 +345,10 @@ class Estimator:
             self._last_t["reading"] = t
             self._use_imu(reading, now)
             self._use_encoders(reading, now)
-            self._use_fix(reading, now)
-            self._use_heading(reading, now)
+            if reading.fix is not None:
+                self._use_fix(reading, now)
+            if reading.heading is not None:
+                self._use_heading(reading, now)
             torques = reading.wheel_torques_nm
             if torques is not None:
                 if _finite(torques):
@@ -320,7 +359,7 @@ class Estimator:
             else:
                 self._torques = (0.0, 0.0, 0.0, 0.0)
             head = self._steps[-1]
-            if not (math.isfinite(float(head.x.sum())) and math.isfinite(float(head.p.sum()))):
+            if not (math.isfinite(sum(head.x)) and math.isfinite(sum(head.p))):
                 # Unreachable with finite inputs and positive noise floors; if it ever happens,
                 # an unknown estimate (unusable, so the failsafe acts) beats a poisoned one.
                 self._count("numeric_fault")
@@ -344,9 +383,9 @@ class Estimator:
         head = self._steps[-1]
         p = head.p
         # Largest eigenvalue of the horizontal 2x2 block, in closed form.
-        a, b, c = p[_X, _X], p[_X, _Y], p[_Y, _Y]
+        a, b, c = p[_PXX], p[_PXY], p[_PYY]
         position_std = math.sqrt(max(0.0, 0.5 * (a + c) + math.hypot(0.5 * (a - c), b)))
-        heading_std = math.sqrt(max(0.0, float(p[_YAW, _YAW])))
+        heading_std = math.sqrt(max(0.0, p[_PYAW]))
         since_fix = now - self._fix_t if self._fix_t is not None else math.inf
         since_imu = now - self._gyro_t if self._gyro_t is not None else math.inf
         reasons: list[str] = []
@@ -363,11 +402,11 @@ class Estimator:
         if s.fix_expected and since_fix > s.max_fix_gap_s:
             reasons.append("no_fix")
         return EstimatorHealth(
-            counts=MappingProxyType(dict(self._counts)),
+            counts=self._counts_view(),
             position_std_m=position_std,
             heading_std_rad=heading_std,
-            speed_std_m_s=math.sqrt(max(0.0, float(p[_V, _V]))),
-            gyro_bias_rad_s=float(head.x[_B]),
+            speed_std_m_s=math.sqrt(max(0.0, p[_PVV])),
+            gyro_bias_rad_s=head.x[_B],
             since_fix_s=since_fix,
             since_imu_s=since_imu,
             usable=not reasons,
@@ -378,7 +417,7 @@ class Estimator:
 
     def _reset(self, at: VehicleState | Pose | None) -> None:
         s = self.settings
-        x = np.zeros(_N)
+        x = [0.0] * _N
         diag = [
             s.initial_position_std_m**2,
             s.initial_position_std_m**2,
@@ -397,7 +436,8 @@ class Estimator:
         if isinstance(at, VehicleState):
             if not at.is_finite():
                 raise ValueError(f"estimator reset state must be finite, got {at!r}")
-            x[:] = (*at.position_m, wrap_angle(at.yaw_rad), at.velocity_body_m_s[0], 0.0)
+            x = [float(v) for v in at.position_m]
+            x += [wrap_angle(float(at.yaw_rad)), float(at.velocity_body_m_s[0]), 0.0]
             diag[:5] = [s.reset_position_std_m**2] * 3 + [s.reset_yaw_std_rad**2, 0.05**2]
             self._roll, self._pitch, self._tilt_known = at.roll_rad, at.pitch_rad, True
             self._wheels = at.wheel_speeds_rad_s
@@ -408,15 +448,19 @@ class Estimator:
                 raise ValueError(f"estimator reset pose must be finite, stds > 0, got {at!r}")
             if at.yaw_rad is not None and not math.isfinite(at.yaw_rad):
                 raise ValueError(f"estimator reset yaw must be finite or None, got {at!r}")
-            x[:3] = at.position_m
+            x[:3] = [float(v) for v in at.position_m]
             diag[:3] = [at.position_std_m**2] * 3
             if at.yaw_rad is not None:
-                x[_YAW] = wrap_angle(at.yaw_rad)
+                x[_YAW] = wrap_angle(float(at.yaw_rad))
                 diag[_YAW] = at.yaw_std_rad**2
             t0 = self._fix_t = at.time_s
         elif at is not None:
             raise ValueError(f"estimator reset takes a VehicleState, a Pose or None, got {at!r}")
-        self._steps = [_Step(t0, 0.0, 0.0, 0.0, 0.0, self._pitch, x, np.diag(diag))]
+        p = [0.0] * len(_UPPER)
+        for i, var in enumerate(diag):
+            p[_IJ[i][i]] = var
+        pitch = self._pitch
+        self._steps = [_Step(t0, 0.0, 0.0, 0.0, 0.0, math.cos(pitch), math.sin(pitch), x, p)]
         self._times = [t0]
         self._started = at is not None
         self._now = t0 if at is not None else -math.inf
@@ -431,10 +475,25 @@ class Estimator:
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
+        self._frozen_counts = None
+
+    def _counts_view(self) -> Mapping[str, int]:
+        """A read-only copy of the counts, made again only after they changed (``health`` is
+        read every control period, the counts change far less often)."""
+        if self._frozen_counts is None:
+            self._frozen_counts = MappingProxyType(dict(self._counts))
+        return self._frozen_counts
 
     def _check_time(self, kind: str, t: float, now: float, oldest: float) -> bool:
         """Whether ``t`` is finite, not in the future, not older than ``oldest`` and after the
         last accepted time of its kind; counts the reason when not."""
+        last = self._last_t.get(kind)
+        if (
+            math.isfinite(t)
+            and oldest <= t <= now + self.settings.max_future_s
+            and (last is None or t > last)
+        ):
+            return True  # the usual case, in one test; the reasons one by one below
         if not math.isfinite(t):
             self._count(f"{kind}_time_nan")
             return False
@@ -444,7 +503,6 @@ class Estimator:
         if t < oldest:
             self._count(f"{kind}_too_old")
             return False
-        last = self._last_t.get(kind)
         if last is not None and t <= last:
             self._count(f"{kind}_time_repeated" if t == last else f"{kind}_time_backwards")
             return False
@@ -491,7 +549,7 @@ class Estimator:
         self._tilt_t = t
         roll, pitch = self._roll, self._pitch
         head = self._steps[-1]
-        bias = float(head.x[_B])
+        bias = head.x[_B]
         bx, by = self._tilt_bias
         if gyro is not None and dt > 0.0:
             p, q, r = gyro[0] - bx, gyro[1] - by, gyro[2] - bias
@@ -500,7 +558,7 @@ class Estimator:
             roll = wrap_angle(roll + (p + (q * sr + r * cr) * tp) * dt)
             pitch = pitch + (q * cr - r * sr) * dt
         if accel_ok:
-            v = float(head.x[_V])
+            v = head.x[_V]
             ax, ay, az = accel
             if gyro is not None:  # remove the centripetal term: (0, r v, -q v)
                 ay -= (gyro[2] - bias) * v
@@ -529,33 +587,35 @@ class Estimator:
         if enc is None:
             self._count("encoders_missing")
             return
-        if not self._check_time("encoders", enc.time_s, now, now - s.max_reading_age_s):
-            return
-        wheels = list(self._wheels)
-        good: list[bool] = []
-        for i, w in enumerate(enc.wheel_speeds_rad_s):
-            ok = math.isfinite(w) and abs(w) <= s.max_wheel_speed_rad_s
-            if ok:
-                wheels[i] = w
-            good.append(ok)
-        if not all(good):
-            finite = _finite(enc.wheel_speeds_rad_s)
-            self._count("encoders_nan" if not finite else "encoders_implausible")
-        if not any(good):
-            return
         t = enc.time_s
+        if not self._check_time("encoders", t, now, now - s.max_reading_age_s):
+            return
+        speeds = enc.wheel_speeds_rad_s
+        limit = s.max_wheel_speed_rad_s
+        good = [abs(w) <= limit for w in speeds]  # NaN and inf fail it too
+        if all(good):  # the usual case
+            left, right = [speeds[0], speeds[1]], [speeds[2], speeds[3]]
+            self._wheels = (speeds[0], speeds[1], speeds[2], speeds[3])
+        else:
+            finite = _finite(speeds)
+            self._count("encoders_nan" if not finite else "encoders_implausible")
+            if not any(good):
+                return
+            wheels = [
+                w if ok else old for w, ok, old in zip(speeds, good, self._wheels, strict=True)
+            ]
+            self._wheels = (wheels[0], wheels[1], wheels[2], wheels[3])
+            left = [w for w, ok in zip(speeds[:2], good[:2], strict=True) if ok]
+            right = [w for w, ok in zip(speeds[2:], good[2:], strict=True) if ok]
         self._last_t["encoders"] = t
-        self._wheels = (wheels[0], wheels[1], wheels[2], wheels[3])
-        left = [w for w, ok in zip(enc.wheel_speeds_rad_s[:2], good[:2], strict=True) if ok]
-        right = [w for w, ok in zip(enc.wheel_speeds_rad_s[2:], good[2:], strict=True) if ok]
         if not (left and right):
             return  # one side alone is not the rover's speed in a turn
         r = s.wheel_radius_m
         mean_l, mean_r = sum(left) / len(left), sum(right) / len(right)
-        speed = r * 0.5 * (mean_l + mean_r)
-        self._enc_rate = r * (mean_r - mean_l) / s.track_m
+        speed = float(r * 0.5 * (mean_l + mean_r))
+        self._enc_rate = float(r * (mean_r - mean_l) / s.track_m)
         self._enc_t = t
-        var = (0.5 * r * s.encoder_speed_std_rad_s) ** 2 * (1 / len(left) + 1 / len(right))
+        var = self._enc_var * (1 / len(left) + 1 / len(right))
         var += (s.wheel_slip_fraction * speed) ** 2
         self._start(t)
         self._measure(t, [((_V,), (speed,), (var,))], None)
@@ -568,13 +628,13 @@ class Estimator:
         oldest = max(now - s.history_s, self._steps[0].t) if self._started else -math.inf
         if not self._check_time("fix", fix.time_s, now, oldest):
             return
-        px, py, pz = fix.position_m
+        px, py, pz = (float(v) for v in fix.position_m)
         if not (_finite((px, py, fix.std_m)) and fix.std_m > 0):
             self._count("fix_nan")
             return
         t = fix.time_s
         self._last_t["fix"] = t
-        var = max(fix.std_m, s.min_fix_std_m) ** 2
+        var = float(max(fix.std_m, s.min_fix_std_m) ** 2)
         specs: list[_Measurement] = [((_X, _Y), (px, py), (var, var))]
         gates = [s.fix_gate_chi2]
         if math.isfinite(pz):
@@ -617,8 +677,8 @@ class Estimator:
             return
         t = heading.time_s
         self._last_t["heading"] = t
-        var = max(heading.std_rad, s.min_heading_std_rad) ** 2
-        spec: _Measurement = ((_YAW,), (wrap_angle(heading.yaw_rad),), (var,))
+        var = float(max(heading.std_rad, s.min_heading_std_rad) ** 2)
+        spec: _Measurement = ((_YAW,), (wrap_angle(float(heading.yaw_rad)),), (var,))
         self._start(t)
         accepted = self._measure(t, [spec], [s.heading_gate_chi2])
         if accepted is None:
@@ -640,9 +700,9 @@ class Estimator:
         """(offset, gain, gyro_z, rate_var) of the Euler yaw rate through the current tilt."""
         cp = math.cos(self._pitch)
         return (
-            gyro[1] * math.sin(self._roll) / cp,
+            float(gyro[1]) * math.sin(self._roll) / cp,
             math.cos(self._roll) / cp,
-            gyro[2],
+            float(gyro[2]),
             0.0,
         )
 
@@ -665,128 +725,232 @@ class Estimator:
         held = self._gyro_input(self._gyro) if self._gyro is not None else (0.0, 0.0, 0.0, 0.0)
         return (held[0], held[1], held[2], s.held_yaw_rate_std_rad_s**2)
 
-    def _mean(self, x: list[float], dt: float, step: _Step, heading_known: bool) -> list[float]:
+    @staticmethod
+    def _mean(x: _Mean, dt: float, step: _Step, heading_known: bool) -> _Mean:
         """The motion model's mean over ``dt`` with ``step``'s inputs (midpoint heading); with
-        the heading unknown the rover is not moved: it went somewhere within ``v dt``."""
+        the heading unknown the rover is not moved: it went somewhere within ``v dt``.
+        (:meth:`_propagate` computes the same mean, inline.)"""
         rate = step.offset + step.gain * (step.gyro_z - x[_B])
         yaw_mid = x[_YAW] + 0.5 * rate * dt
         vdt = x[_V] * dt
-        horizontal = vdt * math.cos(step.pitch) if heading_known else 0.0
+        horizontal = vdt * step.cos_pitch if heading_known else 0.0
         return [
             x[_X] + horizontal * math.cos(yaw_mid),
             x[_Y] + horizontal * math.sin(yaw_mid),
-            x[_Z] - vdt * math.sin(step.pitch),
+            x[_Z] - vdt * step.sin_pitch,
             wrap_angle(x[_YAW] + rate * dt),
             x[_V],
             x[_B],
         ]
 
-    def _propagate(self, x: Array, p: Array, dt: float, step: _Step) -> tuple[Array, Array]:
-        """Mean and covariance over ``dt`` with ``step``'s inputs."""
-        xs = x.tolist()
-        rate = step.offset + step.gain * (step.gyro_z - xs[_B])
-        yaw_mid = xs[_YAW] + 0.5 * rate * dt
+    def _propagate(self, x: _Mean, p: _Cov, dt: float, step: _Step) -> tuple[_Mean, _Cov]:
+        """Mean and covariance over ``dt`` with ``step``'s inputs: ``F P F' + Q``.
+
+        The Jacobian ``F`` is the identity but for eight entries: the x and y rows' yaw, speed
+        and bias columns (``fx3 fx4 fx5``, ``fy3 fy4 fy5``), z's speed (``fz4``) and yaw's bias
+        (``f35``); rows v and b are the identity's. So ``M = F P`` differs from ``P`` only in
+        rows x, y, z, yaw, and ``F P F' = M F'`` from ``M`` only in columns x, y, z, yaw; both
+        are written out below for the upper triangle alone (the result is symmetric), about 80
+        multiply-adds instead of a 6x6 matrix product's 432.
+        """
+        b = x[_B]
+        v = x[_V]
+        rate = step.offset + step.gain * (step.gyro_z - b)
+        yaw_mid = x[_YAW] + 0.5 * rate * dt
         c_yaw, s_yaw = math.cos(yaw_mid), math.sin(yaw_mid)
-        c_pitch, s_pitch = math.cos(step.pitch), math.sin(step.pitch)
-        known = float(p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2
-        vdt = xs[_V] * dt * c_pitch if known else 0.0
-        xn = np.array(self._mean(xs, dt, step, known))
+        c_pitch, s_pitch = step.cos_pitch, step.sin_pitch
+        known = p[_PYAW] <= _YAW_UNKNOWN_VAR
+        vdt = v * dt * c_pitch if known else 0.0
+        # The mean, as _mean: with the heading unknown the rover is not moved.
+        xn = [
+            x[_X] + vdt * c_yaw,
+            x[_Y] + vdt * s_yaw,
+            x[_Z] - v * dt * s_pitch,
+            wrap_angle(x[_YAW] + rate * dt),
+            v,
+            b,
+        ]
         g = step.gain
         # With the heading unknown the displacement's direction is too: a random walk of
         # v^2 x 1 s per second, wide enough for the gate (0.1 s at 0.2 m/s: 6 cm against 2 cm).
-        q_pos = self._q_pos if known else self._q_pos + xs[_V] ** 2
-        # The Jacobian, rows x, y, z, yaw, v, b.
-        f = np.array(
-            [
-                [
-                    1.0,
-                    0.0,
-                    0.0,
-                    -vdt * s_yaw,
-                    dt * c_pitch * c_yaw * known,
-                    0.5 * vdt * dt * g * s_yaw,
-                ],
-                [
-                    0.0,
-                    1.0,
-                    0.0,
-                    vdt * c_yaw,
-                    dt * c_pitch * s_yaw * known,
-                    -0.5 * vdt * dt * g * c_yaw,
-                ],
-                [0.0, 0.0, 1.0, 0.0, -dt * s_pitch, 0.0],
-                [0.0, 0.0, 0.0, 1.0, 0.0, -g * dt],
-                [0.0, 0.0, 0.0, 0.0, 1.0, 0.0],
-                [0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-            ]
-        )
-        pn = f @ p @ f.T
-        pn.flat[:: _N + 1] += np.array(
-            [
-                q_pos * dt,
-                q_pos * dt,
-                self._q_z * dt,
-                g * g * self._q_gyro * dt + step.rate_var * dt,
-                self._q_v * dt,
-                self._q_b * dt,
-            ]
-        )
+        q_pos = self._q_pos if known else self._q_pos + v**2
+        # The Jacobian's off-diagonal entries (rows x, y, z, yaw; columns yaw, v, b).
+        fx3 = -vdt * s_yaw
+        fx4 = dt * c_pitch * c_yaw if known else 0.0
+        fx5 = 0.5 * vdt * dt * g * s_yaw
+        fy3 = vdt * c_yaw
+        fy4 = dt * c_pitch * s_yaw if known else 0.0
+        fy5 = -0.5 * vdt * dt * g * c_yaw
+        fz4 = -dt * s_pitch
+        f35 = -g * dt
+        (p00, p01, p02, p03, p04, p05,
+              p11, p12, p13, p14, p15,
+                   p22, p23, p24, p25,
+                        p33, p34, p35,
+                             p44, p45,
+                                  p55) = p  # fmt: skip
+        # M = F P, rows x, y, z, yaw (the columns M F' reads: from the row's own index on).
+        m00 = p00 + fx3 * p03 + fx4 * p04 + fx5 * p05
+        m01 = p01 + fx3 * p13 + fx4 * p14 + fx5 * p15
+        m02 = p02 + fx3 * p23 + fx4 * p24 + fx5 * p25
+        m03 = p03 + fx3 * p33 + fx4 * p34 + fx5 * p35
+        m04 = p04 + fx3 * p34 + fx4 * p44 + fx5 * p45
+        m05 = p05 + fx3 * p35 + fx4 * p45 + fx5 * p55
+        m11 = p11 + fy3 * p13 + fy4 * p14 + fy5 * p15
+        m12 = p12 + fy3 * p23 + fy4 * p24 + fy5 * p25
+        m13 = p13 + fy3 * p33 + fy4 * p34 + fy5 * p35
+        m14 = p14 + fy3 * p34 + fy4 * p44 + fy5 * p45
+        m15 = p15 + fy3 * p35 + fy4 * p45 + fy5 * p55
+        m22 = p22 + fz4 * p24
+        m23 = p23 + fz4 * p34
+        m24 = p24 + fz4 * p44
+        m25 = p25 + fz4 * p45
+        m33 = p33 + f35 * p35
+        m34 = p34 + f35 * p45
+        m35 = p35 + f35 * p55
+        # M F' + Q: columns x, y, z, yaw change; columns v and b are M's (rows v, b: P's).
+        n33 = m33 + f35 * m35 + g * g * self._q_gyro * dt + step.rate_var * dt
+        pn = [
+            m00 + fx3 * m03 + fx4 * m04 + fx5 * m05 + q_pos * dt,
+            m01 + fy3 * m03 + fy4 * m04 + fy5 * m05,
+            m02 + fz4 * m04,
+            m03 + f35 * m05,
+            m04,
+            m05,
+            m11 + fy3 * m13 + fy4 * m14 + fy5 * m15 + q_pos * dt,
+            m12 + fz4 * m14,
+            m13 + f35 * m15,
+            m14,
+            m15,
+            m22 + fz4 * m24 + self._q_z * dt,
+            m23 + f35 * m25,
+            m24,
+            m25,
+            n33,
+            m34,
+            m35,
+            p44 + self._q_v * dt,
+            p45,
+            p55 + self._q_b * dt,
+        ]
         # An unknown heading is unknown, not more: keep its variance at most pi^2.
-        if pn[_YAW, _YAW] > math.pi**2:
-            scale = math.pi / math.sqrt(pn[_YAW, _YAW])
-            pn[_YAW, :] *= scale
-            pn[:, _YAW] *= scale
+        if n33 > math.pi**2:
+            scale = math.pi / math.sqrt(n33)
+            for k in _IJ[_YAW]:
+                pn[k] *= scale
+            pn[_PYAW] *= scale  # the diagonal is in the yaw row and the yaw column
         return xn, pn
 
     def _correct(
-        self, x: Array, p: Array, meas: _Measurement, gate: float | None
-    ) -> tuple[Array, Array] | None:
+        self, x: _Mean, p: _Cov, meas: _Measurement, gate: float | None
+    ) -> tuple[_Mean, _Cov] | None:
         """Kalman update with a direct observation; None when gated out.
 
         The gate reads the joint Mahalanobis distance; the update then takes the components one
         at a time (the same result for a diagonal noise, without matrix inverses). Each is in
-        Joseph form, which stays symmetric positive semi-definite for any gain, so the gain may
-        leave the heading and the bias alone while the heading is unknown.
+        Joseph form, ``(I - k e_i') P (I - k e_i')' + r k k'``, right for any gain, so the gain
+        may leave the heading and the bias alone while the heading is unknown.
         """
         idx, values, variances = meas
-        xs = x.tolist()
-        nu = [values[j] - xs[i] for j, i in enumerate(idx)]
+        if len(idx) == 1:  # the usual case: speed, height or heading
+            i = idx[0]
+            innovation = values[0] - x[i]
+            if i == _YAW:
+                innovation = wrap_angle(innovation)
+            d2 = innovation * innovation / (p[_IJ[i][i]] + variances[0])
+            if not math.isfinite(d2) or (gate is not None and d2 > gate):
+                return None
+            steer = i == _YAW or p[_PYAW] <= _YAW_UNKNOWN_VAR
+            x, p = self._update_component(x, p, i, innovation, variances[0], steer)
+            x[_YAW] = wrap_angle(x[_YAW])
+            return x, p
+        nu = [values[j] - x[i] for j, i in enumerate(idx)]
         for j, i in enumerate(idx):
             if i == _YAW:
                 nu[j] = wrap_angle(nu[j])
-        if len(idx) == 1:
-            d2 = nu[0] * nu[0] / (float(p[idx[0], idx[0]]) + variances[0])
-        else:  # two components (x, y): the 2x2 inverse in closed form
-            i0, i1 = idx
-            s00 = float(p[i0, i0]) + variances[0]
-            s11 = float(p[i1, i1]) + variances[1]
-            s01 = float(p[i0, i1])
-            d2 = (s11 * nu[0] * nu[0] - 2.0 * s01 * nu[0] * nu[1] + s00 * nu[1] * nu[1]) / (
-                s00 * s11 - s01 * s01
-            )
+        # Two components (x, y): the 2x2 inverse in closed form.
+        i0, i1 = idx
+        s00 = p[_IJ[i0][i0]] + variances[0]
+        s11 = p[_IJ[i1][i1]] + variances[1]
+        s01 = p[_IJ[i0][i1]]
+        d2 = (s11 * nu[0] * nu[0] - 2.0 * s01 * nu[0] * nu[1] + s00 * nu[1] * nu[1]) / (
+            s00 * s11 - s01 * s01
+        )
         if not math.isfinite(d2) or (gate is not None and d2 > gate):
             return None
-        free = float(p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2
+        free = p[_PYAW] <= _YAW_UNKNOWN_VAR
         for j, i in enumerate(idx):
-            innovation = values[j] - float(x[i])
+            innovation = values[j] - x[i]
             if i == _YAW:
                 innovation = wrap_angle(innovation)
-            col = p[:, i]
-            s = float(col[i]) + variances[j]
-            k = col / s
-            if not free and i != _YAW:
-                k[_YAW] = 0.0
-                k[_B] = 0.0
-            x = x + k * innovation
-            # Joseph: (I - k e_i') P (I - k e_i')' + r k k' = P + k (s k - col)' - col k'
-            p = p + k[:, None] * (s * k - col)[None, :] - col[:, None] * k[None, :]
-        x[_YAW] = wrap_angle(float(x[_YAW]))
+            x, p = self._update_component(x, p, i, innovation, variances[j], free or i == _YAW)
+        x[_YAW] = wrap_angle(x[_YAW])
         return x, p
+
+    @staticmethod
+    def _update_component(
+        x: _Mean, p: _Cov, i: int, innovation: float, var: float, steer_heading: bool
+    ) -> tuple[_Mean, _Cov]:
+        """One scalar update of component ``i`` (see :meth:`_correct`); without
+        ``steer_heading`` the gain leaves the heading and the gyro bias alone.
+
+        With ``c = P e_i``, ``s = c_i + var`` and ``g = c / s``, the Joseph form's entry (a, b)
+        is ``P_ab - k_a c_b - c_a k_b + s k_a k_b``: ``P_ab - c_a g_b`` where the gain ``k``
+        is ``g``, and the same where only one of ``k_a``, ``k_b`` is clipped to zero; where
+        both are (the yaw and bias block, heading unknown) it is ``P_ab``. So it is computed in
+        that closed form, entry by entry on the upper triangle (a loop over the 21 entries
+        costs three times as much in CPython).
+        """
+        c0, c1, c2, c3, c4, c5 = col = _COLUMN[i](p)
+        s = col[i] + var
+        g0, g1, g2, g3, g4, g5 = c0 / s, c1 / s, c2 / s, c3 / s, c4 / s, c5 / s
+        x0, x1, x2, x3, x4, x5 = x
+        (p00, p01, p02, p03, p04, p05,
+              p11, p12, p13, p14, p15,
+                   p22, p23, p24, p25,
+                        p33, p34, p35,
+                             p44, p45,
+                                  p55) = p  # fmt: skip
+        pn = [
+            p00 - c0 * g0,
+            p01 - c0 * g1,
+            p02 - c0 * g2,
+            p03 - c0 * g3,
+            p04 - c0 * g4,
+            p05 - c0 * g5,
+            p11 - c1 * g1,
+            p12 - c1 * g2,
+            p13 - c1 * g3,
+            p14 - c1 * g4,
+            p15 - c1 * g5,
+            p22 - c2 * g2,
+            p23 - c2 * g3,
+            p24 - c2 * g4,
+            p25 - c2 * g5,
+            p33 - c3 * g3,
+            p34 - c3 * g4,
+            p35 - c3 * g5,
+            p44 - c4 * g4,
+            p45 - c4 * g5,
+            p55 - c5 * g5,
+        ]
+        if not steer_heading:
+            pn[_PYAW], pn[_PYB], pn[_PBB] = p33, p35, p55
+            g3 = g5 = 0.0
+        return [
+            x0 + g0 * innovation,
+            x1 + g1 * innovation,
+            x2 + g2 * innovation,
+            x3 + g3 * innovation,
+            x4 + g4 * innovation,
+            x5 + g5 * innovation,
+        ], pn
 
     def _advance(self, t: float, rate_input: tuple[float, float, float, float]) -> None:
         """Append a step at ``t`` (after the head) with the yaw-rate input over the gap."""
         head = self._steps[-1]
-        step = _Step(t, *rate_input, self._pitch, head.x, head.p)
+        pitch = self._pitch
+        step = _Step(t, *rate_input, math.cos(pitch), math.sin(pitch), head.x, head.p)
         step.x, step.p = self._propagate(head.x, head.p, t - head.t, step)
         self._steps.append(step)
         self._times.append(t)
@@ -795,7 +959,10 @@ class Estimator:
     def _prune(self) -> None:
         """Keep one step at or before ``now - history_s`` (the base) and everything after."""
         horizon = self._now - self.settings.history_s
-        cut = bisect.bisect_right(self._times, horizon) - 1
+        times = self._times
+        if len(times) < 2 or (times[1] > horizon and len(times) <= self.settings.max_history_steps):
+            return  # nothing to cut (the usual case between the one-step cuts)
+        cut = bisect.bisect_right(times, horizon) - 1
         cut = max(cut, len(self._steps) - self.settings.max_history_steps)
         cut = min(cut, len(self._steps) - 1)
         if cut > 0:
@@ -813,9 +980,11 @@ class Estimator:
         """
         if t > self._steps[-1].t + _EPS_S:
             self._advance(t, self._held_input(t))
-        i = bisect.bisect_left(self._times, t - _EPS_S)
-        if i >= len(self._steps):  # pragma: no cover - t <= head time after the advance
-            i = len(self._steps) - 1
+        last = len(self._steps) - 1
+        if abs(self._times[last] - t) <= _EPS_S:
+            i = last  # at the head (encoders with the IMU sample): no search, no replay
+        else:
+            i = min(bisect.bisect_left(self._times, t - _EPS_S), last)
         existing = abs(self._times[i] - t) <= _EPS_S
         if existing:
             x, p = self._steps[i].x, self._steps[i].p
@@ -830,7 +999,8 @@ class Estimator:
                 after.gain,
                 after.gyro_z,
                 after.rate_var,
-                after.pitch,
+                after.cos_pitch,
+                after.sin_pitch,
                 after.x,
                 after.p,
             )
@@ -863,20 +1033,22 @@ class Estimator:
     def _replay(self, start: int) -> None:
         """Propagate again from step ``start`` to the head, re-applying each step's
         measurements (already accepted: not gated again)."""
-        for j in range(start, len(self._steps)):
-            prev, step = self._steps[j - 1], self._steps[j]
+        steps = self._steps
+        prev = steps[start - 1]
+        for step in steps[start:]:
             x, p = self._propagate(prev.x, prev.p, step.t - prev.t, step)
             for meas in step.meas:
                 out = self._correct(x, p, meas, None)
                 if out is not None:
                     x, p = out
             step.x, step.p = x, p
+            prev = step
 
     def _step_at(self, t: float) -> int:
         """The index of the first step at or after ``t`` (the head if none)."""
         return min(bisect.bisect_left(self._times, t - _EPS_S), len(self._steps) - 1)
 
-    def _rebase_at(self, i: int, x: Array, p: Array) -> None:
+    def _rebase_at(self, i: int, x: _Mean, p: _Cov) -> None:
         """A discontinuity at step ``i`` (its state replaced by ``x``, ``p``): nothing before it
         can be re-run, so it becomes the base; the steps after it are propagated again."""
         del self._steps[:i]
@@ -886,17 +1058,22 @@ class Estimator:
         base.x, base.p = x, p
         self._replay(1)
 
+    @staticmethod
+    def _decorrelate(p: _Cov, i: int, var: float) -> None:
+        """Set component ``i``'s variance to ``var`` and its covariances to zero, in place."""
+        for ij in _IJ[i]:
+            p[ij] = 0.0
+        p[_IJ[i][i]] = var
+
     def _follow(self, t: float, specs: list[_Measurement]) -> None:
         """Give in to a sensor that has disagreed ``reset_after_rejections`` times in a row:
         at its time ``t``, take its values with its variances, uncorrelated."""
         i = self._step_at(t)
-        x, p = self._steps[i].x.copy(), self._steps[i].p.copy()
+        x, p = list(self._steps[i].x), list(self._steps[i].p)
         for ix, values, variances in specs:
             for j, value, var in zip(ix, values, variances, strict=True):
                 x[j] = wrap_angle(value) if j == _YAW else value
-                p[j, :] = 0.0
-                p[:, j] = 0.0
-                p[j, j] = var
+                self._decorrelate(p, j, var)
         self._rebase_at(i, x, p)
 
     def _course_init(self, t: float, px: float, py: float) -> None:
@@ -909,11 +1086,11 @@ class Estimator:
         """
         i = self._step_at(t)
         at = self._steps[i]
-        if at.p[_YAW, _YAW] <= _YAW_UNKNOWN_STD_RAD**2:
+        if at.p[_PYAW] <= _YAW_UNKNOWN_VAR:
             self._anchor = None
             return
         s = self.settings
-        yaw_t = float(at.x[_YAW])
+        yaw_t = at.x[_YAW]
         if self._anchor is None:
             self._anchor = (px, py, yaw_t)
             return
@@ -922,18 +1099,16 @@ class Estimator:
         if distance < s.course_init_distance_m:
             return
         turn = wrap_angle(yaw_t - a_yaw)
-        speed = float(at.x[_V])
+        speed = at.x[_V]
         if abs(turn) > s.course_init_max_turn_rad or abs(speed) < 0.02:
             self._anchor = (px, py, yaw_t)  # turned or stopped: start the chord again
             return
         course = math.atan2(py - ay, px - ax) + (math.pi if speed < 0 else 0.0)
-        x, p = at.x.copy(), at.p.copy()
+        x, p = list(at.x), list(at.p)
         x[_YAW] = wrap_angle(course + 0.5 * turn)
         # Two fixes' noise across the chord, plus half the turn (the chord's own ambiguity).
-        std = 2.0 * math.sqrt(p[_X, _X] + p[_Y, _Y]) / distance + 0.5 * abs(turn) + 0.02
-        p[_YAW, :] = 0.0
-        p[:, _YAW] = 0.0
-        p[_YAW, _YAW] = std**2
+        std = 2.0 * math.sqrt(p[_PXX] + p[_PYY]) / distance + 0.5 * abs(turn) + 0.02
+        self._decorrelate(p, _YAW, std**2)
         self._anchor = None
         self._count("course_init")
         self._rebase_at(i, x, p)
@@ -942,13 +1117,12 @@ class Estimator:
 
     def _output(self, now: float) -> VehicleState:
         head = self._steps[-1]
-        x = head.x
+        xs = head.x
         dt = 0.0
         if math.isfinite(now) and math.isfinite(head.t):
             dt = min(max(now - head.t, 0.0), self.settings.max_reading_age_s)
-        xs = x.tolist()
         if dt > 0.0:  # extrapolate the mean on the head's inputs
-            xs = self._mean(xs, dt, head, float(head.p[_YAW, _YAW]) <= _YAW_UNKNOWN_STD_RAD**2)
+            xs = self._mean(xs, dt, head, head.p[_PYAW] <= _YAW_UNKNOWN_VAR)
         v, yaw, bias = xs[_V], xs[_YAW], xs[_B]
         cp = math.cos(self._pitch)
         gyro = self._gyro if self._gyro is not None else (*self._tilt_bias, bias)

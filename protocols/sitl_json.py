@@ -24,6 +24,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
 from protocols.state import Vec3, Vec4, VehicleState
 
 SERVO_MAGIC_16 = 18458
@@ -122,8 +123,16 @@ class ServoPacket:
         return cls(frame_rate_hz, frame_count, tuple(pwm))
 
 
-_MANDATORY = ("timestamp", "imu", "position", "velocity")
-_KNOWN = {*_MANDATORY, "attitude", "quaternion", "wheel_speeds_rad_s", "wheel_torques_nm"}
+_MANDATORY = ("timestamp", "imu")
+_KNOWN = {
+    *_MANDATORY,
+    "position",
+    "velocity",
+    "attitude",
+    "quaternion",
+    "wheel_speeds_rad_s",
+    "wheel_torques_nm",
+}
 
 
 def _vector(name: str, value: Any, length: int) -> tuple[float, ...]:
@@ -144,6 +153,9 @@ class StateReply:
     m/s^2 specific force, body FRD (so about (0, 0, -9.81) at rest, level); [position] m, NED
     from the origin; [velocity] m/s, NED; and [attitude] roll, pitch, yaw rad (NED, yaw from
     north) and/or [quaternion] w, x, y, z body-to-NED; the quaternion wins if both are given.
+    Position, velocity and attitude are the simulator's exact state (ArduPilot makes its own
+    GPS and compass from them): a reply carries all three or none (``ppmc-sim`` sends them only
+    when asked for the truth; the rover's sensors travel under ``SENSORS_KEY``).
 
     PPMC's extra keys, ignored by ArduPilot: [wheel_speeds_rad_s] and [wheel_torques_nm], four
     each, in the order front-left, rear-left, front-right, rear-right (``protocols.contract``).
@@ -153,8 +165,8 @@ class StateReply:
     timestamp_s: float
     gyro_rad_s: Vec3
     accel_body_m_s2: Vec3
-    position_ned_m: Vec3
-    velocity_ned_m_s: Vec3
+    position_ned_m: Vec3 | None = None
+    velocity_ned_m_s: Vec3 | None = None
     attitude_rad: Vec3 | None = None
     quaternion: Vec4 | None = None
     wheel_speeds_rad_s: Vec4 | None = None
@@ -164,9 +176,11 @@ class StateReply:
     def __post_init__(self) -> None:
         if not (math.isfinite(self.timestamp_s) and self.timestamp_s >= 0):
             raise ValueError(f"timestamp_s must be finite and >= 0, got {self.timestamp_s!r}")
-        for name in ("gyro_rad_s", "accel_body_m_s2", "position_ned_m", "velocity_ned_m_s"):
+        for name in ("gyro_rad_s", "accel_body_m_s2"):
             object.__setattr__(self, name, _vector(name, getattr(self, name), 3))
         for name, length in (
+            ("position_ned_m", 3),
+            ("velocity_ned_m_s", 3),
             ("attitude_rad", 3),
             ("quaternion", 4),
             ("wheel_speeds_rad_s", 4),
@@ -175,13 +189,25 @@ class StateReply:
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, _vector(name, value, length))
-        if self.attitude_rad is None and self.quaternion is None:
-            raise ValueError("one of attitude_rad or quaternion is required")
+        truth = (
+            self.position_ned_m is not None,
+            self.velocity_ned_m_s is not None,
+            self.attitude_rad is not None or self.quaternion is not None,
+        )
+        if any(truth) and not all(truth):
+            raise ValueError(
+                "position, velocity and attitude (or quaternion) come together or not at all"
+            )
         if self.quaternion is not None and math.hypot(*self.quaternion) < 1e-6:
             raise ValueError(f"quaternion must not be zero, got {self.quaternion!r}")
         clash = _KNOWN & set(self.extra)
         if clash:
             raise ValueError(f"extra must not repeat protocol keys: {sorted(clash)}")
+
+    @property
+    def has_truth(self) -> bool:
+        """Whether the reply carries ArduPilot's exact-state fields."""
+        return self.position_ned_m is not None
 
     @property
     def euler_rad(self) -> Vec3:
@@ -202,10 +228,10 @@ class StateReply:
         obj: dict[str, Any] = {
             "timestamp": self.timestamp_s,
             "imu": {"gyro": list(self.gyro_rad_s), "accel_body": list(self.accel_body_m_s2)},
-            "position": list(self.position_ned_m),
-            "velocity": list(self.velocity_ned_m_s),
         }
         optional = {
+            "position": self.position_ned_m,
+            "velocity": self.velocity_ned_m_s,
             "attitude": self.attitude_rad,
             "quaternion": self.quaternion,
             "wheel_speeds_rad_s": self.wheel_speeds_rad_s,
@@ -230,8 +256,6 @@ class StateReply:
         if not isinstance(obj, dict):
             raise SitlProtocolError(f"state reply must be a JSON object, got {type(obj).__name__}")
         missing = [key for key in _MANDATORY if key not in obj]
-        if "attitude" not in obj and "quaternion" not in obj:
-            missing.append("attitude or quaternion")
         imu = obj.get("imu", {})
         if isinstance(imu, dict):
             missing += [f"imu.{key}" for key in ("gyro", "accel_body") if key not in imu]
@@ -247,8 +271,8 @@ class StateReply:
                 timestamp_s=float(timestamp),
                 gyro_rad_s=obj["imu"]["gyro"],
                 accel_body_m_s2=obj["imu"]["accel_body"],
-                position_ned_m=obj["position"],
-                velocity_ned_m_s=obj["velocity"],
+                position_ned_m=obj.get("position"),
+                velocity_ned_m_s=obj.get("velocity"),
                 attitude_rad=obj.get("attitude"),
                 quaternion=obj.get("quaternion"),
                 wheel_speeds_rad_s=obj.get("wheel_speeds_rad_s"),
@@ -303,3 +327,89 @@ def exact_state_from_json(value: Any) -> VehicleState:
     except (KeyError, TypeError) as error:
         raise ValueError(f"{EXACT_STATE_KEY} is malformed: {error!r}") from None
     return VehicleState(**fields)
+
+
+SENSORS_KEY = "ppmc_sensors"
+"""Reply key under which ``ppmc-sim`` sends the sensor readings that arrived since its last
+reply (:func:`readings_to_json`), oldest first, in ENU / body FLU as :mod:`protocols.sensors`
+defines them; ArduPilot ignores it."""
+
+_PARTS: dict[str, tuple[type, tuple[tuple[str, int], ...]]] = {
+    # part key: (record, its fields after time_s with their lengths; 0 = a scalar)
+    "imu": (ImuReading, (("gyro_rad_s", 3), ("accel_m_s2", 3))),
+    "encoders": (EncoderReading, (("wheel_speeds_rad_s", 4),)),
+    "fix": (PositionFix, (("position_m", 3), ("std_m", 0))),
+    "heading": (HeadingFix, (("yaw_rad", 0), ("std_rad", 0))),
+}
+
+
+def readings_to_json(readings: Sequence[SensorReading]) -> list[dict[str, Any]]:
+    """The readings as plain JSON values (floats round-trip exactly through json); a part a
+    reading lacks is left out."""
+    out = []
+    for reading in readings:
+        obj: dict[str, Any] = {"time_s": reading.time_s}
+        for key, (_, spec) in _PARTS.items():
+            part = getattr(reading, key)
+            if part is not None:
+                obj[key] = {"time_s": part.time_s}
+                for name, n in spec:
+                    value = getattr(part, name)
+                    obj[key][name] = list(value) if n else value
+        if reading.wheel_torques_nm is not None:
+            obj["wheel_torques_nm"] = list(reading.wheel_torques_nm)
+        out.append(obj)
+    return out
+
+
+def _number(value: Any) -> float:
+    """A wire number; anything else (null, how a driver reports a value it has not got; a
+    string) reads as NaN, which the estimator refuses field by field and counts. (JSON has no
+    NaN: a reply with a NaN token is refused whole by :meth:`StateReply.decode`.)"""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return math.nan
+    return float(value)
+
+
+def _numbers(value: Any, n: int) -> tuple[float, ...] | None:
+    if not isinstance(value, list) or len(value) != n:
+        return None
+    return tuple(_number(v) for v in value)
+
+
+def readings_from_json(value: Any) -> tuple[list[SensorReading], int]:
+    """(readings, parts dropped) from a :data:`SENSORS_KEY` value.
+
+    Data off a wire: a number that is not one becomes NaN (the estimator drops that field and
+    counts it); a part of the wrong shape (not an object, a vector of the wrong length) is
+    dropped and counted here; a reading that is not an object is dropped and counted. ValueError
+    only if the value is not a list at all.
+    """
+    if not isinstance(value, list):
+        raise ValueError(f"{SENSORS_KEY} must be a list, got {type(value).__name__}")
+    readings, dropped = [], 0
+    for obj in value:
+        if not isinstance(obj, dict):
+            dropped += 1
+            continue
+        parts: dict[str, Any] = {}
+        for key, (record, spec) in _PARTS.items():
+            raw = obj.get(key)
+            if raw is None:
+                continue
+            fields_: dict[str, Any] = {}
+            if isinstance(raw, dict):
+                fields_["time_s"] = _number(raw.get("time_s"))
+                for name, n in spec:
+                    fields_[name] = _numbers(raw.get(name), n) if n else _number(raw.get(name))
+            if not fields_ or any(v is None for v in fields_.values()):
+                dropped += 1
+                continue
+            parts[key] = record(**fields_)
+        torques = obj.get("wheel_torques_nm")
+        if torques is not None:
+            parts["wheel_torques_nm"] = _numbers(torques, 4)
+            if parts["wheel_torques_nm"] is None:
+                dropped += 1
+        readings.append(SensorReading(time_s=_number(obj.get("time_s")), **parts))
+    return readings, dropped

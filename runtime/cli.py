@@ -4,6 +4,7 @@ Usage::
 
     ppmc-runtime --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--vehicle 127.0.0.1:9002]
                  [--home LAT,LON[,ALT]] [--realtime] [--state-dir DIR] [--signing-key FILE]
+                 [--state-source sensors|truth] [--start-yaw RAD] [--estimator KEY=VALUE ...]
 
 ``--gcs`` is a pymavlink connection string: ``udpout:HOST:PORT`` sends to a ground station
 listening there (MAVProxy ``--master=udpin:0.0.0.0:14550``, QGC's default) and takes its
@@ -12,9 +13,10 @@ replies on the same socket; ``udpin:HOST:PORT`` waits for a GCS to send first.
 The loop, once per control period (the model's ``control_period_s``, 0.1 s):
 send the wheel commands of the last decision as one servo frame (frame rate 1/period, so the
 simulator takes exactly one control step per frame, as the trainer's env does), receive the
-state, feed the ground-station messages and the state to ``RoverVehicle``, send what it
-returns, and decide the next wheel commands: the policy's while a mission is active, zero
-otherwise.
+period's sensor readings, make the state from them (``protocols.onboard``: the estimator, as
+the env does; or the simulator's exact state with ``--state-source truth``), feed the
+ground-station messages and the state to ``RoverVehicle``, send what it returns, and decide the
+next wheel commands: the policy's while a mission is active, zero otherwise.
 
 Clock. In lockstep (the default) the runtime's ``now`` is the simulator's timestamp, made
 monotonic across simulator restarts, and the loop runs as fast as the simulator answers while
@@ -42,13 +44,14 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from protocols.contract import ActionMapping, observe
+from protocols.estimator import EstimatorSettings
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, parse_home
 from protocols.mavlink import (  # sets MAVLINK20 first
     VEHICLE_COMPONENT_ID,
@@ -60,6 +63,7 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     statustext,
 )
 from protocols.mission import MissionResult
+from protocols.onboard import OnboardState
 from protocols.recovery import StallRecovery
 from protocols.state import StallClock, VehicleState
 from runtime.budget import ReplyBudget
@@ -67,9 +71,37 @@ from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning
 from runtime.vehicle import RoverVehicle, VehicleSettings
-from runtime.vehicle_link import SitlLink, SitlLinkSettings, VehicleLink
+from runtime.vehicle_link import LinkFrame, SitlLink, SitlLinkSettings, VehicleLink
 
 from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAVLink 2)
+
+
+STATE_SOURCES = ("sensors", "truth")
+
+
+def parse_estimator_settings(items: list[str]) -> EstimatorSettings:
+    """``["gravity_m_s2=1.62", "fix_expected=false"]`` on top of the estimator's defaults;
+    ValueError of one line naming a bad or unknown key."""
+    names = {f.name: f for f in fields(EstimatorSettings)}
+    defaults = EstimatorSettings()
+    changes: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in names:
+            raise ValueError(
+                f"--estimator {item!r}: expected KEY=VALUE with KEY one of {', '.join(names)}"
+            )
+        kind = type(getattr(defaults, key))
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false", "1", "0"):
+                    raise ValueError
+                changes[key] = text.lower() in ("true", "1")
+            else:
+                changes[key] = kind(text)
+        except ValueError:
+            raise ValueError(f"--estimator {key}={text!r}: must be a {kind.__name__}") from None
+    return replace(defaults, **changes)
 
 
 @dataclass(frozen=True)
@@ -89,8 +121,21 @@ class RuntimeSettings:
     """Let an unsigned SETUP_SIGNING set the first key while none is set (provisioning, e.g.
     MAVProxy's ``signing setup``); off, only a SETUP_SIGNING signed with the current key is
     taken (``runtime.signing``)."""
+    state_source: str = "sensors"
+    """"sensors": the onboard estimator's state from the vehicle's readings
+    (``protocols.onboard``); "truth": the exact state a simulator sends (debugging, and the
+    ``paper`` profile, which has no sensors)."""
+    start_yaw_rad: float | None = None
+    """The surveyed heading the rover starts at (ENU); None: unknown, found by the estimator."""
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
 
     def __post_init__(self) -> None:
+        if self.state_source not in STATE_SOURCES:
+            raise ValueError(
+                f"state source must be one of {', '.join(STATE_SOURCES)}, got {self.state_source!r}"
+            )
+        if self.start_yaw_rad is not None and not math.isfinite(self.start_yaw_rad):
+            raise ValueError(f"--start-yaw must be finite, got {self.start_yaw_rad!r}")
         if not 1 <= self.vehicle_port <= 65535:
             raise ValueError(f"vehicle port must be in [1, 65535], got {self.vehicle_port}")
         if not self.gcs_url.startswith(("udpout:", "udpin:", "udp:", "tcp:", "tcpin:")):
@@ -208,6 +253,15 @@ class Runtime:
         self._gcs_datagrams = isinstance(gcs, mavutil.mavudp)
         self._report_rejected = _DoublingReport()
         self._report_refused = _DoublingReport()
+        self.onboard: OnboardState | None = None
+        if settings.state_source == "sensors":
+            self.onboard = OnboardState(settings.estimator)
+            self.onboard.reset(settings.start_yaw_rad)
+        self._frame_time_s: float | None = None
+        self.dropped_parts = 0
+        self._report_dropped = _DoublingReport()
+        self._report_no_source = _DoublingReport()
+        self._no_source = 0
 
     def _restore(self) -> list[Any]:
         """Parameters first (the fence they set judges the mission), then the mission."""
@@ -347,8 +401,9 @@ class Runtime:
             self._send(self._startup_notes)
             self._startup_notes = []
         timeout_s = self.vehicle.link_timeout_s / 2
-        state = self.link.exchange(*self.command, timeout_s=timeout_s)
+        frame = self.link.exchange(*self.command, timeout_s=timeout_s)
         wall = time.monotonic()
+        state = self._state_of(frame) if frame is not None else None
         if state is None:
             now = self.clock.on_silence(wall)
             out = self._handle_gcs(now, wall)
@@ -359,7 +414,11 @@ class Runtime:
         now = self.clock.on_state(state.time_s, wall)
         out = self._handle_gcs(now, wall)
         throttle = max(abs(c) for c in self.command) / self.mapping.max_wheel_speed_rad_s
-        out += self.vehicle.update(state, now, throttle)
+        if self.onboard is not None:
+            health, fix = self.onboard.health, self.onboard.last_fix
+            out += self.vehicle.update(state, now, throttle, health, fix)
+        else:
+            out += self.vehicle.update(state, now, throttle)
         out += self.vehicle.poll(now, wall)
         self._send(out)
         guidance = self.vehicle.guidance(now)
@@ -397,6 +456,38 @@ class Runtime:
                 time.sleep(delay)
         else:
             self._deadline_s = None
+
+    def _state_of(self, frame: LinkFrame) -> VehicleState | None:
+        """The state of one frame from the chosen source: the estimate from its readings, or
+        the exact state (None, reported, when a truth-only runtime gets no truth: the link
+        failsafe then holds the rover as for a silent vehicle)."""
+        restarted = self._frame_time_s is not None and frame.time_s < self._frame_time_s
+        self._frame_time_s = frame.time_s
+        if frame.dropped_parts:
+            self.dropped_parts += frame.dropped_parts
+            self._report_dropped.update(
+                self.dropped_parts, "vehicle: {} malformed sensor parts dropped"
+            )
+        if self.onboard is None:
+            if frame.truth is None:
+                self._no_source += 1
+                self._report_no_source.update(
+                    self._no_source,
+                    "vehicle: {} frames without the exact state --state-source truth needs "
+                    "(ppmc-sim sends it with --send-truth)",
+                )
+            return frame.truth
+        if restarted:  # the simulator restarted: the rover is back at its start pose
+            first = min((r.time_s for r in frame.readings if math.isfinite(r.time_s)), default=0.0)
+            self.onboard.reset(self.settings.start_yaw_rad, min(first, frame.time_s))
+        if not frame.readings:
+            self._no_source += 1
+            self._report_no_source.update(
+                self._no_source,
+                "vehicle: {} frames without sensor readings (ppmc-sim --sim-profile paper has "
+                "none: use --state-source truth)",
+            )
+        return self.onboard.update(frame.readings, frame.time_s)
 
     def _recover(
         self,
@@ -443,6 +534,10 @@ class Runtime:
                     "refused in all",
                     file=sys.stderr,
                 )
+            if self.onboard is not None:
+                counts = self.onboard.health.counts
+                summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
+                print(f"ppmc-runtime: estimator: {summary or 'nothing counted'}", file=sys.stderr)
             self.link.close()
             self.gcs.close()
 
@@ -516,6 +611,32 @@ def _parser() -> argparse.ArgumentParser:
         help="pace every frame by the wall clock instead of running in lockstep with the simulator",
     )
     parser.add_argument(
+        "--state-source",
+        choices=STATE_SOURCES,
+        default="sensors",
+        help="sensors: the onboard estimator's state from the vehicle's IMU, encoders and "
+        "position fixes; truth: the exact state a simulator sends (ppmc-sim --send-truth, "
+        "or --sim-profile paper), for debugging and the paper's simulation",
+    )
+    parser.add_argument(
+        "--start-yaw",
+        type=float,
+        default=None,
+        metavar="RAD",
+        help="the heading the rover starts at (rad, ENU: 0 east, counter-clockwise), as "
+        "surveyed; the position comes from the first fix. Default: unknown: the estimator "
+        "finds it from the course over ground (drive straight in MANUAL) or a heading sensor, "
+        "and AUTO is refused until it has",
+    )
+    parser.add_argument(
+        "--estimator",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help="estimator settings (protocols/estimator.py EstimatorSettings) on top of its "
+        "defaults, e.g. gravity_m_s2=1.62 max_fix_gap_s=75 for a lunar rover",
+    )
+    parser.add_argument(
         "--state-dir",
         type=Path,
         default=None,
@@ -557,6 +678,9 @@ def main(argv: list[str] | None = None) -> int:
             state_dir=args.state_dir,
             signing_key_file=args.signing_key,
             accept_signing_setup=args.accept_signing_setup,
+            state_source=args.state_source,
+            start_yaw_rad=args.start_yaw,
+            estimator=parse_estimator_settings(args.estimator),
         )
         store = StateStore(settings.state_dir or default_state_dir())
         store.prepare()
@@ -604,6 +728,7 @@ def main(argv: list[str] | None = None) -> int:
         f"ppmc-runtime: model {settings.model_path.name} ({contract.layout_name} "
         f"v{contract.layout_version}), vehicle {host}:{port} at {frame_rate} Hz, "
         f"gcs {settings.gcs_url}, {'realtime' if settings.realtime else 'lockstep'}, "
+        f"state from {settings.state_source}, "
         f"state {store.directory}, signing {'on' if signing.enabled else 'off'}",
         flush=True,
     )

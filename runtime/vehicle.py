@@ -29,7 +29,16 @@ Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.
 * geofence (FENCE_ENABLE on, FENCE_MAP_HALF 20 m, FENCE_RADIUS 25 m) -> HOLD, and missions
   that leave it are refused at upload;
 * a non-finite policy input or output (``policy_fault``) -> neutral and HOLD, always on: no
-  setting makes a NaN wheel command safe.
+  setting makes a NaN wheel command safe;
+* estimate (FS_EKF_ACTION 1, FS_EKF_POS 0.5 m): the onboard estimator's state is unusable (no
+  IMU, heading unknown or too uncertain, no fix for longer than its profile allows, or its
+  horizontal position std beyond FS_EKF_POS) -> HOLD while in AUTO, and AUTO is refused
+  until it is usable again.
+
+The state ``update`` takes is the runtime's: the estimate from the rover's sensors
+(``protocols.onboard``), or the simulator's exact state with ``--state-source truth``. With an
+estimate, ``update`` also gets its health and the newest raw position fix, which GPS_RAW_INT
+and ESTIMATOR_STATUS report.
 
 Clocks: everything here runs on the injected ``now``. In lockstep that is the simulator's time,
 which runs faster than the wall clock; vehicle-side checks (stuck, link) belong on that clock.
@@ -47,6 +56,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.estimator import EstimatorHealth
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, deg_to_e7, enu_to_ned, enu_yaw_to_ned_heading
 from protocols.mavlink import (
     ARM_FORCE_MAGIC,
@@ -63,6 +73,7 @@ from protocols.mavlink import (
     statustext,
 )
 from protocols.mission import MissionServerSettings, VehicleMissionServer
+from protocols.sensors import PositionFix
 from protocols.state import StallClock, VehicleState, tilt_rad
 from runtime.executor import (
     Completed,
@@ -82,7 +93,13 @@ DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT, 0.5),
     (mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0),
     (mavlink2.MAVLINK_MSG_ID_VFR_HUD, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 0.5),
+    (mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 1.0),
 )
+RTK_FIXED_STD_M = 0.05
+"""A fix this accurate is reported as an RTK fixed solution in GPS_RAW_INT."""
+FIX_STALE_S = 2.0
+"""GPS_RAW_INT reports no fix when the newest one is older than this."""
 
 ARM_FORCE_VALUES = (ARM_FORCE_MAGIC, MAVPROXY_ARM_FORCE)
 
@@ -127,6 +144,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     ),
     Parameter("FENCE_MAP_HALF", 20.0, 1.0, 10000.0, "half-width of the square map around home (m)"),
     Parameter("FENCE_RADIUS", 25.0, 1.0, 10000.0, "distance from home that trips the fence (m)"),
+    Parameter("FS_EKF_ACTION", 1.0, 0.0, 1.0, "1: HOLD while the estimate is unusable; 0: off"),
+    Parameter("FS_EKF_POS", 0.5, 0.001, 100.0, "horizontal position std that makes it unusable (m)"),
 )
 
 _FENCE_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_MAP_HALF", "FENCE_RADIUS"})
@@ -179,6 +198,7 @@ class _Failsafes:
     link: bool = False
     tilt: bool = False
     fence: bool = False
+    estimate: bool = False
     last_gcs_heartbeat_s: float | None = None
     """Wall-clock time of the last GCS heartbeat (see the module docstring on clocks)."""
     last_state_s: float = 0.0
@@ -209,6 +229,8 @@ class RoverVehicle:
         self.mode = RoverMode.HOLD
         self.armed = False
         self.state: VehicleState | None = None
+        self.health: EstimatorHealth | None = None
+        self.fix: PositionFix | None = None
         self._fs = _Failsafes()
         self._next_heartbeat_s = 0.0
         defaults = dict(s.stream_intervals_s)
@@ -221,6 +243,8 @@ class RoverVehicle:
             mavlink2.MAVLINK_MSG_ID_MISSION_CURRENT,
             mavlink2.MAVLINK_MSG_ID_VFR_HUD,
             mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
+            mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+            mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
         )
         self._default_intervals: dict[int, float | None] = {m: defaults.get(m) for m in streamable}
         self._streams = {m: _Stream(i) for m, i in self._default_intervals.items()}
@@ -241,7 +265,7 @@ class RoverVehicle:
     def system_status(self) -> MavState:
         if self._fs.tilt:
             return MavState.EMERGENCY
-        if self._fs.gcs or self._fs.link or self._fs.fence:
+        if self._fs.gcs or self._fs.link or self._fs.fence or self._fs.estimate:
             return MavState.CRITICAL
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
@@ -293,19 +317,28 @@ class RoverVehicle:
             return self._param_set(msg)
         return []
 
-    def update(self, state: VehicleState, now: float, throttle: float = 0.0) -> list[Any]:
+    def update(
+        self,
+        state: VehicleState,
+        now: float,
+        throttle: float = 0.0,
+        health: EstimatorHealth | None = None,
+        fix: PositionFix | None = None,
+    ) -> list[Any]:
         """A new vehicle state: failsafe checks, reach checks, progress messages.
 
         ``throttle``: the wheel command that led to this state, as a fraction of the maximum
         wheel speed (the larger of the two sides); the stuck check needs to know the rover was
-        asked to move.
+        asked to move. ``health`` and ``fix``: the estimator's, when ``state`` is an estimate.
         """
         self.state = state
+        self.health, self.fix = health, fix
         self._fs.last_state_s = now
         out: list[Any] = []
         if self._fs.link:
             self._fs.link = False
             out.append(statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
+        out += self._check_estimate()
         out += self._check_tilt(state)
         out += self._check_fence(state)
         out += self._check_stuck(state, now, throttle)
@@ -393,6 +426,14 @@ class RoverVehicle:
         if mode is RoverMode.AUTO and not self.executor.waypoints:
             return mavlink2.MAV_RESULT_FAILED, [
                 statustext(mavlink2.MAV_SEVERITY_WARNING, "AUTO refused: no mission")
+            ]
+        unusable = self._estimate_unusable()
+        if mode is RoverMode.AUTO and unusable:
+            return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
+                statustext(
+                    mavlink2.MAV_SEVERITY_WARNING,
+                    f"AUTO refused: estimate unusable ({', '.join(unusable)})",
+                )
             ]
         if mode is not RoverMode.AUTO:
             self.executor.pause()
@@ -653,6 +694,34 @@ class RoverVehicle:
         return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
                 *self._enter_hold()]  # fmt: skip
 
+    def _estimate_unusable(self) -> list[str]:
+        """Why the estimate is unusable (empty: usable, or no estimator, or the failsafe off):
+        the estimator's reasons, with FS_EKF_POS as the position limit."""
+        h = self.health
+        if h is None or self.params["FS_EKF_ACTION"] < 0.5:
+            return []
+        reasons = [r for r in h.reasons if r != "position_std"]
+        if h.position_std_m > self.params["FS_EKF_POS"]:
+            reasons.append("position_std")
+        return reasons
+
+    def _check_estimate(self) -> list[Any]:
+        """HOLD when the estimate is unusable while the policy would drive on it; the flag
+        (CRITICAL in the heartbeat) clears, with a note, once it is usable again."""
+        unusable = self._estimate_unusable()
+        fs = self._fs
+        if not unusable:
+            if fs.estimate:
+                fs.estimate = False
+                return [statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: estimate")]
+            return []
+        if fs.estimate or not (self.armed and self.mode is RoverMode.AUTO):
+            return []
+        fs.estimate = True
+        fs.fired.append("estimate")
+        text = f"Failsafe: estimate unusable ({', '.join(unusable)}), HOLD"
+        return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, text), *self._enter_hold()]
+
     def _check_tilt(self, state: VehicleState) -> list[Any]:
         """Roll-over: a rover on its side cannot be driven out by the policy, and spinning
         wheels on a tipped chassis only do damage, so the motors stop and it disarms."""
@@ -747,6 +816,10 @@ class RoverVehicle:
             return mavlink2.MAVLink_sys_status_message(
                 0, 0, 0, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
             )
+        if msg_id == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT:
+            return self._gps_raw_int(now)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            return self._estimator_status(now)
         state = self.state
         if state is None:
             return None
@@ -786,6 +859,56 @@ class RoverVehicle:
                 0.0, 0.0, bearing, bearing, min(65535, round(dist)), 0.0, 0.0, 0.0
             )
         return None
+
+    def _gps_raw_int(self, now: float) -> Any:
+        """The newest raw position fix (not the estimate): RTK fixed when it is as accurate as
+        RTK_FIXED_STD_M, a 3D fix otherwise, no fix when it is older than FIX_STALE_S. HDOP and
+        the satellites are not known (UINT16_MAX, 255); ``h_acc``/``v_acc`` carry the fix's
+        std. None without an estimator (``--state-source truth``)."""
+        if self.health is None:
+            return None
+        fix, t_us = self.fix, round(now * 1e6)
+        if fix is None or not (now - fix.time_s <= FIX_STALE_S and math.isfinite(fix.std_m)):
+            return mavlink2.MAVLink_gps_raw_int_message(
+                t_us, mavlink2.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 255
+            )
+        fix_type = (
+            mavlink2.GPS_FIX_TYPE_RTK_FIXED
+            if fix.std_m <= RTK_FIXED_STD_M
+            else mavlink2.GPS_FIX_TYPE_3D_FIX
+        )
+        lat, lon, alt = self.settings.home.from_enu(*fix.position_m)
+        acc_mm = min(2**32 - 1, round(fix.std_m * 1000))
+        return mavlink2.MAVLink_gps_raw_int_message(
+            t_us, fix_type, deg_to_e7(lat), deg_to_e7(lon), round(alt * 1000),
+            65535, 65535, 65535, 65535, 255, 0, acc_mm, acc_mm,
+        )  # fmt: skip
+
+    def _estimator_status(self, now: float) -> Any:
+        """The estimator's health as ESTIMATOR_STATUS: flags for what it provides, its stds
+        over their limits as the "test ratios" (under 1 passes: position over FS_EKF_POS,
+        heading over its 10 deg, speed over the 0.2 m/s top speed) and the horizontal position
+        std as the accuracy. None without an estimator (``--state-source truth``)."""
+        h = self.health
+        if h is None:
+            return None
+        flags = 0
+        if not {"not_started", "no_imu"} & set(h.reasons):
+            flags |= mavlink2.ESTIMATOR_ATTITUDE | mavlink2.ESTIMATOR_VELOCITY_HORIZ
+            if not self._estimate_unusable():
+                flags |= (
+                    mavlink2.ESTIMATOR_POS_HORIZ_REL
+                    | mavlink2.ESTIMATOR_POS_HORIZ_ABS
+                    | mavlink2.ESTIMATOR_PRED_POS_HORIZ_REL
+                    | mavlink2.ESTIMATOR_PRED_POS_HORIZ_ABS
+                )
+        cap = 1e6  # an unknown heading or position has an enormous std; keep it readable
+        return mavlink2.MAVLink_estimator_status_message(
+            round(now * 1e6), flags, min(h.speed_std_m_s / 0.2, cap),
+            min(h.position_std_m / self.params["FS_EKF_POS"], cap), 0.0,
+            min(math.degrees(h.heading_std_rad) / 10.0, cap), 0.0, 0.0,
+            min(h.position_std_m, cap), 0.0,
+        )  # fmt: skip
 
 
 def _next_due(due_s: float, now: float, interval_s: float) -> float:

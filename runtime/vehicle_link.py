@@ -1,10 +1,11 @@
 """The runtime's one small interface to the vehicle's motors and sensors, and its SITL form.
 
 On the real rover this link is the motor and sensor drivers; in simulation it is ArduPilot's
-JSON-SITL protocol to ``ppmc-sim`` (docs/design.md). Everything above it sees only
-``protocols.state.VehicleState`` in local ENU, so the policy is fed the same numbers on
-either. The link is also the runtime's clock in lockstep: the state's ``time_s`` is the
-simulator's timestamp.
+JSON-SITL protocol to ``ppmc-sim`` (docs/design.md). Everything above it sees a
+:class:`LinkFrame`: the sensor readings of one control period (``protocols.sensors``, local
+ENU / body FLU) and, where the backend sends it, the exact state, so the estimator is fed the
+same numbers on either. The link is also the runtime's clock in lockstep: the frame's
+``time_s`` is the simulator's timestamp.
 """
 
 from __future__ import annotations
@@ -18,23 +19,40 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from protocols.geo import ned_heading_to_enu_yaw, ned_to_enu, zyx_rotation
+from protocols.sensors import SensorReading
 from protocols.sitl_json import (
     EXACT_STATE_KEY,
+    SENSORS_KEY,
     ServoPacket,
     SitlProtocolError,
     StateReply,
     exact_state_from_json,
+    readings_from_json,
 )
 from protocols.state import VehicleState
 
 
+@dataclass(frozen=True)
+class LinkFrame:
+    """What one control period brought from the vehicle."""
+
+    time_s: float
+    """The vehicle's clock at the end of the period."""
+    readings: tuple[SensorReading, ...] = ()
+    """The sensor readings that arrived during the period, oldest first."""
+    truth: VehicleState | None = None
+    """The exact state, where the backend sends it (a simulator; never a rover)."""
+    dropped_parts: int = 0
+    """Sensor parts of the wrong shape that the decoder dropped (counted by the runtime)."""
+
+
 class VehicleLink(Protocol):
-    """Send wheel commands, receive the state they led to."""
+    """Send wheel commands, receive what the period brought."""
 
     def exchange(
         self, left_rad_s: float, right_rad_s: float, timeout_s: float = 1.0
-    ) -> VehicleState | None:
-        """Apply the commands for one control period; the new state, or None if none came
+    ) -> LinkFrame | None:
+        """Apply the commands for one control period; its frame, or None if none came
         within ``timeout_s``."""
         ...
 
@@ -42,11 +60,14 @@ class VehicleLink(Protocol):
 
 
 def state_from_ned(reply: StateReply) -> VehicleState:
-    """The ENU VehicleState from ArduPilot's NED / body-FRD fields alone (any JSON backend).
+    """The ENU VehicleState from ArduPilot's NED / body-FRD fields alone (any JSON backend
+    that sends the truth; ValueError for a reply without it).
 
     Exact up to the last bits of yaw and the body velocity, which are recomputed; wheel speeds
     and torques default to zero when the backend does not send them.
     """
+    if reply.position_ned_m is None or reply.velocity_ned_m_s is None:
+        raise ValueError("the reply carries no exact state (position, velocity, attitude)")
     roll_ned, pitch_ned, yaw_ned = reply.euler_rad
     rot = zyx_rotation(roll_ned, pitch_ned, yaw_ned)  # body FRD -> NED
     v = reply.velocity_ned_m_s
@@ -66,10 +87,21 @@ def state_from_ned(reply: StateReply) -> VehicleState:
     )
 
 
-def state_from_reply(reply: StateReply) -> VehicleState:
-    """The exact state from ppmc-sim's ENU extra when present, else rebuilt from NED."""
+def state_from_reply(reply: StateReply) -> VehicleState | None:
+    """The exact state from ppmc-sim's ENU extra when present, else rebuilt from NED, else
+    None (a backend that sends sensors only)."""
     extra = reply.extra.get(EXACT_STATE_KEY)
-    return state_from_ned(reply) if extra is None else exact_state_from_json(extra)
+    if extra is not None:
+        return exact_state_from_json(extra)
+    return state_from_ned(reply) if reply.has_truth else None
+
+
+def frame_from_reply(reply: StateReply) -> LinkFrame:
+    """The frame of one reply: its readings (``SENSORS_KEY``) and its exact state if any.
+    ValueError when the exact state is malformed or the readings are not a list."""
+    raw = reply.extra.get(SENSORS_KEY)
+    readings, dropped = readings_from_json(raw) if raw is not None else ([], 0)
+    return LinkFrame(reply.timestamp_s, tuple(readings), state_from_reply(reply), dropped)
 
 
 @dataclass(frozen=True)
@@ -127,7 +159,7 @@ class SitlLink:
 
     def exchange(
         self, left_rad_s: float, right_rad_s: float, timeout_s: float = 1.0
-    ) -> VehicleState | None:
+    ) -> LinkFrame | None:
         if not self._pending:
             self._frame_count = (self._frame_count + 1) & 0xFFFFFFFF
         self._pending = True
@@ -145,10 +177,10 @@ class SitlLink:
                 ready, _, _ = select.select([self._sock], [], [], remaining)
                 if not ready:
                     break
-                state = self._receive()
-                if state is not None:
+                frame = self._receive()
+                if frame is not None:
                     self._pending = False
-                    return state
+                    return frame
             if time.monotonic() >= deadline:
                 return None
             self.resends += 1
@@ -157,20 +189,20 @@ class SitlLink:
         with contextlib.suppress(OSError):  # backend not up yet: the resend timer tries again
             self._sock.sendto(packet, self._address)
 
-    def _receive(self) -> VehicleState | None:
+    def _receive(self) -> LinkFrame | None:
         try:
             data = self._sock.recv(65536)
         except OSError:  # ECONNREFUSED from an earlier send to a closed port
             return None
         try:
-            state = state_from_reply(StateReply.decode(data))
+            frame = frame_from_reply(StateReply.decode(data))
         except (SitlProtocolError, ValueError):
             self.bad_replies += 1
             return None
-        if state.time_s == self._last_timestamp_s:
+        if frame.time_s == self._last_timestamp_s:
             return None  # the answer to a resend of the frame already answered
-        self._last_timestamp_s = state.time_s
-        return state
+        self._last_timestamp_s = frame.time_s
+        return frame
 
     def close(self) -> None:
         self._sock.close()

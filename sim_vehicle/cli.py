@@ -2,8 +2,9 @@
 
 Usage::
 
-    ppmc-sim --map 1 [--port 9002] [--host 127.0.0.1] [--realtime] [--log path.csv]
-             [--start-x M] [--start-y M] [--start-yaw RAD] [--busy-poll-ms 5]
+    ppmc-sim --map 1 [--sim-profile field|paper|lunar] [--perturb KEY=VALUE ...]
+             [--send-truth] [--sensor-seed N] [--port 9002] [--host 127.0.0.1] [--realtime]
+             [--log path.csv] [--start-x M] [--start-y M] [--start-yaw RAD] [--busy-poll-ms 5]
 
 Lockstep on the servo packet (``protocols.sitl_json``): every NEW ``frame_count`` sets the wheel
 commands from PWM channel 1 (left pair) and 3 (right pair), steps the world by 1/frame_rate
@@ -16,10 +17,16 @@ the physics rate is rounded to the nearest whole number of steps (at least one) 
 on stderr. That is safe because the autopilot advances its clock by the change in ``timestamp``,
 which always tells the truth.
 
-Besides ArduPilot's mandatory fields, each reply carries ``wheel_speeds_rad_s`` and
-``wheel_torques_nm`` and ``ppmc_state``: the exact ``protocols.state.VehicleState`` in ENU,
-so the runtime feeds its policy bit-for-bit what the in-process env would (NED <-> ENU round
-trips lose the last bits of the yaw and the body velocity). ArduPilot ignores the extra keys.
+What a reply carries depends on the profile (``sim_vehicle.profiles``). With sensors (``field``,
+``lunar``) it is what the rover's drivers deliver: ``ppmc_sensors``, the readings that arrived
+during the step (IMU, encoders, torques, a position fix valid some latency ago, a heading where
+the profile has one), and ArduPilot's ``imu`` fields holding the newest IMU sample; the runtime's
+estimator makes its state from them, as the env's does from the same readings. The exact state
+goes out only with ``--send-truth``: ArduPilot's position, velocity and attitude (which its own
+SITL needs: it makes its GPS and compass from them), the wheel speeds and torques, and
+``ppmc_state``, the exact ``protocols.state.VehicleState`` in ENU (NED <-> ENU round trips lose
+the last bits of the yaw and the body velocity). The ``paper`` profile has no sensors and
+always sends the exact state. ArduPilot ignores the extra keys.
 
 The ground-truth log (``--log``) is CSV with one row per stepped frame, the state after the step:
 ``time_s,x_m,y_m,z_m,yaw_rad,left_rad_s,right_rad_s`` (ENU; the wheel commands applied during the
@@ -35,21 +42,25 @@ import signal
 import socket
 import sys
 import time
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
+from protocols.sensors import SensorReading
 from protocols.sitl_json import (
     EXACT_STATE_KEY,
+    SENSORS_KEY,
     ServoPacket,
     SitlProtocolError,
     StateReply,
     exact_state_to_json,
+    readings_to_json,
 )
 from protocols.state import VehicleState
+from sim_vehicle.profiles import Profile, add_world_arguments, get_profile, profile_from_arguments
 from sim_vehicle.sensors import specific_force_body_m_s2
-from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 
 
@@ -69,9 +80,17 @@ class SimServerSettings:
     start_yaw_rad: float = 0.0
     busy_poll_s: float = 0.005
     """How long to spin for the next frame before blocking (0: always block); see ``_receive``."""
+    profile: Profile = field(default_factory=lambda: get_profile("field"))
+    """The simulated world: sensors, motors, gravity and perturbations."""
+    send_truth: bool = False
+    """Also send the exact state (always, on a profile without sensors: it is all there is)."""
+    sensor_seed: int = 0
+    """The sensors' noise seed; a reset (a restarted autopilot) replays the same noise."""
 
     def __post_init__(self) -> None:
         map_params(self.map_name)  # ValueError for an unknown map
+        if isinstance(self.sensor_seed, bool) or not 0 <= self.sensor_seed < 2**63:
+            raise ValueError(f"sensor seed must be an integer >= 0, got {self.sensor_seed!r}")
         if not 0 <= self.port <= 65535:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
         for name in ("start_x_m", "start_y_m", "start_yaw_rad"):
@@ -82,25 +101,50 @@ class SimServerSettings:
 
 
 def state_reply(
-    state: VehicleState, previous: VehicleState | None, gravity_m_s2: float
+    state: VehicleState,
+    previous: VehicleState | None,
+    gravity_m_s2: float,
+    readings: Sequence[SensorReading] | None = None,
+    send_truth: bool = True,
 ) -> StateReply:
     """The JSON-SITL reply for ``state``: NED / body FRD as ArduPilot expects, plus extras.
 
-    The accelerometer reads specific force (``sim_vehicle.sensors.specific_force_body_m_s2``:
-    the velocity change since ``previous`` minus gravity, in the body frame).
+    With ``readings`` (a profile with sensors) the reply carries them under ``SENSORS_KEY`` and
+    ArduPilot's IMU fields hold the newest IMU sample among them (the one before, when a frame
+    holds none); without, the IMU fields are the truth: the body rates and the specific force
+    (``sim_vehicle.sensors.specific_force_body_m_s2``: the velocity change since ``previous``
+    minus gravity). ``send_truth`` adds ArduPilot's position, velocity and attitude and the
+    exact ENU state (``EXACT_STATE_KEY``).
     """
-    fx, fy, fz = specific_force_body_m_s2(state, previous, gravity_m_s2)
-    wx, wy, wz = state.angular_velocity_body_rad_s
+    extra: dict[str, Any] = {}
+    imu = next((r.imu for r in reversed(readings or ()) if r.imu is not None), None)
+    if readings is not None:
+        extra[SENSORS_KEY] = readings_to_json(readings)
+    if imu is not None:
+        gyro, force = imu.gyro_rad_s, imu.accel_m_s2
+    else:
+        gyro = state.angular_velocity_body_rad_s
+        force = specific_force_body_m_s2(state, previous, gravity_m_s2)
+    truth: dict[str, Any] = {}
+    if send_truth:
+        truth = {
+            "position_ned_m": enu_to_ned(*state.position_m),
+            "velocity_ned_m_s": enu_to_ned(*state.velocity_world_m_s),
+            "attitude_rad": (
+                state.roll_rad,
+                -state.pitch_rad,
+                enu_yaw_to_ned_heading(state.yaw_rad),
+            ),
+            "wheel_speeds_rad_s": state.wheel_speeds_rad_s,
+            "wheel_torques_nm": state.wheel_torques_nm,
+        }
+        extra[EXACT_STATE_KEY] = exact_state_to_json(state)
     return StateReply(
         timestamp_s=state.time_s,
-        gyro_rad_s=(wx, -wy, -wz),
-        accel_body_m_s2=(fx, -fy, -fz),
-        position_ned_m=enu_to_ned(*state.position_m),
-        velocity_ned_m_s=enu_to_ned(*state.velocity_world_m_s),
-        attitude_rad=(state.roll_rad, -state.pitch_rad, enu_yaw_to_ned_heading(state.yaw_rad)),
-        wheel_speeds_rad_s=state.wheel_speeds_rad_s,
-        wheel_torques_nm=state.wheel_torques_nm,
-        extra={EXACT_STATE_KEY: exact_state_to_json(state)},
+        gyro_rad_s=(gyro[0], -gyro[1], -gyro[2]),
+        accel_body_m_s2=(force[0], -force[1], -force[2]),
+        extra=extra,
+        **truth,
     )
 
 
@@ -111,12 +155,14 @@ class _Stop(Exception):
 class SimServer:
     """The lockstep loop around a CloverWorld; replies go to whoever sent the frame."""
 
-    def __init__(self, settings: SimServerSettings, physics: SimSettings | None = None) -> None:
+    def __init__(self, settings: SimServerSettings) -> None:
         from sim_vehicle.world import CloverWorld  # pybullet is slow to import: after arg checks
 
         self.settings = settings
-        self.physics = physics or SimSettings()
-        self.world = CloverWorld(settings.map_name, self.physics)
+        profile = settings.profile
+        self.physics = profile.sim_settings()
+        self.send_truth = settings.send_truth or profile.exact_state
+        self.world = CloverWorld(settings.map_name, self.physics, profile.sensors)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((settings.host, settings.port))
         self.port: int = self.sock.getsockname()[1]
@@ -133,7 +179,9 @@ class SimServer:
 
     def _reset(self) -> None:
         s = self.settings
-        self._state = self.world.reset(s.start_x_m, s.start_y_m, s.start_yaw_rad)
+        self._state = self.world.reset(
+            s.start_x_m, s.start_y_m, s.start_yaw_rad, sensor_seed=s.sensor_seed
+        )
         self._previous: VehicleState | None = None
         self._wall0 = time.monotonic()
         self._log_row(self._state, (0.0, 0.0))
@@ -184,8 +232,9 @@ class SimServer:
         self._previous, self._state = self._state, self.world.state()
         self.frames += 1
         self._log_row(self._state, command)
+        readings = self.world.readings() if self.settings.profile.sensors is not None else None
         self._last_reply = state_reply(
-            self._state, self._previous, self.physics.gravity_m_s2
+            self._state, self._previous, self.physics.gravity_m_s2, readings, self.send_truth
         ).encode()
         if self.settings.realtime:
             delay = self._wall0 + self._state.time_s - time.monotonic()
@@ -257,6 +306,18 @@ def _parser() -> argparse.ArgumentParser:
         help="while frames come faster than this, wait for the next one spinning instead of "
         "sleeping (Bullet steps slower on a CPU that was just woken); 0: always sleep",
     )
+    add_world_arguments(parser)
+    parser.add_argument(
+        "--send-truth",
+        action="store_true",
+        help="also send the exact state (ArduPilot's position, velocity and attitude, and "
+        "ppmc_state): for debugging, for ppmc-runtime --state-source truth, and for "
+        "ArduPilot's own SITL, which makes its sensors from it; always on with "
+        "--sim-profile paper",
+    )
+    parser.add_argument(
+        "--sensor-seed", type=int, default=0, help="noise seed of the simulated sensors"
+    )
     parser.add_argument("--log", type=Path, help="ground-truth path CSV to write (default: none)")
     parser.add_argument("--start-x", type=float, default=0.0, help="start x east (m)")
     parser.add_argument("--start-y", type=float, default=0.0, help="start y north (m)")
@@ -277,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
             start_x_m=args.start_x,
             start_y_m=args.start_y,
             start_yaw_rad=args.start_yaw,
+            profile=profile_from_arguments(args),
+            send_truth=args.send_truth,
+            sensor_seed=args.sensor_seed,
         )
         server = SimServer(settings)
     except (ValueError, OSError) as error:
@@ -288,6 +352,16 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    profile = settings.profile
+    perturbed = " ".join(f"{k}={v}" for k, v in profile.perturbations.items())
+    print(
+        f"ppmc-sim: map {settings.map_name}, profile {profile.name}"
+        + (f" with {perturbed}" if perturbed else "")
+        + (", sending the exact state" if server.send_truth else f", sensor seed "
+           f"{settings.sensor_seed}"),
+        file=sys.stderr,
+        flush=True,
+    )  # fmt: skip
     print(f"ppmc-sim: listening on udp {settings.host}:{server.port}", flush=True)
     try:
         server.serve()

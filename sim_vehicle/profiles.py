@@ -19,7 +19,7 @@ The consumer of each:
 - ``mass_scale``: the world, chassis and wheel masses x this (``SimSettings.total_mass_kg``,
   ``wheel_mass_kg``).
 - ``com_offset_m``: the world, the chassis centre of mass moved by (x forward, y left) in the
-  body frame (the rover's construction in ``CloverWorld``; ``SimSettings`` has no field for it).
+  body frame (``SimSettings.com_offset_m``).
 - ``motor_strength``: the world, the joint motors' torque limit x this
   (``SimSettings.max_wheel_torque_nm``).
 - ``gravity_m_s2``: the world (``SimSettings.gravity_m_s2``), hence the specific force the IMU
@@ -33,12 +33,13 @@ The consumer of each:
   ``outages_s`` (GNSS or map fix), no fix valid in [START, END) s.
 
 The five world keys are recorded in ``Profile.perturbations`` (and, for gravity, in
-``gravity_m_s2``) for the world to apply; :meth:`Profile.sim_settings` folds the four that
-``SimSettings`` can hold into it. The others change the profile's motor or sensor settings.
+``gravity_m_s2``); :meth:`Profile.sim_settings` folds them and the motors into the world's
+``SimSettings``. The others change the profile's motor or sensor settings.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 from collections.abc import Iterable, Mapping
@@ -46,6 +47,7 @@ from dataclasses import asdict, dataclass, field, replace
 from types import MappingProxyType
 from typing import Any
 
+from protocols.estimator import EstimatorSettings
 from sim_vehicle.motors import MotorSettings
 from sim_vehicle.sensors import (
     EncoderSettings,
@@ -240,12 +242,11 @@ class Profile:
         )
 
     def sim_settings(self, base: SimSettings | None = None) -> SimSettings:
-        """``base`` (default: CLOVER's) with this profile's gravity and the world perturbations
-        SimSettings holds: wheel_friction, mass_scale, motor_strength. ``com_offset_m`` is not
-        among them: the world's construction must read it from :attr:`perturbations`."""
+        """``base`` (default: CLOVER's) with this profile's motors and gravity and the world
+        perturbations: wheel_friction, mass_scale, motor_strength, com_offset_m."""
         s = base if base is not None else SimSettings()
         p = self.perturbations
-        s = replace(s, gravity_m_s2=self.gravity_m_s2)
+        s = replace(s, gravity_m_s2=self.gravity_m_s2, motors=self.motors)
         friction, mass, strength = (p.get(k) for k in ("wheel_friction", "mass_scale",
                                                         "motor_strength"))  # fmt: skip
         if isinstance(friction, float):
@@ -256,7 +257,26 @@ class Profile:
             )
         if isinstance(strength, float):
             s = replace(s, max_wheel_torque_nm=s.max_wheel_torque_nm * strength)
+        offset = p.get("com_offset_m")
+        if isinstance(offset, tuple):
+            s = replace(s, com_offset_m=offset)
         return s
+
+    def estimator_settings(self) -> EstimatorSettings | None:
+        """What the rover's onboard estimator is configured with for this world (``None``: the
+        exact state, no estimator): its gravity, whether a fix is expected and how long a gap
+        between fixes is normal. Perturbations of the sensors' noise are not told to it (a
+        rover does not know its sensors got worse); a gravity perturbation is (it knows where
+        it drives)."""
+        if self.sensors is None:
+            return None
+        fix = self.sensors.fix
+        gap_s = EstimatorSettings().max_fix_gap_s
+        if fix is not None:
+            gap_s = max(gap_s, 2.5 / fix.rate_hz)  # two fixes missed in a row is a fault
+        return EstimatorSettings(
+            gravity_m_s2=self.gravity_m_s2, fix_expected=fix is not None, max_fix_gap_s=gap_s
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready record for results.json: the name, every setting, every perturbation."""
@@ -331,3 +351,34 @@ def get_profile(name: str) -> Profile:
     if profile is None:
         raise ValueError(f"profile {name!r} is unknown; allowed: {', '.join(PROFILES)}")
     return profile
+
+
+DEFAULT_PROFILE = "field"
+"""The world ``ppmc-sim``, ``ppmc-sitl``, ``ppmc-eval`` and training run in unless told."""
+
+
+def add_world_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--sim-profile`` and ``--perturb``, as every command that builds a world takes them."""
+    parser.add_argument(
+        "--sim-profile",
+        choices=tuple(PROFILES),
+        default=DEFAULT_PROFILE,
+        help="the simulated world: paper (the exact state, ideal motors: the paper's "
+        "simulation), field (RTK fix, MEMS IMU, encoders, motor lag and one control period "
+        "of latency) or lunar (no GNSS: odometry, IMU, a heading sensor, a fix every 30 s, "
+        "lunar gravity) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--perturb",
+        nargs="+",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"single settings on top of the profile; keys: {_KEY_LIST} "
+        "(e.g. --perturb wheel_friction=0.4 mass_scale=1.2 com_offset_m=0.05,0 "
+        "fix_outage_s=20,40)",
+    )
+
+
+def profile_from_arguments(args: argparse.Namespace) -> Profile:
+    """The profile ``add_world_arguments``' options name (ValueError of one line if bad)."""
+    return get_profile(args.sim_profile).apply(parse_perturbations(args.perturb))

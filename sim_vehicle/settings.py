@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+from sim_vehicle.motors import MotorSettings
 
 EARTH_GRAVITY_M_S2 = 9.81
 LUNAR_GRAVITY_M_S2 = 1.62
@@ -51,11 +54,30 @@ class SimSettings:
     solver_residual_threshold: float = 1e-4
     gravity_m_s2: float = EARTH_GRAVITY_M_S2
     control_period_s: float = 0.1
+    # The chassis centre of mass moved by (x forward, y left) in the body frame: a payload off
+    # centre. The state keeps reporting the chassis centre (the wheels' reference point).
+    com_offset_m: tuple[float, float] = (0.0, 0.0)
+    # Command latency and motor lag between a wheel command and the joints (sim_vehicle.motors);
+    # the default is the ideal motor of the paper's simulation.
+    motors: MotorSettings = field(default_factory=MotorSettings)
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name == "solver_residual_threshold":
+            if f.name == "motors":
+                if not isinstance(value, MotorSettings):
+                    raise ValueError(f"motors must be MotorSettings, got {value!r}")
+            elif f.name == "com_offset_m":
+                if not (
+                    isinstance(value, tuple)
+                    and len(value) == 2
+                    and all(isinstance(v, float | int) and math.isfinite(v) for v in value)
+                ):
+                    raise ValueError(f"com_offset_m must be two finite numbers, got {value!r}")
+                limit = min(self.chassis_length_m, self.chassis_width_m) / 2
+                if max(abs(v) for v in value) > limit:
+                    raise ValueError(f"com_offset_m {value!r} must lie within the chassis")
+            elif f.name == "solver_residual_threshold":
                 if not (math.isfinite(value) and value >= 0):
                     raise ValueError(f"{f.name} must be finite and >= 0, got {value!r}")
             elif not (math.isfinite(value) and value > 0):
@@ -73,6 +95,16 @@ class SimSettings:
             )
         if self.track_m < self.chassis_width_m:
             raise ValueError(f"track_m ({self.track_m}) must be at least the chassis width")
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SimSettings:
+        """From plain values (a config's ``physics:``): ``motors`` a mapping, pairs lists."""
+        kwargs = dict(data)
+        if isinstance(kwargs.get("motors"), dict):
+            kwargs["motors"] = MotorSettings(**kwargs["motors"])
+        if isinstance(kwargs.get("com_offset_m"), list | tuple):
+            kwargs["com_offset_m"] = tuple(float(v) for v in kwargs["com_offset_m"])
+        return cls(**kwargs)
 
     @property
     def chassis_mass_kg(self) -> float:

@@ -2,14 +2,21 @@
 
 Usage::
 
-    ppmc-sitl --map 1 --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--realtime]
-              [--log path.csv] [--home LAT,LON] [--start-x M --start-y M --start-yaw RAD]
-              [--state-dir DIR] [--signing-key FILE] [--accept-signing-setup]
+    ppmc-sitl --map 1 --model policy.onnx [--sim-profile field|paper|lunar]
+              [--perturb KEY=VALUE ...] [--sensor-seed N] [--gcs udpout:127.0.0.1:14550]
+              [--realtime] [--log path.csv] [--home LAT,LON]
+              [--start-x M --start-y M --start-yaw RAD] [--state-dir DIR]
+              [--signing-key FILE] [--accept-signing-setup]
 
 The simulator binds a free port (it prints it) and the runtime is pointed at it, so several
 stacks can run side by side. Ctrl-C or SIGTERM stops both (SIGTERM, then SIGKILL after 10 s);
 if either child exits, the other is stopped too and its exit code is returned. This module only
 launches processes: the runtime is never imported into the simulator package.
+
+The runtime is configured for the profile's rover (:func:`runtime_arguments`): it estimates its
+state from the sensors with the profile's estimator settings and starts at the simulator's
+start heading, as a rover set down at a surveyed heading would; on ``paper``, which has no
+sensors, it reads the exact state.
 """
 
 from __future__ import annotations
@@ -20,7 +27,27 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import fields
 from pathlib import Path
+
+from protocols.estimator import EstimatorSettings
+from sim_vehicle.profiles import Profile, add_world_arguments, profile_from_arguments
+
+
+def runtime_arguments(profile: Profile, start_yaw_rad: float) -> list[str]:
+    """The ``ppmc-runtime`` options for a rover in ``profile`` that starts at ``start_yaw_rad``:
+    ``--state-source truth`` without sensors, else the start heading and the estimator
+    settings that differ from its defaults."""
+    settings = profile.estimator_settings()
+    if settings is None:
+        return ["--state-source", "truth"]
+    defaults = EstimatorSettings()
+    changed = [
+        f"{f.name}={getattr(settings, f.name)!r}"
+        for f in fields(settings)
+        if getattr(settings, f.name) != getattr(defaults, f.name)
+    ]
+    return ["--start-yaw", repr(start_yaw_rad)] + (["--estimator", *changed] if changed else [])
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -34,6 +61,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--map", required=True, help="terrain: 1, 2, 3, flat or random:SEED")
     parser.add_argument("--model", required=True, type=Path, help="exported PPMC ONNX policy")
+    add_world_arguments(parser)
+    parser.add_argument(
+        "--sensor-seed", type=int, default=0, help="noise seed of the simulated sensors"
+    )
     parser.add_argument(
         "--gcs",
         default="udpout:127.0.0.1:14550",
@@ -88,6 +119,10 @@ def _check(args: argparse.Namespace) -> str | None:
     for name in ("start_x", "start_y", "start_yaw"):
         if not math.isfinite(getattr(args, name)):
             return f"--{name.replace('_', '-')} must be finite"
+    try:
+        profile_from_arguments(args)
+    except ValueError as error:
+        return str(error)
     return None
 
 
@@ -115,8 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     sim_cmd = [
         sys.executable, "-m", "sim_vehicle.cli", "--map", args.map, "--port", "0",
         "--start-x", str(args.start_x), "--start-y", str(args.start_y),
-        "--start-yaw", str(args.start_yaw),
+        "--start-yaw", str(args.start_yaw), "--sim-profile", args.sim_profile,
+        "--sensor-seed", str(args.sensor_seed),
     ]  # fmt: skip
+    if args.perturb:
+        sim_cmd += ["--perturb", *args.perturb]
     if args.realtime:
         sim_cmd.append("--realtime")
     if args.log is not None:
@@ -145,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         runtime_cmd = [
             sys.executable, "-m", "runtime.cli", "--model", str(args.model),
             "--vehicle", f"127.0.0.1:{port}", "--gcs", args.gcs,
+            *runtime_arguments(profile_from_arguments(args), args.start_yaw),
         ]  # fmt: skip
         if args.realtime:
             runtime_cmd.append("--realtime")

@@ -188,10 +188,19 @@ def stack(
     model: Path, sim_args: tuple[str, ...] = (), runtime_args: tuple[str, ...] = ()
 ) -> Iterator[tuple[Gcs, dict[str, Any]]]:
     """ppmc-sim + ppmc-runtime + a GCS that has seen the first heartbeat. On exit both processes
-    get SIGTERM; their (code, stdout, stderr) land in the dict under "sim" and "runtime"."""
+    get SIGTERM; their (code, stdout, stderr) land in the dict under "sim" and "runtime".
+
+    The runtime gets ``ppmc-sitl``'s options for the world ``sim_args`` name (its profile and
+    start heading: ``sim_vehicle.sitl.runtime_arguments``) before ``runtime_args``."""
+    from sim_vehicle.cli import _parser as sim_parser
+    from sim_vehicle.profiles import profile_from_arguments
+    from sim_vehicle.sitl import runtime_arguments
+
+    parsed = sim_parser().parse_args(["--map", "1", *sim_args])
+    world_args = runtime_arguments(profile_from_arguments(parsed), parsed.start_yaw)
     gcs = Gcs()
     sim, port = start_sim(*sim_args)
-    runtime = start_runtime(model, port, gcs.port, *runtime_args)
+    runtime = start_runtime(model, port, gcs.port, *world_args, *runtime_args)
     results: dict[str, Any] = {"sim_port": port}
     try:
         gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)

@@ -3,6 +3,14 @@
 The Gymnasium env (trainer) and the ``ppmc-sim`` process both wrap this object, so training,
 evaluation and the closed loop drive the same physics through the same four calls:
 ``reset`` / ``command`` / ``step`` / ``state``.
+
+Between a command and the joints sits the motor model (``SimSettings.motors``,
+:class:`~sim_vehicle.motors.MotorModel`: latency and lag, per physics step). With a sensor suite
+(``sensors``) the world also samples the rover's sensors as it steps, every
+``SensorSuite.sample_period_s`` (the fastest sensor's period, a whole number of physics steps),
+with the accelerometer's specific force taken over that interval; :meth:`CloverWorld.readings`
+hands over what arrived. The noise is seeded per ``reset`` and drawn independently of the
+physics, so a seed gives the same readings of the same truth.
 """
 
 from __future__ import annotations
@@ -14,7 +22,10 @@ import numpy as np
 import pybullet as p
 from pybullet_utils.bullet_client import BulletClient
 
+from protocols.sensors import SensorReading
 from protocols.state import VehicleState
+from sim_vehicle.motors import MotorModel
+from sim_vehicle.sensors import SensorSuite, SensorSuiteSettings, specific_force_body_m_s2
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain
 
@@ -25,7 +36,12 @@ _WHEEL_SIGNS = ((1, 1), (-1, 1), (1, -1), (-1, -1))  # (forward, left) sign of e
 class CloverWorld:
     """One Bullet client (DIRECT) holding the terrain and the rover."""
 
-    def __init__(self, terrain: Terrain | str | int = "1", settings: SimSettings | None = None):
+    def __init__(
+        self,
+        terrain: Terrain | str | int = "1",
+        settings: SimSettings | None = None,
+        sensors: SensorSuiteSettings | None = None,
+    ):
         self.settings = settings or SimSettings()
         self.terrain = terrain if isinstance(terrain, Terrain) else load_terrain(terrain)
         self._client: Any = BulletClient(connection_mode=p.DIRECT)
@@ -46,6 +62,19 @@ class CloverWorld:
         self._wheels = list(range(4))
         self._time_s = 0.0
         self._command = (0.0, 0.0)
+        s = self.settings
+        self._motors = (
+            None
+            if s.motors.ideal
+            else MotorModel(s.motors, s.physics_dt_s, s.max_wheel_speed_rad_s)
+        )
+        self._com = s.com_offset_m if any(s.com_offset_m) else None
+        self._sensors = SensorSuite(sensors) if sensors is not None else None
+        self._sample_steps = 0
+        if self._sensors is not None:
+            period = self._sensors.sample_period_s or s.physics_dt_s
+            self._sample_steps = max(1, round(period / s.physics_dt_s))
+        self._readings: list[SensorReading] = []
         self.reset()
 
     # -- construction -------------------------------------------------------------------------
@@ -77,6 +106,7 @@ class CloverWorld:
             baseMass=s.chassis_mass_kg,
             baseCollisionShapeIndex=chassis,
             basePosition=[0, 0, 1],
+            baseInertialFramePosition=[s.com_offset_m[0], s.com_offset_m[1], 0.0],
             linkMasses=[s.wheel_mass_kg] * 4,
             linkCollisionShapeIndices=[wheel] * 4,
             linkVisualShapeIndices=[-1] * 4,
@@ -118,11 +148,15 @@ class CloverWorld:
 
     # -- the four calls -----------------------------------------------------------------------
 
-    def reset(self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0) -> VehicleState:
+    def reset(
+        self, x_m: float = 0.0, y_m: float = 0.0, yaw_rad: float = 0.0, sensor_seed: int = 0
+    ) -> VehicleState:
         """Put the rover at rest on the surface at (x, y) facing ``yaw_rad``; time restarts at 0.
 
         It is dropped from just above the highest point under its wheels and left to settle for
-        0.5 s with the motors holding zero speed, so the first state is a rover at rest.
+        0.5 s with the motors holding zero speed, so the first state is a rover at rest. The
+        motors restart at rest; the sensors restart with ``sensor_seed``'s noise and take their
+        first sample of the settled rover at time 0.
         """
         s = self.settings
         if not self.terrain.contains(x_m, y_m, margin_m=1.0):
@@ -137,26 +171,43 @@ class CloverWorld:
             for fx, ly in _WHEEL_SIGNS
         )
         orientation = c.getQuaternionFromEuler([0.0, 0.0, yaw_rad])
-        c.resetBasePositionAndOrientation(
-            self._rover, [x_m, y_m, ground + s.wheel_radius_m + 0.01], orientation
-        )
+        z_m = ground + s.wheel_radius_m + 0.01
+        if self._com is not None:  # Bullet places the base by its centre of mass
+            ox, oy = self._com
+            x_m, y_m = x_m + cy * ox - sy * oy, y_m + sy * ox + cy * oy
+        c.resetBasePositionAndOrientation(self._rover, [x_m, y_m, z_m], orientation)
         c.resetBaseVelocity(self._rover, [0, 0, 0], [0, 0, 0])
         for j in self._wheels:
             c.resetJointState(self._rover, j, 0.0, 0.0)
+        if self._motors is not None:
+            self._motors.reset()
         self.command(0.0, 0.0)
+        self._apply(0.0, 0.0)
         for _ in range(round(0.5 / s.physics_dt_s)):
             c.stepSimulation()
         self._time_s = 0.0
-        return self.state()
+        self._steps_done = 0
+        state = self.state()
+        self._readings = []
+        if self._sensors is not None:
+            self._sensors.reset(sensor_seed)
+            self._sensed = state
+            self._sample(state)
+        return state
 
     def command(self, left_rad_s: float, right_rad_s: float) -> None:
-        """Wheel speed targets for the left and right pairs, clipped to the motor's limit."""
+        """Wheel speed targets for the left and right pairs, clipped to the motor's limit; the
+        motor model (if not ideal) passes them on to the joints step by step."""
         if not (math.isfinite(left_rad_s) and math.isfinite(right_rad_s)):
             raise ValueError(f"wheel commands must be finite, got ({left_rad_s}, {right_rad_s})")
         limit = self.settings.max_wheel_speed_rad_s
         left = min(max(float(left_rad_s), -limit), limit)
         right = min(max(float(right_rad_s), -limit), limit)
         self._command = (left, right)
+        if self._motors is None:
+            self._apply(left, right)
+
+    def _apply(self, left: float, right: float) -> None:
         p.setJointMotorControlArray(
             self._rover,
             self._wheels,
@@ -168,24 +219,60 @@ class CloverWorld:
 
     def step(self, physics_steps: int | None = None) -> None:
         """Advance by ``physics_steps`` Bullet steps (default: one control period)."""
-        n = self.settings.steps_per_control if physics_steps is None else physics_steps
+        s = self.settings
+        n = s.steps_per_control if physics_steps is None else physics_steps
+        if self._motors is None and self._sensors is None:
+            for _ in range(n):
+                p.stepSimulation(physicsClientId=self._id)
+            self._time_s += n * s.physics_dt_s
+            return
         for _ in range(n):
+            if self._motors is not None:
+                self._apply(*self._motors.step(*self._command))
             p.stepSimulation(physicsClientId=self._id)
-        self._time_s += n * self.settings.physics_dt_s
+            self._steps_done += 1
+            self._time_s = self._steps_done * s.physics_dt_s
+            if self._sensors is not None and self._steps_done % self._sample_steps == 0:
+                self._sample(self.state())
+
+    def _sample(self, state: VehicleState) -> None:
+        assert self._sensors is not None
+        force = specific_force_body_m_s2(state, self._sensed, self.settings.gravity_m_s2)
+        self._sensed = state
+        joints = p.getJointStates(self._rover, self._wheels, physicsClientId=self._id)
+        angles = (joints[0][0], joints[1][0], joints[2][0], joints[3][0])
+        reading = self._sensors.sample(state, force, angles)
+        if reading is not None:
+            self._readings.append(reading)
+
+    def readings(self) -> list[SensorReading]:
+        """The sensor readings that arrived since the last call (or the reset), oldest first;
+        empty without a sensor suite."""
+        out, self._readings = self._readings, []
+        return out
+
+    @property
+    def sensor_counts(self) -> dict[str, int]:
+        """The sensor suite's counts (samples skipped, fixes lost); empty without one."""
+        return dict(self._sensors.counts) if self._sensors is not None else {}
 
     def state(self) -> VehicleState:
         cid = self._id
         pos, quat = p.getBasePositionAndOrientation(self._rover, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(self._rover, physicsClientId=cid)
         rot = np.array(p.getMatrixFromQuaternion(quat, physicsClientId=cid)).reshape(3, 3)
+        if self._com is not None:  # Bullet reports the centre of mass: back to the chassis
+            arm = rot @ np.array([-self._com[0], -self._com[1], 0.0])
+            pos = tuple(np.asarray(pos) + arm)
+            lin = tuple(np.asarray(lin) + np.cross(np.asarray(ang), arm))
         v_body = rot.T @ np.asarray(lin)
         w_body = rot.T @ np.asarray(ang)
         roll, pitch, yaw = p.getEulerFromQuaternion(quat, physicsClientId=cid)
         joints = p.getJointStates(self._rover, self._wheels, physicsClientId=cid)
         return VehicleState(
             time_s=self._time_s,
-            position_m=(pos[0], pos[1], pos[2]),
-            velocity_world_m_s=(lin[0], lin[1], lin[2]),
+            position_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+            velocity_world_m_s=(float(lin[0]), float(lin[1]), float(lin[2])),
             velocity_body_m_s=(float(v_body[0]), float(v_body[1]), float(v_body[2])),
             angular_velocity_body_rad_s=(float(w_body[0]), float(w_body[1]), float(w_body[2])),
             roll_rad=roll,
@@ -201,6 +288,7 @@ class CloverWorld:
 
     @property
     def wheel_command_rad_s(self) -> tuple[float, float]:
+        """The latest command (clipped); the joints get the motor model's output of it."""
         return self._command
 
     def wheel_contact_heights(self) -> list[float]:

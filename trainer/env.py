@@ -40,7 +40,7 @@ case is feasible at the rover's 0.2 m/s.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -49,8 +49,10 @@ import numpy as np
 import numpy.typing as npt
 
 from protocols.contract import ActionMapping, ObservationLayout, get_layout, observe
+from protocols.onboard import OnboardState
 from protocols.recovery import RecoverySettings, StallRecovery
 from protocols.state import StallClock, VehicleState, tilt_rad
+from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, Profile, get_profile
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
@@ -105,10 +107,22 @@ class PpmcSettings:
     # The stall recovery (protocols.recovery) between the policy and the wheels; None: none.
     # A policy exported from this run carries it in its contract.
     recovery: RecoverySettings | None = None
+    # The simulated world (sim_vehicle.profiles): what the rover senses, how its motors answer,
+    # its gravity; "paper" observes the exact state. ``perturb`` moves single settings of it
+    # (the keys of ``ppmc-sim --perturb``).
+    sim_profile: str = DEFAULT_PROFILE
+    perturb: Mapping[str, PerturbationValue] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         map_params(self.map)  # raises for an unknown map
         get_layout(self.layout)
+        object.__setattr__(self, "perturb", dict(self.profile.perturbations))
+        nominal = SimSettings()
+        for name in ("gravity_m_s2", "motors", "com_offset_m"):
+            if getattr(self.physics, name) != getattr(nominal, name):
+                raise ValueError(
+                    f"physics.{name} is set by the profile: use sim_profile or perturb instead"
+                )
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if not 0 < self.perimeter_half_m <= 18:
@@ -127,13 +141,18 @@ class PpmcSettings:
                 f"wheel_friction_range must be empty or (low, high) with 0 < low <= high, got {r}"
             )
 
+    @property
+    def profile(self) -> Profile:
+        """The named profile with the perturbations applied (ValueError naming a bad one)."""
+        return get_profile(self.sim_profile).apply(self.perturb)
+
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> PpmcSettings:
         """Build from plain values (YAML configs, gym.make kwargs): nested dicts become records."""
         if isinstance(kwargs.get("reward"), dict):
             kwargs["reward"] = RewardWeights(**kwargs["reward"])
         if isinstance(kwargs.get("physics"), dict):
-            kwargs["physics"] = SimSettings(**kwargs["physics"])
+            kwargs["physics"] = SimSettings.from_dict(kwargs["physics"])
         if isinstance(kwargs.get("recovery"), dict):
             kwargs["recovery"] = RecoverySettings.from_dict(kwargs["recovery"])
         if "map" in kwargs:
@@ -151,6 +170,7 @@ class PpmcSettings:
         d["reach_box_m"] = list(self.reach_box_m)
         d["wheel_friction_range"] = list(self.wheel_friction_range)
         d["recovery"] = self.recovery.to_dict() if self.recovery else None
+        d["perturb"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.perturb.items()}
         return d
 
 
@@ -179,13 +199,19 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.layout: ObservationLayout = get_layout(s.layout)
         self.action_mapping = ActionMapping(s.physics.max_wheel_speed_rad_s)
         self.terrain: Terrain = load_terrain(s.map)
-        self.world = CloverWorld(self.terrain, s.physics)
+        self.profile = s.profile
+        self.world = CloverWorld(self.terrain, self.profile.sim_settings(s.physics),
+                                 self.profile.sensors)  # fmt: skip
+        estimator = self.profile.estimator_settings()
+        self._onboard = OnboardState(estimator) if estimator is not None else None
         self.dt_s = s.physics.control_period_s
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (self.layout.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.waypoints: list[Waypoint] = []
-        self._state: VehicleState | None = None
+        self._state: VehicleState | None = None  # the truth
+        self._seen: VehicleState | None = None  # what the rover knows: the estimate, or truth
         self._stall = StallClock()
+        self._seen_stall = StallClock() if self._onboard is not None else self._stall
         self._recovery = StallRecovery(s.recovery) if s.recovery else None
 
     # -- episode bookkeeping -------------------------------------------------------------------
@@ -196,20 +222,30 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         return self.waypoints[i], self.waypoints[min(i + 1, len(self.waypoints) - 1)]
 
     def _obs(self) -> npt.NDArray[np.float32]:
-        assert self._state is not None
+        assert self._seen is not None
         goal, next_goal = self._goals()
         return observe(
-            self.layout, self._state, goal, next_goal, self.elapsed_s, self._stall.stalled_s
+            self.layout, self._seen, goal, next_goal, self.elapsed_s, self._seen_stall.stalled_s
         )
 
-    def _info(self) -> dict[str, Any]:
+    def _sense(self) -> VehicleState:
+        """What the rover knows after the world moved: its estimate from the readings that
+        arrived (``protocols.onboard``), or the exact state on a profile without sensors."""
         assert self._state is not None
+        if self._onboard is None:
+            return self._state
+        return self._onboard.update(self.world.readings(), self.world.time_s)
+
+    def _info(self) -> dict[str, Any]:
+        assert self._state is not None and self._seen is not None
         return {
             "is_success": self.goal_index >= len(self.waypoints),
             "goal_index": self.goal_index,
             "position_m": self._state.position_m,
             "yaw_rad": self._state.yaw_rad,
             "time_limit_s": self.time_limit_s,
+            "truth": self._state,
+            "estimate": self._seen,
         }
 
     def reset(
@@ -248,13 +284,22 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
         self._stall.reset()
+        self._seen_stall.reset()
         if self._recovery:
             self._recovery.reset()
         if s.wheel_friction_range:
             low, high = s.wheel_friction_range
             self.world.set_wheel_friction(float(rng.uniform(low, high)))
-        self._state = self.world.reset(float(start[0]), float(start[1]), yaw)
-        return self._obs(), self._info()
+        sensor_seed = 0
+        if self._onboard is not None:
+            sensor_seed = int(options.get("sensor_seed", rng.integers(2**31)))
+            self._onboard.reset(yaw)
+        self.sensor_seed = sensor_seed
+        self._state = self.world.reset(float(start[0]), float(start[1]), yaw, sensor_seed)
+        self._seen = self._sense()
+        info = self._info()
+        info["sensor_seed"] = sensor_seed
+        return self._obs(), info
 
     def step(
         self, action: npt.NDArray[np.float32]
@@ -262,14 +307,16 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         s, w = self.settings, self.settings.reward
         if self._state is None:
             raise RuntimeError("call reset() before step()")
+        assert self._seen is not None
         if self._recovery:
             goal = self._goals()[0]
-            action = np.asarray(self._recovery.act(self._state, (action[0], action[1]), goal))
+            action = np.asarray(self._recovery.act(self._seen, (action[0], action[1]), goal))
         left, right = self.action_mapping.to_wheel_speeds(action)
         self.world.command(left, right)
         self.world.step()
         prev, state = self._state, self.world.state()
         self._state = state
+        self._seen = self._sense()
         self.elapsed_s += self.dt_s
 
         goal, _ = self._goals()
@@ -300,6 +347,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
 
         fraction = max(abs(left), abs(right)) / self.action_mapping.max_wheel_speed_rad_s
         stalled_s = self._stall.update(state, fraction, self.dt_s)
+        if self._seen_stall is not self._stall:
+            self._seen_stall.update(self._seen, fraction, self.dt_s)
         failure = None
         if tilt_rad(state) > s.max_tilt_rad:
             failure = "roll_over"

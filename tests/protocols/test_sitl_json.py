@@ -175,7 +175,7 @@ def test_state_round_trip(
     assert StateReply.decode(state.encode()) == state
 
 
-@pytest.mark.parametrize("missing", ["timestamp", "imu", "position", "velocity"])
+@pytest.mark.parametrize("missing", ["timestamp", "imu"])
 def test_missing_mandatory_field_is_named(missing: str) -> None:
     obj = {k: v for k, v in ARDUPILOT_EXAMPLE.items() if k != missing}
     with pytest.raises(SitlProtocolError, match=missing):
@@ -185,8 +185,10 @@ def test_missing_mandatory_field_is_named(missing: str) -> None:
 @pytest.mark.parametrize(
     ("obj", "message"),
     [
-        ({**ARDUPILOT_EXAMPLE, "attitude": None}, "attitude_rad"),
-        ({k: v for k, v in ARDUPILOT_EXAMPLE.items() if k != "attitude"}, "attitude or quaternion"),
+        ({**ARDUPILOT_EXAMPLE, "attitude": None}, "come together"),
+        ({**ARDUPILOT_EXAMPLE, "attitude": [0, 0]}, "attitude_rad"),
+        ({k: v for k, v in ARDUPILOT_EXAMPLE.items() if k != "attitude"}, "come together"),
+        ({k: v for k, v in ARDUPILOT_EXAMPLE.items() if k != "position"}, "come together"),
         ({**ARDUPILOT_EXAMPLE, "imu": {"gyro": [0, 0, 0]}}, "imu.accel_body"),
         ({**ARDUPILOT_EXAMPLE, "imu": [1, 2]}, "imu must be an object"),
         ({**ARDUPILOT_EXAMPLE, "position": [0, 0]}, "position_ned_m must be a list of 3"),
@@ -279,3 +281,67 @@ def test_exact_state_round_trips_through_json_and_refuses_malformed() -> None:
         exact_state_from_json(broken)
     with pytest.raises(ValueError, match="wheel_speeds_rad_s"):
         exact_state_from_json(exact_state_to_json(state) | {"wheel_speeds_rad_s": [1.0, 2.0]})
+
+
+def test_a_reply_without_the_truth_is_valid_and_says_so() -> None:
+    sensors_only = {"timestamp": 1.0, "imu": {"gyro": [0, 0, 0], "accel_body": [0, 0, -9.8]}}
+    state = StateReply.decode(json.dumps(sensors_only))
+    assert not state.has_truth and state.position_ned_m is None
+    assert StateReply.decode(state.encode()) == state
+    assert StateReply.decode(json.dumps(ARDUPILOT_EXAMPLE)).has_truth
+
+
+def _readings() -> list[Any]:
+    from protocols.sensors import (
+        EncoderReading,
+        HeadingFix,
+        ImuReading,
+        PositionFix,
+        SensorReading,
+    )
+
+    return [
+        SensorReading(
+            0.01,
+            imu=ImuReading(0.01, (0.001, -0.002, 0.1 / 3), (0.1, 0.0, 9.81)),
+            encoders=EncoderReading(0.01, (1.0, 1.1, 0.9, 2 / 3)),
+            wheel_torques_nm=(0.5, 0.4, -0.3, 1e-17),
+        ),
+        SensorReading(0.02, fix=PositionFix(-0.13, (1.0, 2.0, 0.3), 0.015)),
+        SensorReading(0.03, heading=HeadingFix(-0.07, 3.1, 0.0087)),
+    ]
+
+
+def test_sensor_readings_round_trip_exactly_through_a_reply() -> None:
+    from protocols.sitl_json import SENSORS_KEY, readings_from_json, readings_to_json
+
+    readings = _readings()
+    wire = reply(extra={SENSORS_KEY: readings_to_json(readings)}).encode()
+    back, dropped = readings_from_json(StateReply.decode(wire).extra[SENSORS_KEY])
+    assert back == readings and dropped == 0
+
+
+def test_malformed_sensor_parts_are_dropped_and_counted_not_fatal() -> None:
+    from protocols.sitl_json import readings_from_json, readings_to_json
+
+    good = readings_to_json(_readings())
+    bad = [
+        good[0] | {"imu": {"time_s": 0.01, "gyro_rad_s": [0, 0], "accel_m_s2": [0, 0, 9.8]}},
+        good[1] | {"fix": "here"},
+        {"time_s": None, "encoders": {"time_s": 0.04, "wheel_speeds_rad_s": [1, None, 1, "x"]}},
+        "not a reading",
+        good[2] | {"wheel_torques_nm": [1, 2]},
+    ]
+    readings, dropped = readings_from_json(bad)
+    # dropped: the short gyro, the string fix, the string reading and the short torques; the
+    # encoders keep their shape: null and "x" become NaN for the estimator to refuse
+    assert dropped == 4
+    assert len(readings) == 4
+    assert readings[0].imu is None and readings[0].encoders is not None
+    assert readings[1].fix is None
+    assert math.isnan(readings[2].time_s)
+    speeds = readings[2].encoders.wheel_speeds_rad_s  # type: ignore[union-attr]
+    assert speeds[0] == 1.0 and math.isnan(speeds[1]) and math.isnan(speeds[3])
+    assert readings[3].wheel_torques_nm is None and readings[3].heading is not None
+    with pytest.raises(ValueError, match="must be a list"):
+        readings_from_json({"imu": 1})

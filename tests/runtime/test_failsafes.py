@@ -221,3 +221,93 @@ def test_restored_parameters_are_range_checked() -> None:
     warnings = v.load_params({"FS_LINK_TIMEOUT": 2.0, "FENCE_RADIUS": -1.0, "NOPE": 1.0})
     assert v.params["FS_LINK_TIMEOUT"] == 2.0 and v.params["FENCE_RADIUS"] == 25.0
     assert len(warnings) == 2
+
+
+def _at_rest(t0: float, fix: bool) -> list[Any]:
+    """One control period's readings of a rover at rest at the origin: IMU and encoders at
+    100 Hz, and a fix valid 0.1 s before the period's end (none during an outage)."""
+    from protocols.sensors import EncoderReading, ImuReading, PositionFix, SensorReading
+
+    out = []
+    for k in range(1, 11):
+        t = round(t0 + k * 0.01, 6)
+        out.append(
+            SensorReading(
+                t,
+                imu=ImuReading(t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)),
+                encoders=EncoderReading(t, (0.0, 0.0, 0.0, 0.0)),
+                fix=PositionFix(round(t - 0.1, 6), (0.0, 0.0, 0.1), 0.015)
+                if fix and k == 10
+                else None,
+            )
+        )
+    return out
+
+
+def test_an_unusable_estimate_holds_the_rover_refuses_auto_and_clears() -> None:
+    """A fix outage on a profile that needs fixes: the estimator reports no_fix after its
+    max_fix_gap_s and the rover HOLDs; AUTO is refused until fixes are back."""
+    from protocols.estimator import EstimatorSettings
+    from protocols.onboard import OnboardState
+
+    onboard = OnboardState(EstimatorSettings(max_fix_gap_s=2.0))
+    onboard.reset(0.0)
+    v = RoverVehicle()
+    outage = (3.0, 8.0)
+
+    def period(t: float) -> list[Any]:
+        fix = not outage[0] <= t < outage[1]
+        estimate = onboard.update(_at_rest(round(t - PERIOD_S, 6), fix), t)
+        return v.update(estimate, t, 0.0, onboard.health, onboard.last_fix) + v.poll(t)
+
+    period(0.1)
+    assert upload(v, [(2.0, 0.0)]) == 0
+    assert ack(v.handle(cmd(400, 1), 0.1)).result == 0
+    assert ack(v.handle(cmd(176, 1, AUTO), 0.1)).result == 0
+    t, reaction, texts = 0.2, None, []
+    while t < 7.0:
+        texts = [x for x in statustexts(period(t)) if x.startswith("Failsafe")]
+        if texts:
+            reaction = round(t - outage[0], 6)
+            break
+        t = round(t + PERIOD_S, 6)
+    print(f"\nestimate (no fix, max_fix_gap_s 2 s): reaction {reaction} s after the outage began")
+    # The last fix before the outage was valid 0.1 s before it; the gap counts from there.
+    assert reaction is not None and 1.8 <= reaction <= 2.0 + PERIOD_S
+    assert "no_fix" in texts[0] and v.mode == HOLD and v.guidance(t) is None
+    assert v.heartbeat().system_status == 5  # CRITICAL
+    gps = v._telemetry(mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, t)
+    assert gps.fix_type == mavlink2.GPS_FIX_TYPE_NO_FIX
+    status = v._telemetry(mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS, t)
+    assert not status.flags & mavlink2.ESTIMATOR_POS_HORIZ_ABS
+    out = v.handle(cmd(176, 1, AUTO), t)
+    assert ack(out).result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert "estimate unusable (no_fix)" in statustexts(out)[0]
+    cleared = []
+    while t < 9.0:
+        t = round(t + PERIOD_S, 6)
+        cleared += statustexts(period(t))
+    assert "Failsafe cleared: estimate" in cleared
+    gps = v._telemetry(mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, t)
+    assert gps.fix_type == mavlink2.GPS_FIX_TYPE_RTK_FIXED and gps.h_acc == 15
+    status = v._telemetry(mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS, t)
+    assert status.flags & mavlink2.ESTIMATOR_POS_HORIZ_ABS and status.pos_horiz_ratio < 0.2
+    assert ack(v.handle(cmd(176, 1, AUTO), t)).result == 0 and v.guidance(t) is not None
+
+
+def test_the_estimate_failsafe_can_be_turned_off_and_follows_fs_ekf_pos() -> None:
+    from protocols.onboard import OnboardState
+
+    onboard = OnboardState()
+    onboard.reset(0.0)
+    estimate = onboard.update(_at_rest(0.0, fix=True), 0.1)
+    v = driving(RoverVehicle())
+    assert v.update(estimate, 0.1, 1.0, onboard.health, onboard.last_fix) == []
+    set_param(v, "FS_EKF_POS", 2**-7)  # 7.8 mm: tighter than the 1.5 cm fix
+    out = v.update(estimate, 0.2, 1.0, onboard.health, onboard.last_fix)
+    assert "position_std" in statustexts(out)[0] and v.mode == HOLD
+    v = driving(RoverVehicle())
+    set_param(v, "FS_EKF_ACTION", 0.0)
+    set_param(v, "FS_EKF_POS", 2**-7)
+    assert v.update(estimate, 0.1, 1.0, onboard.health, onboard.last_fix) == []
+    assert v.guidance(0.1) is not None

@@ -13,6 +13,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from sim_vehicle.profiles import add_world_arguments, parse_perturbations
 from trainer.evaluation.protocol import STUCK_TIME_S, EvalSpec, load_cases
 from trainer.evaluation.report import write_outputs
 from trainer.evaluation.trials import evaluate, load_policy
@@ -50,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
         help="evaluate the policy alone, without the stall recovery (protocols.recovery) that "
         "its contract or run names",
     )
+    add_world_arguments(parser)
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument(
@@ -68,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
             seed=args.seed,
             stuck_time_s=args.stuck_time,
             recovery=not args.no_recovery,
+            sim_profile=args.sim_profile,
+            perturb=tuple(parse_perturbations(args.perturb).items()),
         )
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))

@@ -20,6 +20,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from sim_vehicle.profiles import get_profile
 from sim_vehicle.settings import SimSettings
 from trainer.evaluation.protocol import EvalSpec, TrialResult
 
@@ -29,7 +30,13 @@ def _header(spec: EvalSpec) -> dict[str, Any]:
     file, its content."""
     model = Path(spec.model)
     digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
-    header = {"spec": asdict(spec), "physics": asdict(SimSettings()), "model_sha256": digest}
+    profile = get_profile(spec.sim_profile).apply(dict(spec.perturb)).to_dict()
+    header = {
+        "spec": asdict(spec),
+        "physics": asdict(SimSettings()),
+        "profile": profile,
+        "model_sha256": digest,
+    }
     return dict(json.loads(json.dumps(header)))
 
 
@@ -43,8 +50,8 @@ def _read(journal: Path, header: dict[str, Any]) -> list[TrialResult]:
     if not lines or json.loads(lines[0]) != header:
         raise ValueError(
             f"{journal} holds the trials of another evaluation (model, maps, cases, trials, seed, "
-            "stuck time, recovery or physics differ); use another --out, or leave out --resume "
-            "to start afresh"
+            "stuck time, recovery, physics or profile differ); use another --out, or leave out "
+            "--resume to start afresh"
         )
     done = []
     for i, line in enumerate(lines[1:], start=2):

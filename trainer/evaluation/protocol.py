@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, get_profile
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
@@ -35,6 +36,7 @@ PAPER_CASES: Cases = {
     "3": ((7.0, -1.0), (-7.0, 9.0)),
     "4": ((0.0, 8.0), (3.0, 10.0)),
 }
+Perturbations = tuple[tuple[str, PerturbationValue], ...]
 START_JITTER_M = 0.03
 STUCK_TIME_S = 2.0
 """A trial stalled this long fails, as the runtime's stuck failsafe would stop the vehicle
@@ -123,12 +125,16 @@ def summarize(trials: Sequence[TrialResult]) -> dict[str, Any]:
 
 
 def evaluation_settings(
-    base: PpmcSettings, map_name: str, stuck_time_s: float = STUCK_TIME_S
+    base: PpmcSettings,
+    map_name: str,
+    stuck_time_s: float = STUCK_TIME_S,
+    sim_profile: str = DEFAULT_PROFILE,
+    perturb: Perturbations = (),
 ) -> PpmcSettings:
-    """The protocol's env settings: the policy's layout and reward, the given map, the paper's
-    default physics (whatever the policy was trained with), no start jitter from the env, no
-    friction randomization, and the stuck criterion of the protocol (not the one the policy
-    was trained with)."""
+    """The protocol's env settings: the policy's layout and reward, the given map, CLOVER's
+    default physics (whatever the policy was trained with) in the given profile with its
+    perturbations, no start jitter from the env, no friction randomization, and the stuck
+    criterion of the protocol (not the one the policy was trained with)."""
     return replace(
         base,
         map=str(map_name),
@@ -136,6 +142,8 @@ def evaluation_settings(
         start_jitter_m=0.0,
         wheel_friction_range=(),
         stuck_time_s=stuck_time_s,
+        sim_profile=sim_profile,
+        perturb=dict(perturb),
     )
 
 
@@ -151,10 +159,14 @@ class EvalSpec:
     cases: tuple[tuple[str, tuple[tuple[float, float], ...]], ...] = tuple(PAPER_CASES.items())
     stuck_time_s: float = STUCK_TIME_S
     recovery: bool = True  # run the stall recovery the model names; False: the policy alone
+    sim_profile: str = DEFAULT_PROFILE
+    perturb: Perturbations = ()  # (key, value) pairs of sim_vehicle.profiles' perturbations
 
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError(f"--trials must be >= 1, got {self.trials}")
+        checked = get_profile(self.sim_profile).apply(dict(self.perturb)).perturbations
+        object.__setattr__(self, "perturb", tuple(checked.items()))
         for m in self.maps:
             map_params(m)
         if not self.cases:

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_vehicle.profiles import get_profile
 from trainer.env import PpmcSettings
 from trainer.evaluation.protocol import EvalSpec, TrialResult, evaluation_settings, summarize
 
@@ -42,8 +43,11 @@ def write_outputs(
         "trials_per_case_and_map": spec.trials,
         "base_seed": spec.seed,
         "cases": {c: [list(w) for w in wps] for c, wps in spec.cases},
-        "env": evaluation_settings(settings, spec.maps[0], spec.stuck_time_s).to_dict()
+        "env": evaluation_settings(
+            settings, spec.maps[0], spec.stuck_time_s, spec.sim_profile, spec.perturb
+        ).to_dict()
         | {"map": list(spec.maps)},
+        "profile": get_profile(spec.sim_profile).apply(dict(spec.perturb)).to_dict(),
         "start": "origin, heading uniform in [-pi, pi), jitter +-3 cm, seed = base_seed + trial",
         "time_budget": "each leg max(100 s, 2 x leg length / top speed)",
     }

@@ -70,12 +70,12 @@ def _load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
 
 
 _worker: dict[str, Any] = {}
-"""A worker process's policy, its env settings, the stuck time and its env per map."""
+"""A worker process's policy, its env settings, the evaluation's spec and its env per map."""
 
 
-def _init_worker(model: str, stuck_time_s: float, recovery: bool) -> None:
-    _worker["policy"], _worker["settings"], _ = load_policy(model, recovery)
-    _worker["stuck_time_s"] = stuck_time_s
+def _init_worker(spec: EvalSpec) -> None:
+    _worker["policy"], _worker["settings"], _ = load_policy(spec.model, spec.recovery)
+    _worker["spec"] = spec
     _worker["envs"] = {}
 
 
@@ -83,7 +83,10 @@ def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> Tr
     case, waypoints, map_name, seed = task
     envs = _worker["envs"]
     if map_name not in envs:
-        settings = evaluation_settings(_worker["settings"], map_name, _worker["stuck_time_s"])
+        spec = _worker["spec"]
+        settings = evaluation_settings(
+            _worker["settings"], map_name, spec.stuck_time_s, spec.sim_profile, spec.perturb
+        )
         envs[map_name] = CloverPpmcEnv(settings)
     return run_trial(envs[map_name], _worker["policy"], case, waypoints, seed)
 
@@ -121,8 +124,7 @@ def evaluate(
         bar = tqdm(
             total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress
         )
-        init_args = (spec.model, spec.stuck_time_s, spec.recovery)
-        with get_context("forkserver").Pool(workers, _init_worker, init_args) as pool:
+        with get_context("forkserver").Pool(workers, _init_worker, (spec,)) as pool:
             for result in pool.imap_unordered(_run_task, todo):
                 results.append(result)
                 log.write(trial_record(result) + "\n")
