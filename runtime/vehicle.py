@@ -145,7 +145,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("FENCE_MAP_HALF", 20.0, 1.0, 10000.0, "half-width of the square map around home (m)"),
     Parameter("FENCE_RADIUS", 25.0, 1.0, 10000.0, "distance from home that trips the fence (m)"),
     Parameter("FS_EKF_ACTION", 1.0, 0.0, 1.0, "1: HOLD while the estimate is unusable; 0: off"),
-    Parameter("FS_EKF_POS", 0.5, 0.001, 100.0, "horizontal position std that makes it unusable (m)"),
+    Parameter(
+        "FS_EKF_POS", 0.5, 0.001, 100.0, "horizontal position std that makes it unusable (m)"
+    ),
 )
 
 _FENCE_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_MAP_HALF", "FENCE_RADIUS"})

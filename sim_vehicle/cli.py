@@ -48,7 +48,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
-from protocols.sensors import SensorReading
+from protocols.sensors import ImuReading, SensorReading
 from protocols.sitl_json import (
     EXACT_STATE_KEY,
     SENSORS_KEY,
@@ -106,26 +106,28 @@ def state_reply(
     gravity_m_s2: float,
     readings: Sequence[SensorReading] | None = None,
     send_truth: bool = True,
+    held_imu: ImuReading | None = None,
 ) -> StateReply:
     """The JSON-SITL reply for ``state``: NED / body FRD as ArduPilot expects, plus extras.
 
-    With ``readings`` (a profile with sensors) the reply carries them under ``SENSORS_KEY`` and
-    ArduPilot's IMU fields hold the newest IMU sample among them (the one before, when a frame
-    holds none); without, the IMU fields are the truth: the body rates and the specific force
-    (``sim_vehicle.sensors.specific_force_body_m_s2``: the velocity change since ``previous``
-    minus gravity). ``send_truth`` adds ArduPilot's position, velocity and attitude and the
-    exact ENU state (``EXACT_STATE_KEY``).
+    With ``readings`` (a profile with sensors) the reply carries them under ``SENSORS_KEY``.
+    ArduPilot's fields: with ``send_truth`` all of them are the exact state (the IMU fields the
+    body rates and the specific force, ``sim_vehicle.sensors.specific_force_body_m_s2``: the
+    velocity change since ``previous`` minus gravity), with position, velocity, attitude, the
+    wheels and ``EXACT_STATE_KEY``; otherwise the IMU fields hold the newest IMU sample among
+    ``readings`` (``held_imu``, the one before, when a fast frame holds none) and nothing else
+    of the truth goes out.
     """
     extra: dict[str, Any] = {}
-    imu = next((r.imu for r in reversed(readings or ()) if r.imu is not None), None)
     if readings is not None:
         extra[SENSORS_KEY] = readings_to_json(readings)
-    if imu is not None:
-        gyro, force = imu.gyro_rad_s, imu.accel_m_s2
-    else:
+    imu = next((r.imu for r in reversed(readings or ()) if r.imu is not None), held_imu)
+    truth: dict[str, Any] = {}
+    if send_truth or imu is None:
         gyro = state.angular_velocity_body_rad_s
         force = specific_force_body_m_s2(state, previous, gravity_m_s2)
-    truth: dict[str, Any] = {}
+    else:
+        gyro, force = imu.gyro_rad_s, imu.accel_m_s2
     if send_truth:
         truth = {
             "position_ned_m": enu_to_ned(*state.position_m),
@@ -183,6 +185,7 @@ class SimServer:
             s.start_x_m, s.start_y_m, s.start_yaw_rad, sensor_seed=s.sensor_seed
         )
         self._previous: VehicleState | None = None
+        self._held_imu: ImuReading | None = None
         self._wall0 = time.monotonic()
         self._log_row(self._state, (0.0, 0.0))
 
@@ -233,9 +236,18 @@ class SimServer:
         self.frames += 1
         self._log_row(self._state, command)
         readings = self.world.readings() if self.settings.profile.sensors is not None else None
-        self._last_reply = state_reply(
-            self._state, self._previous, self.physics.gravity_m_s2, readings, self.send_truth
-        ).encode()
+        reply = state_reply(
+            self._state,
+            self._previous,
+            self.physics.gravity_m_s2,
+            readings,
+            self.send_truth,
+            self._held_imu,
+        )
+        self._held_imu = next(
+            (r.imu for r in reversed(readings or ()) if r.imu is not None), self._held_imu
+        )
+        self._last_reply = reply.encode()
         if self.settings.realtime:
             delay = self._wall0 + self._state.time_s - time.monotonic()
             if delay > 0:

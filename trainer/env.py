@@ -19,12 +19,22 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 | reach   | 1 on the step a waypoint is reached (not in the paper)  | 0              |
 | fail    | -1 on the step a fail criterion ends the episode (not in the paper) | 0  |
 
+What the policy sees. The world is a profile (``sim_profile``, ``perturb``:
+``sim_vehicle.profiles``): on ``field`` and ``lunar`` the world runs the motor model and samples
+the rover's sensors, and the observation, the stall recovery and the reaching of waypoints use the
+onboard estimate made from those readings (``protocols.onboard``, as the runtime makes it); on
+``paper`` they use the exact state. Rewards and the fail criteria use the truth. ``info`` carries
+both as ``truth`` and ``estimate`` (``VehicleState``), and ``reset`` gives ``sensor_seed`` (from
+``options["sensor_seed"]``, else drawn from the episode's seed).
+
 ``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (the
 chassis tilted beyond ``max_tilt_rad``: ``protocols.state.tilt_rad``, the runtime's roll-over
 failsafe), excessive turning (net rotation since the last waypoint beyond
 ``max_turn_rad``: circling instead of driving), leaving the map, and being stuck (wheels
 commanded at >= 20 % but ground speed < 2 cm/s and yaw rate < 0.08 rad/s for ``stuck_time_s``, the
-runtime's stuck failsafe; ``protocols.state.StallClock``). ``truncated`` when the time
+runtime's stuck failsafe; ``protocols.state.StallClock``), and a missed goal (the rover believed
+it had reached the final waypoint, and stopped, with the truth more than ``goal_tolerance_m``
+outside the box). ``truncated`` when the time
 limit runs out. ``info`` carries ``is_success``, ``failure`` (None or the criterion's name),
 ``goal_index``, ``position_m`` (x, y, z) and ``yaw_rad`` on every step, and after a step
 ``recovering``: whether the stall recovery (``recovery``, ``protocols.recovery``) drove it
@@ -58,7 +68,7 @@ from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
 
 Waypoint = tuple[float, float]
-FAILURES = ("roll_over", "excessive_turning", "left_map", "stuck")
+FAILURES = ("roll_over", "excessive_turning", "left_map", "stuck", "missed_goal")
 """The fail criteria's names, as ``info["failure"]`` gives them."""
 
 
@@ -104,6 +114,9 @@ class PpmcSettings:
     # (low, high): each episode draws the wheels' friction uniformly from it (domain
     # randomization, e.g. 0.5-1.25); empty: always physics.wheel_friction.
     wheel_friction_range: tuple[float, ...] = ()
+    # The rover judges arrival on its estimate; the truth may then lie this far outside the
+    # reach box (a localization error) before the episode counts as a missed goal.
+    goal_tolerance_m: float = 0.25
     # The stall recovery (protocols.recovery) between the policy and the wheels; None: none.
     # A policy exported from this run carries it in its contract.
     recovery: RecoverySettings | None = None
@@ -132,7 +145,13 @@ class PpmcSettings:
         for name in ("time_limit_s", "max_tilt_rad", "max_turn_rad"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("time_extension_s", "map_margin_m", "start_jitter_m", "stuck_time_s"):
+        for name in (
+            "time_extension_s",
+            "map_margin_m",
+            "start_jitter_m",
+            "stuck_time_s",
+            "goal_tolerance_m",
+        ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         r = self.wheel_friction_range
@@ -211,6 +230,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._state: VehicleState | None = None  # the truth
         self._seen: VehicleState | None = None  # what the rover knows: the estimate, or truth
         self._stall = StallClock()
+        self._missed: str | None = None
         self._seen_stall = StallClock() if self._onboard is not None else self._stall
         self._recovery = StallRecovery(s.recovery) if s.recovery else None
 
@@ -239,7 +259,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def _info(self) -> dict[str, Any]:
         assert self._state is not None and self._seen is not None
         return {
-            "is_success": self.goal_index >= len(self.waypoints),
+            "is_success": self.goal_index >= len(self.waypoints) and not self._missed,
             "goal_index": self.goal_index,
             "position_m": self._state.position_m,
             "yaw_rad": self._state.yaw_rad,
@@ -281,6 +301,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             self._extensions = [s.time_limit_s] + [s.time_extension_s] * (len(wps) - 1)
         self.time_limit_s = self._extensions[0]
         self.goal_index = 0
+        self._missed = None
         self.elapsed_s = 0.0
         self._net_turn_rad = 0.0
         self._stall.reset()
@@ -338,7 +359,11 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         }
         self._net_turn_rad += (state.yaw_rad - prev.yaw_rad + math.pi) % (2 * math.pi) - math.pi
 
-        if abs(x - goal[0]) <= s.reach_box_m[0] and abs(y - goal[1]) <= s.reach_box_m[1]:
+        # Reaching is the rover's own judgement, on what it knows (the runtime's executor);
+        # arriving at the last waypoint counts only if the truth is in its box too.
+        bx, by = s.reach_box_m
+        seen_x, seen_y = self._seen.position_m[0], self._seen.position_m[1]
+        if abs(seen_x - goal[0]) <= bx and abs(seen_y - goal[1]) <= by:
             terms["reach"] = w.reach
             self.goal_index += 1
             self._net_turn_rad = 0.0
@@ -358,6 +383,11 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             failure = "left_map"
         elif s.stuck_time_s and stalled_s >= s.stuck_time_s - 1e-9:
             failure = "stuck"
+        elif self.goal_index >= len(self.waypoints) and not (
+            abs(x - goal[0]) <= bx + s.goal_tolerance_m
+            and abs(y - goal[1]) <= by + s.goal_tolerance_m
+        ):
+            failure = self._missed = "missed_goal"
         if failure is not None:
             terms["fail"] = -w.fail
         info = self._info()

@@ -252,8 +252,9 @@ def run(count: int, seed: int = 0) -> FuzzReport:
                 assert _snapshot(vehicle) == before
             else:
                 report.states_accepted += 1
-                assert all(math.isfinite(v) for v in state.position_m)
-                vehicle.update(state, now)
+                if state is not None:  # a reply of sensors only carries no state
+                    assert all(math.isfinite(v) for v in state.position_m)
+                    vehicle.update(state, now)
         else:
             data = mutate(rng, rng.choice(servo_corpus), servo_corpus)
             try:

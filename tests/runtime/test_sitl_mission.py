@@ -86,7 +86,12 @@ def _env_trajectory(
     )
     try:
         obs, _ = env.reset(
-            options={"waypoints": waypoints, "yaw_rad": start[2], "start_xy_m": start[:2]}
+            options={
+                "waypoints": waypoints,
+                "yaw_rad": start[2],
+                "start_xy_m": start[:2],
+                "sensor_seed": 0,  # ppmc-sim's default --sensor-seed
+            }
         )
         for _ in range(idle_steps):
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))

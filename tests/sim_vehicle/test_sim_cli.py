@@ -50,7 +50,9 @@ class Client:
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Client, Path, list[str]]]:
     log = tmp_path_factory.mktemp("sim") / "path.csv"
-    proc, port = start_sim("--map", "1", "--log", str(log), "--start-x", "1", "--start-yaw", "0.5")
+    proc, port = start_sim(
+        "--map", "1", "--log", str(log), "--start-x", "1", "--start-yaw", "0.5", "--send-truth"
+    )  # fmt: skip
     result: list[str] = []
     yield Client(port), log, result
     code, _, err = stop(proc)
@@ -81,6 +83,36 @@ def test_lockstep_steps_resends_and_resets(sim: tuple[Client, Path, list[str]]) 
     restarted = state_from_reply(StateReply.decode(client.frame(1)))
     assert restarted.time_s == pytest.approx(0.1)
     assert restarted.position_m[:2] == pytest.approx(start.position_m[:2], abs=1e-6)
+
+
+def _frames(port: int, n: int) -> list[bytes]:
+    client = Client(port)
+    return [client.frame(count, 0.5, 1.0) for count in range(1, n + 1)]
+
+
+def test_without_send_truth_a_reply_carries_the_sensors_and_no_exact_state() -> None:
+    from protocols.sitl_json import readings_from_json
+
+    runs = {}
+    for seed in ("7", "7", "8"):
+        proc, port = start_sim("--map", "1", "--sensor-seed", seed)
+        try:
+            runs.setdefault(seed, []).append(_frames(port, 30))
+        finally:
+            assert stop(proc)[0] == 0
+    replies = [json.loads(raw) for raw in runs["7"][0]]
+    for obj in replies:
+        assert not {"position", "velocity", "attitude", "ppmc_state"} & set(obj)
+        assert StateReply.decode(json.dumps(obj)).has_truth is False
+    readings = [readings_from_json(obj["ppmc_sensors"])[0] for obj in replies]
+    # 100 Hz IMU and encoders (the first frame also holds the sample at reset), 10 Hz RTK fixes
+    assert [len(r) for r in readings] == [11] + [10] * 29
+    imu = [x.imu for frame in readings for x in frame if x.imu is not None]
+    assert len(imu) == 301 and replies[-1]["imu"]["gyro"][0] == imu[-1].gyro_rad_s[0]
+    fixes = [x.fix for frame in readings for x in frame if x.fix is not None]
+    assert 28 <= len(fixes) <= 30 and all(f.std_m == 0.015 for f in fixes)
+    # The noise is the seed's: the same seed gives the same bytes, another seed other bytes.
+    assert runs["7"][0] == runs["7"][1] and runs["7"][0] != runs["8"][0]
 
 
 def test_frame_rates_round_to_whole_physics_steps(sim: tuple[Client, Path, list[str]]) -> None:

@@ -217,7 +217,13 @@ def test_a_config_names_the_stall_recovery_and_it_survives_the_run_folder() -> N
 def test_the_stall_recovery_drives_a_stalled_rover_and_says_so() -> None:
     """Pinned, the rover goes nowhere: the recovery takes over after 1.4 s and commands its
     maneuver (back up, then pivot counter-clockwise), which the wheels show."""
-    env = CloverPpmcEnv(map="flat", stuck_time_s=0.0, time_limit_s=1.0, recovery=RecoverySettings())
+    env = CloverPpmcEnv(
+        map="flat",
+        stuck_time_s=0.0,
+        time_limit_s=1.0,
+        recovery=RecoverySettings(),
+        sim_profile="paper",  # ideal motors: the maneuver shows in the wheels at once
+    )
     env.reset(seed=0, options={"waypoints": [(5.0, 5.0)], "yaw_rad": 0.0})
     world = env.world
     world._client.changeDynamics(world._rover, -1, mass=0)
