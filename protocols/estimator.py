@@ -43,14 +43,15 @@ state is the newest step's mean carried forward to ``now`` (at most ``max_readin
 its inputs, so its ``time_s`` is the caller's clock.
 
 **Cost.** A step is a 6x6 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
-The history is capped at ``max_history_steps``, which bounds the worst call. It runs about 20
-times per 0.1 s control period, onboard and in the training env, so the arithmetic is written
-for CPython: numpy's per-call overhead on 6x6 arrays costs more than the arithmetic, so the
-state is a list of six floats and the covariance, symmetric, a list of its 21 upper-triangle
-entries (row by row, ``_IJ``); the propagation ``F P F' + Q`` is written out for the Jacobian's
-few non-zero entries, and an update takes one scalar component at a time (``_correct``).
-``benchmarks/estimator_cost.py`` measures it (about 20 us per reading, a tenth of the numpy
-version's cost per control period).
+The history is capped at ``max_history_steps``, which bounds the worst call. It runs ten to
+twenty times per 0.1 s control period, onboard and in the training env, so the arithmetic is
+written for CPython, where numpy's per-call overhead on 6x6 arrays costs more than the
+arithmetic: the state is a list of six floats and the covariance, symmetric, a list of its 21
+upper-triangle entries (row by row, ``_IJ``); the propagation ``F P F' + Q`` is written out for
+the Jacobian's eight non-zero off-diagonal entries, and an update is one scalar component at a
+time in closed form (``_update_component``). ``benchmarks/estimator_cost.py`` measures it: on a
+2-core x86 machine about 25 us per reading and 0.4 ms per control period at the 99th
+percentile (a fix's replay included), against 70 us and 1.2 ms with 6x6 numpy arrays.
 
 **Robustness.** Every refusal is counted by reason in :attr:`Estimator.health` (the names are
 below). NaN fields are dropped and the rest of the reading used; a reading whose arrival time,
@@ -103,6 +104,10 @@ that far off would teach the filter a wrong heading with confidence)."""
 _YAW_UNKNOWN_VAR = _YAW_UNKNOWN_STD_RAD**2
 _MAX_TILT_RAD = math.radians(85.0)
 """Pitch clamp for the Euler kinematics (1 / cos(pitch)); the rover rolls over at 60 deg."""
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+"""For :func:`~protocols.state.wrap_angle` written out in the hot paths (the same arithmetic
+without a call): ``(a + _PI) % _TWO_PI - _PI``."""
 
 _Mean = list[float]
 """The state ``[x, y, z, yaw, v, b]``; not changed in place once stored (steps share them)."""
@@ -303,6 +308,9 @@ class Estimator:
         self._q_v = s.speed_random_walk_m_s_sqrt_s**2
         self._q_b = s.gyro_bias_random_walk_rad_s_sqrt_s**2
         self._enc_var = (0.5 * s.wheel_radius_m * s.encoder_speed_std_rad_s) ** 2
+        self._max_future_s = s.max_future_s
+        self._tilt_bias_tc2 = s.tilt_time_constant_s * s.tilt_bias_time_constant_s
+        self._tilt_bias_limit = s.gyro_bias_std_rad_s * 3.0
         self._now = -math.inf
         self._roll = self._pitch = 0.0
         self._tilt_known = False
@@ -490,7 +498,7 @@ class Estimator:
         last = self._last_t.get(kind)
         if (
             math.isfinite(t)
-            and oldest <= t <= now + self.settings.max_future_s
+            and oldest <= t <= now + self._max_future_s
             and (last is None or t > last)
         ):
             return True  # the usual case, in one test; the reasons one by one below
@@ -523,21 +531,23 @@ class Estimator:
         if imu is None:
             self._count("imu_missing")
             return
-        if not self._check_time("imu", imu.time_s, now, now - self.settings.max_reading_age_s):
+        t = imu.time_s
+        if not self._check_time("imu", t, now, now - self.settings.max_reading_age_s):
             return
-        gyro_ok, accel_ok = _finite(imu.gyro_rad_s), _finite(imu.accel_m_s2)
+        gyro, accel = imu.gyro_rad_s, imu.accel_m_s2
+        gyro_ok, accel_ok = _finite(gyro), _finite(accel)
         if not (gyro_ok and accel_ok):
             self._count("imu_nan")
             if not (gyro_ok or accel_ok):
                 return
-        t = imu.time_s
         self._last_t["imu"] = t
-        self._start(t)
-        self._update_tilt(t, imu.gyro_rad_s if gyro_ok else None, imu.accel_m_s2, accel_ok)
+        if not self._started:
+            self._start(t)
+        self._update_tilt(t, gyro if gyro_ok else None, accel, accel_ok)
         if gyro_ok:
-            self._gyro, self._gyro_t = imu.gyro_rad_s, t
+            self._gyro, self._gyro_t = gyro, t
             if t > self._steps[-1].t + _EPS_S:
-                self._advance(t, self._gyro_input(imu.gyro_rad_s))
+                self._advance(t, self._gyro_input(gyro))
 
     def _update_tilt(self, t: float, gyro: Vec3 | None, accel: Vec3, accel_ok: bool) -> None:
         """The complementary filter, proportional-integral: the accelerometer's tilt error
@@ -548,17 +558,17 @@ class Estimator:
         dt = 0.0 if self._tilt_t is None else min(max(t - self._tilt_t, 0.0), s.gyro_hold_s)
         self._tilt_t = t
         roll, pitch = self._roll, self._pitch
-        head = self._steps[-1]
-        bias = head.x[_B]
+        hx = self._steps[-1].x
+        bias = hx[_B]
         bx, by = self._tilt_bias
         if gyro is not None and dt > 0.0:
             p, q, r = gyro[0] - bx, gyro[1] - by, gyro[2] - bias
             sr, cr = math.sin(roll), math.cos(roll)
             tp = math.tan(max(-_MAX_TILT_RAD, min(_MAX_TILT_RAD, pitch)))
-            roll = wrap_angle(roll + (p + (q * sr + r * cr) * tp) * dt)
+            roll = (roll + (p + (q * sr + r * cr) * tp) * dt + _PI) % _TWO_PI - _PI  # wrap
             pitch = pitch + (q * cr - r * sr) * dt
         if accel_ok:
-            v = head.x[_V]
+            v = hx[_V]
             ax, ay, az = accel
             if gyro is not None:  # remove the centripetal term: (0, r v, -q v)
                 ay -= (gyro[2] - bias) * v
@@ -569,13 +579,14 @@ class Estimator:
                 if not self._tilt_known:
                     roll, pitch, self._tilt_known = roll_g, pitch_g, True
                 else:
-                    e_roll, e_pitch = wrap_angle(roll_g - roll), pitch_g - pitch
+                    e_roll = (roll_g - roll + _PI) % _TWO_PI - _PI  # wrap_angle
+                    e_pitch = pitch_g - pitch
                     k = dt / (s.tilt_time_constant_s + dt)
-                    roll = wrap_angle(roll + k * e_roll)
+                    roll = (roll + k * e_roll + _PI) % _TWO_PI - _PI  # wrap_angle
                     pitch = pitch + k * e_pitch
                     # Small-tilt mapping: roll error <- x gyro, pitch error <- y gyro.
-                    ki = dt / (s.tilt_time_constant_s * s.tilt_bias_time_constant_s)
-                    limit = s.gyro_bias_std_rad_s * 3.0
+                    ki = dt / self._tilt_bias_tc2
+                    limit = self._tilt_bias_limit
                     bx = max(-limit, min(limit, bx - ki * e_roll))
                     by = max(-limit, min(limit, by - ki * e_pitch))
                     self._tilt_bias = (bx, by)
@@ -592,33 +603,57 @@ class Estimator:
             return
         speeds = enc.wheel_speeds_rad_s
         limit = s.max_wheel_speed_rad_s
-        good = [abs(w) <= limit for w in speeds]  # NaN and inf fail it too
-        if all(good):  # the usual case
-            left, right = [speeds[0], speeds[1]], [speeds[2], speeds[3]]
-            self._wheels = (speeds[0], speeds[1], speeds[2], speeds[3])
+        w0, w1, w2, w3 = speeds
+        if abs(w0) <= limit and abs(w1) <= limit and abs(w2) <= limit and abs(w3) <= limit:
+            # The usual case (NaN and inf fail the test too): both sides' means of two wheels.
+            self._wheels = (w0, w1, w2, w3)
+            sides = ((w0 + w1) / 2, 2, (w2 + w3) / 2, 2)
         else:
-            finite = _finite(speeds)
-            self._count("encoders_nan" if not finite else "encoders_implausible")
-            if not any(good):
+            partial = self._good_wheels(speeds)
+            if partial is None:
                 return
-            wheels = [
-                w if ok else old for w, ok, old in zip(speeds, good, self._wheels, strict=True)
-            ]
-            self._wheels = (wheels[0], wheels[1], wheels[2], wheels[3])
-            left = [w for w, ok in zip(speeds[:2], good[:2], strict=True) if ok]
-            right = [w for w, ok in zip(speeds[2:], good[2:], strict=True) if ok]
+            sides = partial
         self._last_t["encoders"] = t
-        if not (left and right):
+        mean_l, n_left, mean_r, n_right = sides
+        if not (n_left and n_right):
             return  # one side alone is not the rover's speed in a turn
         r = s.wheel_radius_m
-        mean_l, mean_r = sum(left) / len(left), sum(right) / len(right)
         speed = float(r * 0.5 * (mean_l + mean_r))
         self._enc_rate = float(r * (mean_r - mean_l) / s.track_m)
         self._enc_t = t
-        var = self._enc_var * (1 / len(left) + 1 / len(right))
+        var = self._enc_var * (1 / n_left + 1 / n_right)
         var += (s.wheel_slip_fraction * speed) ** 2
-        self._start(t)
-        self._measure(t, [((_V,), (speed,), (var,))], None)
+        if not self._started:
+            self._start(t)
+        spec: _Measurement = ((_V,), (speed,), (var,))
+        head = self._steps[-1]
+        if abs(head.t - t) <= _EPS_S:  # with the IMU sample, at the head: nothing to replay
+            out = self._correct(head.x, head.p, spec, None)
+            if out is not None:
+                head.meas.append(spec)
+                head.x, head.p = out
+        else:
+            self._measure(t, [spec], None)
+
+    def _good_wheels(self, speeds: Vec4) -> tuple[float, int, float, int] | None:
+        """Some wheel speeds NaN or implausible: count it, keep the last good value of each bad
+        wheel for the output, and return (mean, count) of each side's good wheels (None: no
+        wheel good)."""
+        limit = self.settings.max_wheel_speed_rad_s
+        good = [abs(w) <= limit for w in speeds]
+        self._count("encoders_nan" if not _finite(speeds) else "encoders_implausible")
+        if not any(good):
+            return None
+        wheels = [w if ok else old for w, ok, old in zip(speeds, good, self._wheels, strict=True)]
+        self._wheels = (wheels[0], wheels[1], wheels[2], wheels[3])
+        left = [w for w, ok in zip(speeds[:2], good[:2], strict=True) if ok]
+        right = [w for w, ok in zip(speeds[2:], good[2:], strict=True) if ok]
+        return (
+            sum(left) / len(left) if left else 0.0,
+            len(left),
+            sum(right) / len(right) if right else 0.0,
+            len(right),
+        )
 
     def _use_fix(self, reading: SensorReading, now: float) -> None:
         s = self.settings
@@ -766,7 +801,7 @@ class Estimator:
             x[_X] + vdt * c_yaw,
             x[_Y] + vdt * s_yaw,
             x[_Z] - v * dt * s_pitch,
-            wrap_angle(x[_YAW] + rate * dt),
+            (x[_YAW] + rate * dt + _PI) % _TWO_PI - _PI,  # wrap_angle
             v,
             b,
         ]
@@ -862,7 +897,7 @@ class Estimator:
                 return None
             steer = i == _YAW or p[_PYAW] <= _YAW_UNKNOWN_VAR
             x, p = self._update_component(x, p, i, innovation, variances[0], steer)
-            x[_YAW] = wrap_angle(x[_YAW])
+            x[_YAW] = (x[_YAW] + _PI) % _TWO_PI - _PI  # wrap_angle
             return x, p
         nu = [values[j] - x[i] for j, i in enumerate(idx)]
         for j, i in enumerate(idx):
@@ -960,11 +995,15 @@ class Estimator:
         """Keep one step at or before ``now - history_s`` (the base) and everything after."""
         horizon = self._now - self.settings.history_s
         times = self._times
-        if len(times) < 2 or (times[1] > horizon and len(times) <= self.settings.max_history_steps):
-            return  # nothing to cut (the usual case between the one-step cuts)
-        cut = bisect.bisect_right(times, horizon) - 1
-        cut = max(cut, len(self._steps) - self.settings.max_history_steps)
-        cut = min(cut, len(self._steps) - 1)
+        n, limit = len(times), self.settings.max_history_steps
+        if n < 2 or (times[1] > horizon and n <= limit):
+            return  # nothing to cut
+        if (n == 2 or times[2] > horizon) and n <= limit + 1:
+            cut = 1  # the usual case: a step in, the oldest out (what the search would give)
+        else:
+            cut = bisect.bisect_right(times, horizon) - 1
+            cut = max(cut, n - limit)
+            cut = min(cut, n - 1)
         if cut > 0:
             del self._steps[:cut]
             del self._times[:cut]
@@ -978,56 +1017,50 @@ class Estimator:
         is tried only if the first was accepted. Returns which were accepted, or None when
         ``t`` lies before the history.
         """
-        if t > self._steps[-1].t + _EPS_S:
+        steps, times = self._steps, self._times
+        if t > steps[-1].t + _EPS_S:
             self._advance(t, self._held_input(t))
-        last = len(self._steps) - 1
-        if abs(self._times[last] - t) <= _EPS_S:
-            i = last  # at the head (encoders with the IMU sample): no search, no replay
-        else:
-            i = min(bisect.bisect_left(self._times, t - _EPS_S), last)
-        existing = abs(self._times[i] - t) <= _EPS_S
-        if existing:
-            x, p = self._steps[i].x, self._steps[i].p
-        elif i == 0:
-            return None
-        else:
-            after = self._steps[i]
-            before = self._steps[i - 1]
-            split = _Step(
+        i = len(steps) - 1
+        if abs(times[i] - t) > _EPS_S:  # not at the head (where encoders meet the IMU)
+            i = min(bisect.bisect_left(times, t - _EPS_S), i)
+        step = steps[i]
+        split = abs(times[i] - t) > _EPS_S
+        if split:  # t falls inside step i's interval: a step at t, on step i's inputs
+            if i == 0:
+                return None
+            before = steps[i - 1]
+            step = _Step(
                 t,
-                after.offset,
-                after.gain,
-                after.gyro_z,
-                after.rate_var,
-                after.cos_pitch,
-                after.sin_pitch,
-                after.x,
-                after.p,
+                step.offset,
+                step.gain,
+                step.gyro_z,
+                step.rate_var,
+                step.cos_pitch,
+                step.sin_pitch,
+                step.x,
+                step.p,
             )
-            x, p = self._propagate(before.x, before.p, t - before.t, split)
+            x, p = self._propagate(before.x, before.p, t - before.t, step)
+        else:
+            x, p = step.x, step.p
         accepted: list[bool] = []
         applied: list[_Measurement] = []
         for k, spec in enumerate(specs):
-            if k > 0 and not accepted[0]:
-                accepted.append(False)
-                continue
-            out = self._correct(x, p, spec, gates[k] if gates is not None else None)
+            out = None
+            if k == 0 or accepted[0]:
+                out = self._correct(x, p, spec, None if gates is None else gates[k])
             accepted.append(out is not None)
             if out is not None:
                 x, p = out
                 applied.append(spec)
-        if not applied:
-            return accepted
-        if existing:
-            step = self._steps[i]
+        if applied:
+            if split:
+                steps.insert(i, step)
+                times.insert(i, t)
             step.meas.extend(applied)
-        else:
-            step = split
-            step.meas = applied
-            self._steps.insert(i, step)
-            self._times.insert(i, t)
-        step.x, step.p = x, p
-        self._replay(i + 1)
+            step.x, step.p = x, p
+            if i + 1 < len(steps):
+                self._replay(i + 1)
         return accepted
 
     def _replay(self, start: int) -> None:
@@ -1118,13 +1151,13 @@ class Estimator:
     def _output(self, now: float) -> VehicleState:
         head = self._steps[-1]
         xs = head.x
-        dt = 0.0
-        if math.isfinite(now) and math.isfinite(head.t):
-            dt = min(max(now - head.t, 0.0), self.settings.max_reading_age_s)
-        if dt > 0.0:  # extrapolate the mean on the head's inputs
+        if now > head.t and math.isfinite(now) and math.isfinite(head.t):
+            # Extrapolate the mean on the head's inputs, at most max_reading_age_s.
+            dt = min(now - head.t, self.settings.max_reading_age_s)
             xs = self._mean(xs, dt, head, head.p[_PYAW] <= _YAW_UNKNOWN_VAR)
         v, yaw, bias = xs[_V], xs[_YAW], xs[_B]
-        cp = math.cos(self._pitch)
+        pitch = self._pitch
+        cp = math.cos(pitch)
         gyro = self._gyro if self._gyro is not None else (*self._tilt_bias, bias)
         return VehicleState(
             time_s=now if math.isfinite(now) else 0.0,
@@ -1132,7 +1165,7 @@ class Estimator:
             velocity_world_m_s=(
                 v * cp * math.cos(yaw),
                 v * cp * math.sin(yaw),
-                -v * math.sin(self._pitch),
+                -v * math.sin(pitch),
             ),
             velocity_body_m_s=(v, 0.0, 0.0),
             angular_velocity_body_rad_s=(
@@ -1141,8 +1174,8 @@ class Estimator:
                 gyro[2] - bias,
             ),
             roll_rad=self._roll,
-            pitch_rad=self._pitch,
-            yaw_rad=wrap_angle(yaw),
+            pitch_rad=pitch,
+            yaw_rad=(yaw + _PI) % _TWO_PI - _PI,  # wrap_angle
             wheel_speeds_rad_s=self._wheels,
             wheel_torques_nm=self._torques,
         )

@@ -305,6 +305,59 @@ def test_a_late_fix_is_applied_at_its_time() -> None:
     assert rmse(results["naive"]) > 2.0 * rmse(results["late"])
 
 
+def test_a_late_fix_replayed_equals_the_same_fix_on_time_to_the_bit() -> None:
+    """The replay re-runs the steps after a late fix exactly as they ran had it come on time.
+
+    The tilt filter is kept out of it (no x, y rotation, an accelerometer the gate refuses), as
+    it reads the filter's speed and bias when each sample comes: with it the inputs the steps
+    store would depend on when the fix came. Half the fixes fall between IMU ticks, which
+    splits a step; a constant turn rate makes a split's inputs those of a step made at its time.
+    """
+    rate, speed, latency = 0.2, 0.2, 0.15
+    wheel_l = (speed - rate * 0.5 * TRACK_M) / RADIUS_M
+    wheel_r = (speed + rate * 0.5 * TRACK_M) / RADIUS_M
+    rng = np.random.default_rng(5)
+    fixes = []
+    for k in range(1, 41):  # valid at 0.1 ... 4.0 s, every other one between two ticks
+        tv = round(0.1 * k + (0.004 if k % 2 else 0.0), 6)
+        yaw = 0.3 + rate * tv
+        x = speed / rate * (math.sin(yaw) - math.sin(0.3)) + rng.normal(0, 0.015)
+        y = -speed / rate * (math.cos(yaw) - math.cos(0.3)) + rng.normal(0, 0.015)
+        fixes.append(PositionFix(tv, (x, y, 0.0), 0.015))
+
+    def run_with(arrival: Callable[[PositionFix], float]) -> list[tuple[float, VehicleState]]:
+        ticks = [round(k * DT_S, 6) for k in range(501)]
+        arrive = {round(arrival(f), 6): f for f in fixes}
+        est = Estimator()
+        est.reset(Pose(0.0, (0.0, 0.0, 0.0), yaw_rad=0.3))
+        out = []
+        for t in sorted(set(ticks) | set(arrive)):
+            fix = arrive.get(t)
+            if t in ticks:
+                reading = SensorReading(
+                    t,
+                    imu=ImuReading(t, (0.0, 0.0, rate), (0.0, 0.0, 0.0)),
+                    encoders=EncoderReading(t, (wheel_l, wheel_l, wheel_r, wheel_r)),
+                    fix=fix,
+                )
+            else:
+                reading = SensorReading(t, fix=fix)
+            out.append((t, est.update(reading, t)))
+        counts = est.health.counts
+        assert counts["fix_accepted"] == 40 and "imu_time_backwards" not in counts
+        return out
+
+    on_time = run_with(lambda f: f.time_s)
+    late = run_with(lambda f: f.time_s + latency)
+    after = 4.004 + latency  # the last fix has arrived
+    on_time_after = [s for t, s in on_time if t > after]
+    late_after = [s for t, s in late if t > after]
+    assert len(late_after) > 50
+    assert late_after == on_time_after
+    # Before it, the late run lags: the replay had something to change.
+    assert [s for t, s in late if 1.0 < t < 1.1] != [s for t, s in on_time if 1.0 < t < 1.1]
+
+
 def test_fixes_older_than_the_history_or_from_the_future_are_refused() -> None:
     truth = make_truth(straight, 10.0)
     readings = make_readings(truth)
