@@ -67,6 +67,10 @@ def start_sim(*args: str) -> tuple[subprocess.Popen[str], int]:
 
 
 def start_runtime(model: Path, sim_port: int, gcs_port: int, *args: str) -> subprocess.Popen[str]:
+    """Start ``ppmc-runtime`` on a simulator's port. Unless ``args`` say otherwise
+    (``--start-yaw``, ``--state-source``) it starts at heading 0, ``start_sim``'s default."""
+    if "--start-yaw" not in args and "--state-source" not in args:
+        args = ("--start-yaw", "0.0", *args)
     command = [sys.executable, "-m", "runtime.cli", "--model", str(model)]
     command += ["--vehicle", f"127.0.0.1:{sim_port}", "--gcs", f"udpout:127.0.0.1:{gcs_port}"]
     return subprocess.Popen(

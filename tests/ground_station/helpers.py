@@ -94,6 +94,8 @@ class SimulatedRover:
                 f"udpout:127.0.0.1:{self.gcs_port}",
                 "--vehicle",
                 f"127.0.0.1:{sim_port}",
+                "--start-yaw",  # ppmc-sim's default start heading
+                "0",
                 *pace,
                 *self.runtime_args,
             ],

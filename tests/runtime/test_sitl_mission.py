@@ -179,6 +179,7 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     replay = _env_trajectory(
         model, [(8.0, 8.0)], (0.0, 0.0, 0.0), first - 1, through_pwm=True, steps=len(driving)
     )
-    # The clock mattered: a rover always fed 0 would pivot in place (0.5, 0) and stay put.
-    assert len(driving) > 300 and math.dist(stack_path[0], stack_path[-1]) > 0.3
+    # The clock mattered: a rover always fed 0 would pivot in place (0.5, 0) and stay put
+    # (on field's lagging motors the escapes cover 0.29-0.4 m in these 40 s).
+    assert len(driving) > 300 and math.dist(stack_path[0], stack_path[-1]) > 0.2
     assert np.abs(stack_path - replay).max() < 1e-6
