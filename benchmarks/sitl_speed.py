@@ -13,7 +13,12 @@ minutes.
    ppmc-runtime on free ports, a plain pymavlink GCS uploads a mission (MISSION_COUNT /
    MISSION_ITEM_INT), arms and sets AUTO. Simulated seconds driven = the log rows whose wheel
    command is non-zero; wall seconds = from the AUTO COMMAND_ACK to the first of the last
-   MISSION_ITEM_REACHED / MISSION_CURRENT COMPLETE. Target >= 20x real time.
+   MISSION_ITEM_REACHED / MISSION_CURRENT COMPLETE. Target >= 20x real time. Both run the
+   ``field`` profile (sensors and the onboard estimator), as a rover would. The onboard step
+   (the runtime's own cost per driving period: the estimate from the period's readings, the
+   GCS messages, the vehicle's checks and telemetry, the observation, the policy, the recovery;
+   not the wait for the simulator) p50/p99, as the runtime prints them when it stops. Target
+   p99 <= 1 ms.
 2. The in-process ``trainer.env.CloverPpmcEnv`` flying the same mission with the same policy
    (``runtime.policy.Policy``) on the same map, replaying what the wire does (the idle frames
    before AUTO, actions through 1 us PWM, waypoints through degE7), so that it drives the
@@ -28,7 +33,9 @@ minutes.
    Target p99 <= 100 us.
 4. ``--realtime`` on both sim and runtime: a UDP relay in a child process sits between them and
    timestamps every new servo frame (``time.perf_counter_ns``) on its way to the sim; jitter =
-   |inter-arrival - control period| over ``--seconds`` of driving. Target p99 <= 2 ms.
+   |inter-arrival - control period| over ``--seconds`` of driving. Target p99 <= 2 ms. The
+   runtime process's CPU time (/proc) over the same window, as a share of one core. Target
+   <= 5 %.
 
 Prints a table (figure, value, target, pass); ``--json`` also writes the figures.
 """
@@ -40,6 +47,8 @@ import csv
 import json
 import math
 import multiprocessing as mp
+import os
+import re
 import select
 import socket
 import sys
@@ -67,6 +76,8 @@ TARGET_STACK_RTF = 20.0
 TARGET_STACK_RATIO = 0.70
 TARGET_P99_US = 100.0
 TARGET_JITTER_P99_MS = 2.0
+TARGET_STEP_P99_US = 1000.0
+TARGET_CPU_SHARE = 0.05
 
 
 def _start_mission(gcs: Gcs, waypoints: list[tuple[float, float]]) -> float:
@@ -138,7 +149,15 @@ def stack_lockstep(
         if i > 0 and (left, right) != (0.0, 0.0) and t > rows[i - 1][0]
     )  # fmt: skip
     wall_s = end - start
+    step = re.search(r"onboard step p50 (\d+) us, p99 (\d+) us, max (\d+) us", runtime_result[2])
+    if step is None:
+        raise RuntimeError(
+            f"the runtime reported no onboard step times: {runtime_result[2][-500:]}"
+        )
     return {
+        "step_p50_us": float(step[1]),
+        "step_p99_us": float(step[2]),
+        "step_max_us": float(step[3]),
         "sim_s": driven_s,
         "wall_s": wall_s,
         "rtf": driven_s / wall_s,
@@ -163,7 +182,8 @@ def in_process(
     period_s = env.dt_s
     flown = [as_flown(x, y) for x, y in waypoints]
     try:
-        obs, _ = env.reset(options={"waypoints": flown, "yaw_rad": 0.0, "start_xy_m": (0, 0)})
+        options = {"waypoints": flown, "yaw_rad": 0.0, "start_xy_m": (0, 0), "sensor_seed": 0}
+        obs, _ = env.reset(options=options)  # ppmc-sim's default sensor seed
         for _ in range(idle_steps):
             obs, *_ = env.step(np.zeros(2, dtype=np.float32))
         steps, start = 0, time.perf_counter()
@@ -262,9 +282,15 @@ def realtime_jitter(
         start = _start_mission(gcs, waypoints)
         window0 = start + 1.0  # skip the switch from idle pacing to driving
         window1 = window0 + seconds
+        cpu0 = None
         while time.perf_counter() < window1 and not completed:
+            if cpu0 is None and time.perf_counter() >= window0:
+                cpu0 = (_cpu_s(runtime.pid), time.perf_counter())
             completed = any(_is_done(m, len(waypoints) - 1) for m in gcs.pump())
         window1 = min(window1, time.perf_counter())
+        if cpu0 is None:
+            raise RuntimeError("the mission ended before the real-time window began")
+        cpu_share = (_cpu_s(runtime.pid) - cpu0[0]) / (time.perf_counter() - cpu0[1])
     finally:
         parent.send("stop")
         records = parent.recv()
@@ -293,7 +319,14 @@ def realtime_jitter(
         "p99_ms": float(np.percentile(jitter_ms, 99)),
         "max_ms": float(jitter_ms.max()),
         "mission_completed_early": completed,
+        "runtime_cpu_share": cpu_share,
     }
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used (/proc/PID/stat, fields 14 and 15)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 # -- report --------------------------------------------------------------------------------------
@@ -346,6 +379,11 @@ def main(argv: list[str] | None = None) -> int:
         ("policy latency p50", f"{latency['p50_us']:.1f} us", "-", None),
         ("policy latency p99", f"{latency['p99_us']:.1f} us", f"<= {TARGET_P99_US:g} us",
          latency["p99_us"] <= TARGET_P99_US),
+        ("onboard step p50 (lockstep)", f"{stack['step_p50_us']:.0f} us", "-", None),
+        ("onboard step p99 (lockstep)", f"{stack['step_p99_us']:.0f} us",
+         f"<= {TARGET_STEP_P99_US:g} us", stack["step_p99_us"] <= TARGET_STEP_P99_US),
+        ("runtime CPU at 10 Hz real time", f"{jitter['runtime_cpu_share']:.1%}",
+         f"<= {TARGET_CPU_SHARE:.0%}", jitter["runtime_cpu_share"] <= TARGET_CPU_SHARE),
         ("real-time period jitter p50", f"{jitter['p50_ms']:.3f} ms", "-", None),
         ("real-time period jitter p99", f"{jitter['p99_ms']:.3f} ms",
          f"<= {TARGET_JITTER_P99_MS:g} ms", jitter["p99_ms"] <= TARGET_JITTER_P99_MS),

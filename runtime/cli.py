@@ -44,6 +44,7 @@ import signal
 import socket
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -77,6 +78,8 @@ from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAV
 
 
 STATE_SOURCES = ("sensors", "truth")
+STEP_TIMES_KEPT = 100_000
+"""Driving periods whose onboard step time is kept for the figures printed at exit (2.8 h)."""
 
 
 def parse_estimator_settings(items: list[str]) -> EstimatorSettings:
@@ -258,6 +261,10 @@ class Runtime:
             self.onboard = OnboardState(settings.estimator)
             self.onboard.reset(settings.start_yaw_rad)
         self._frame_time_s: float | None = None
+        self.step_times_us: deque[float] = deque(maxlen=STEP_TIMES_KEPT)
+        """The newest driving periods' onboard step times: the state from the readings, the
+        GCS messages, the vehicle's checks and telemetry, the observation, the policy and the
+        recovery (everything but the wait for the vehicle link and the pacing)."""
         self.dropped_parts = 0
         self._report_dropped = _DoublingReport()
         self._report_no_source = _DoublingReport()
@@ -403,6 +410,7 @@ class Runtime:
         timeout_s = self.vehicle.link_timeout_s / 2
         frame = self.link.exchange(*self.command, timeout_s=timeout_s)
         wall = time.monotonic()
+        compute_start_s = time.perf_counter()
         state = self._state_of(frame) if frame is not None else None
         if state is None:
             now = self.clock.on_silence(wall)
@@ -448,6 +456,8 @@ class Runtime:
                     self._send(self.vehicle.policy_fault("output", now))
                 else:
                     self.command = self._recover(state, action, command, guidance.goal_xy_m)
+        if guidance is not None:  # the onboard step's own cost, without the link's wait
+            self.step_times_us.append((time.perf_counter() - compute_start_s) * 1e6)
         if self.settings.realtime or guidance is None:
             start = frame_wall_s if self._deadline_s is None else self._deadline_s
             self._deadline_s = max(start + self.period_s, time.monotonic() - self.period_s)
@@ -532,6 +542,17 @@ class Runtime:
                 print(
                     f"ppmc-runtime: signing: {self.signing.refusals.count} SETUP_SIGNING "
                     "refused in all",
+                    file=sys.stderr,
+                )
+            if self.step_times_us:
+                times = sorted(self.step_times_us)
+                p50, p99 = (
+                    times[len(times) // 2],
+                    times[min(len(times) - 1, len(times) * 99 // 100)],
+                )
+                print(
+                    f"ppmc-runtime: onboard step p50 {p50:.0f} us, p99 {p99:.0f} us, max "
+                    f"{times[-1]:.0f} us over the last {len(times)} driving periods",
                     file=sys.stderr,
                 )
             if self.onboard is not None:

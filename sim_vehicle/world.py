@@ -224,7 +224,8 @@ class CloverWorld:
         if self._motors is None and self._sensors is None:
             for _ in range(n):
                 p.stepSimulation(physicsClientId=self._id)
-            self._time_s += n * s.physics_dt_s
+            self._steps_done += n
+            self._time_s = self._steps_done * s.physics_dt_s
             return
         for _ in range(n):
             if self._motors is not None:

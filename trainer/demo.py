@@ -1,9 +1,11 @@
 """``ppmc-demo`` (``make demo``): the closed loop, as a user would fly it.
 
 It starts ``ppmc-sitl`` (the simulated CLOVER on a map plus the onboard runtime with the shipped
-policy, in lockstep), then uses the ``ppmc-gcs`` ground station exactly as a user would: upload
-a paper test case, arm, switch to AUTO and watch to completion. Then it stops the stack, draws the
-ground-truth path the simulator logged over the terrain and prints the outcome.
+policy, in lockstep, in the ``field`` profile unless ``--sim-profile`` says otherwise: the
+runtime flies on its sensors through the onboard estimator), then uses the ``ppmc-gcs`` ground
+station exactly as a user would: upload a paper test case, arm, switch to AUTO and watch to
+completion. Then it stops the stack, draws the ground-truth path the simulator logged over the
+terrain and prints the outcome.
 
 ``--scripted`` instead drives the in-process env with the hand-written follower of
 ``trainer.scripted`` (no policy, no MAVLink): the physics on its own.
@@ -21,10 +23,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from sim_vehicle.profiles import add_world_arguments, get_profile, parse_perturbations
 from trainer.evaluation.plots import plot_paths
 from trainer.evaluation.protocol import PAPER_CASES, run_trial
 
@@ -41,7 +45,15 @@ def _tool(name: str) -> str:
     return str(BIN / name) if (BIN / name).exists() else (shutil.which(name) or name)
 
 
-def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: float) -> int:
+def closed_loop(
+    model: Path,
+    map_name: str,
+    case: str,
+    out: Path,
+    timeout_s: float,
+    world: list[str] | None = None,
+) -> int:
+    """``world``: ppmc-sitl's ``--sim-profile`` / ``--perturb`` options."""
     if not model.is_file():
         hint = "train and export one: ppmc-train, then ppmc-export"
         print(f"error: no policy at {model} ({hint})", file=sys.stderr)
@@ -60,6 +72,7 @@ def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: flo
             str(log),
             "--gcs",
             f"udpout:127.0.0.1:{port}",
+            *(world or []),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -76,7 +89,11 @@ def closed_loop(model: Path, map_name: str, case: str, out: Path, timeout_s: flo
     started = time.monotonic()
     rc = 0
     try:
-        print(f"SITL: map {map_name}, policy {model} (lockstep); mission: case {case} {points}")
+        flies = " ".join(world or []) or "the default profile"
+        print(
+            f"SITL: map {map_name}, {flies}, policy {model} (lockstep); mission: case {case} "
+            f"{points}"
+        )
         for name, args in steps:
             print(f"$ ppmc-gcs {name} {' '.join(args)}", flush=True)
             rc = subprocess.run([*gcs, name, *args], timeout=timeout_s + 60).returncode
@@ -130,11 +147,13 @@ def _read_path(log: Path) -> npt.NDArray[np.float64]:
     )
 
 
-def scripted(map_name: str, case: str, seed: int, out: Path) -> int:
+def scripted(
+    map_name: str, case: str, seed: int, out: Path, sim_profile: str, perturb: dict[str, Any]
+) -> int:
     from trainer.env import CloverPpmcEnv
     from trainer.scripted import ego20_policy
 
-    env = CloverPpmcEnv(map=map_name, layout="ego-20")
+    env = CloverPpmcEnv(map=map_name, layout="ego-20", sim_profile=sim_profile, perturb=perturb)
     waypoints = PAPER_CASES[case]
     print(f"driving case {case} {waypoints} on map {map_name} (scripted follower) ...", flush=True)
     trial = run_trial(env, ego20_policy, case, waypoints, seed)
@@ -173,14 +192,20 @@ def main(argv: list[str] | None = None) -> int:
         "--scripted", action="store_true", help="in-process env with the scripted follower instead"
     )
     parser.add_argument("--seed", type=int, default=0, help="--scripted: trial seed")
+    add_world_arguments(parser)
     args = parser.parse_args(argv)
     from sim_vehicle.terrain import map_params
 
     try:
         map_params(args.map)
+        perturb = parse_perturbations(args.perturb)
+        get_profile(args.sim_profile).apply(perturb)
     except ValueError as exc:
         parser.error(str(exc))
     os.environ.setdefault("MAVLINK20", "1")
     if args.scripted:
-        return scripted(args.map, args.case, args.seed, args.out)
-    return closed_loop(args.model, args.map, args.case, args.out, args.timeout)
+        return scripted(args.map, args.case, args.seed, args.out, args.sim_profile, perturb)
+    world = ["--sim-profile", args.sim_profile]
+    if args.perturb:
+        world += ["--perturb", *args.perturb]
+    return closed_loop(args.model, args.map, args.case, args.out, args.timeout, world)

@@ -12,6 +12,7 @@ eval_every_steps: 100000
 eval_cases: ["1", "2", "3", "4"]
 eval_trials: 1
 env:
+  sim_profile: paper   # the exact state and ideal motors: these stages ran before the profiles
   map: "1"
   layout: ego-20
   num_waypoints: 2

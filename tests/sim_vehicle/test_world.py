@@ -189,3 +189,74 @@ def test_height_query_matches_the_physics_surface() -> None:
 def test_generation_is_deterministic() -> None:
     a, b = Terrain(map_params("random:3")), Terrain(map_params("random:3"))
     assert np.array_equal(a.heights_m, b.heights_m)
+
+
+def test_latency_and_lag_delay_the_wheels_by_their_settings() -> None:
+    """A step command on a lifted rover (no ground: the wheels spin freely): nothing moves for
+    the latency, then the wheels follow the first-order lag, 63 % of the command one time
+    constant later."""
+    from sim_vehicle.motors import MotorSettings
+
+    motors = MotorSettings(latency_s=0.1, time_constant_s=0.05)
+    with CloverWorld("flat", SimSettings(motors=motors)) as world:
+        world.reset()
+        world._client.changeDynamics(world._rover, -1, mass=0)  # pinned in the air
+        world._client.resetBasePositionAndOrientation(world._rover, [0, 0, 2], [0, 0, 0, 1])
+        world.command(2.0, 2.0)
+        speeds = []
+        for _ in range(40):  # 0.2 s in 5 ms steps
+            world.step(1)
+            speeds.append(world.state().wheel_speeds_rad_s[0])
+    assert max(abs(s) for s in speeds[:19]) < 1e-6  # the latency: 20 steps of nothing
+    assert speeds[19 + 10] == pytest.approx(2.0 * (1 - math.exp(-1)), rel=0.05)  # +0.05 s
+
+
+def test_an_ideal_motor_world_is_the_papers_bit_for_bit() -> None:
+    """The motor model, with ideal settings, and a sensor suite change nothing of the physics."""
+    from sim_vehicle.profiles import get_profile
+
+    paths = []
+    for sensors in (None, get_profile("field").sensors):
+        with CloverWorld("1", SimSettings(), sensors) as world:
+            world.reset(0.3, -0.2, 0.5, sensor_seed=3)
+            for i in range(40):
+                world.command(2.0, 1.0 + (i % 3) * 0.3)
+                world.step()
+            paths.append(world.state())
+            assert bool(world.readings()) == (sensors is not None)
+    assert paths[0] == paths[1]
+
+
+def test_a_moved_centre_of_mass_keeps_the_chassis_centre_as_the_position() -> None:
+    offset = (0.05, -0.03)
+    with CloverWorld("flat", SimSettings(com_offset_m=offset)) as world:
+        start = world.reset(1.0, 2.0, 0.7)
+        assert start.position_m[:2] == pytest.approx((1.0, 2.0), abs=0.01)
+        base = world._client.getBasePositionAndOrientation(world._rover)[0]
+        expected = (1.0 + math.cos(0.7) * 0.05 + math.sin(0.7) * 0.03,
+                    2.0 + math.sin(0.7) * 0.05 - math.cos(0.7) * 0.03)  # fmt: skip
+        assert base[:2] == pytest.approx(expected, abs=0.01)  # Bullet's base is the CoM
+        dynamics = world._client.getDynamicsInfo(world._rover, -1)
+        assert dynamics[3][:2] == pytest.approx(offset)
+    with pytest.raises(ValueError, match="within the chassis"):
+        SimSettings(com_offset_m=(0.5, 0.0))
+
+
+def test_the_sensors_sample_at_their_rates_with_the_seeds_noise() -> None:
+    from sim_vehicle.profiles import get_profile
+
+    readings = []
+    for seed in (1, 1, 2):
+        with CloverWorld("1", get_profile("field").sim_settings(),
+                         get_profile("field").sensors) as world:  # fmt: skip
+            world.reset(0.0, 0.0, 0.0, sensor_seed=seed)
+            world.command(2.0, 2.0)
+            for _ in range(20):  # 2 s
+                world.step()
+            readings.append(world.readings())
+    first = readings[0]
+    assert len(first) == 201  # 100 Hz from t = 0 to 2 s
+    assert sum(r.imu is not None for r in first) == 201
+    fixes = [r.fix for r in first if r.fix is not None]
+    assert 18 <= len(fixes) <= 20 and all(r.time_s < 2.0 for r in fixes)
+    assert readings[0] == readings[1] and readings[0] != readings[2]

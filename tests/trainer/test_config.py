@@ -194,3 +194,18 @@ def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:
         _load(tmp_path, low_noise_from_steps=1000, low_noise_std=-0.1)
     with pytest.raises(ValueError, match="low_noise_from_steps needs algo"):
         _load(tmp_path, algo="td3", low_noise_from_steps=1000)
+
+
+def test_an_env_section_takes_the_profile_and_the_perturbation_keys(tmp_path: Path) -> None:
+    config = _load(
+        tmp_path,
+        env={"sim_profile": "lunar", "perturb": {"wheel_friction": 0.4, "fix_outage_s": [5, 9]}},
+    )
+    assert config.env.sim_profile == "lunar"
+    assert config.env.perturb == {"fix_outage_s": (5.0, 9.0), "wheel_friction": 0.4}
+    assert config.env_settings(0).profile.sensors.map_fix.outages_s == ((5.0, 9.0),)  # type: ignore[union-attr]
+    with pytest.raises(ValueError, match="motor_lagg"):
+        _load(tmp_path, env={"perturb": {"motor_lagg": 0.1}})
+    default = _load(tmp_path, seed=1)
+    assert default.env.sim_profile == "field"  # a config that does not say trains on field
+    assert TrainConfig.load(CONFIGS / "shipped" / "7_stall_reflex.yaml").env.sim_profile == "paper"

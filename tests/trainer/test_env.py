@@ -263,3 +263,80 @@ def test_wheel_friction_is_drawn_per_episode_and_fixed_in_evaluation() -> None:
     for bad in ([1.0, 0.5], [0.0, 1.0], [0.5]):
         with pytest.raises(ValueError, match="wheel_friction_range"):
             PpmcSettings.from_kwargs(wheel_friction_range=bad)
+
+
+def _drive(env: CloverPpmcEnv, seed: int, steps: int = 60) -> list[dict]:  # type: ignore[type-arg]
+    _, info = env.reset(seed=seed, options={"waypoints": [(3.0, 2.0)], "yaw_rad": 0.4})
+    infos = [info]
+    for i in range(steps):
+        *_, info = env.step(np.array([1.0, 0.6 + 0.4 * (i % 2)], dtype=np.float32))
+        infos.append(info)
+    return infos
+
+
+def test_on_field_the_policy_sees_the_estimate_and_info_carries_both() -> None:
+    env = CloverPpmcEnv(map="1", layout="ego-20")  # field, the default
+    assert env.settings.sim_profile == "field" and env._onboard is not None
+    infos = _drive(env, seed=5)
+    again = _drive(env, seed=5)
+    other = _drive(env, seed=6)
+    env.close()
+    errors = [math.dist(i["truth"].position_m[:2], i["estimate"].position_m[:2]) for i in infos[5:]]
+    assert 0 < max(errors) < 0.05  # an estimate, an RTK-class one
+    assert infos[-1]["estimate"] == again[-1]["estimate"]  # the seed's sensor noise
+    assert infos[0]["sensor_seed"] == again[0]["sensor_seed"] != other[0]["sensor_seed"]
+    assert infos[-1]["position_m"] == infos[-1]["truth"].position_m  # the path is the truth's
+    paper = CloverPpmcEnv(map="1", layout="ego-20", sim_profile="paper")
+    for info in _drive(paper, seed=5):
+        assert info["estimate"] is info["truth"]
+    paper.close()
+
+
+def test_the_profile_and_perturbations_are_validated_and_reach_the_world() -> None:
+    env = CloverPpmcEnv(
+        map="flat", sim_profile="lunar", perturb={"mass_scale": 1.2, "com_offset_m": [0.02, 0]}
+    )
+    assert env.world.settings.gravity_m_s2 == pytest.approx(1.62)
+    assert env.world.settings.total_mass_kg == pytest.approx(9.0)
+    assert env.world.settings.com_offset_m == (0.02, 0.0)
+    assert env.settings.perturb == {"com_offset_m": (0.02, 0.0), "mass_scale": 1.2}
+    assert env.settings.to_dict()["perturb"]["com_offset_m"] == [0.02, 0.0]
+    env.close()
+    with pytest.raises(ValueError, match="wheel_frction"):
+        PpmcSettings(perturb={"wheel_frction": 0.3})
+    with pytest.raises(ValueError, match="mass_scale"):
+        PpmcSettings(perturb={"mass_scale": -1})
+    with pytest.raises(ValueError, match="profile 'moon' is unknown"):
+        PpmcSettings(sim_profile="moon")
+    with pytest.raises(ValueError, match=r"physics\.gravity_m_s2 is set by the profile"):
+        PpmcSettings(physics=SimSettings(gravity_m_s2=1.62))
+
+
+def test_a_rover_that_believes_it_arrived_far_from_the_goal_misses_it() -> None:
+    """A biased fix: the estimate follows it, the rover stops where it believes the goal is,
+    and the truth is beyond the tolerance: missed_goal, not a success."""
+    env = CloverPpmcEnv(map="flat", layout="ego-20", goal_tolerance_m=0.0)
+    env.reset(seed=1, options={"waypoints": [(0.9, 0.0)], "yaw_rad": 0.0})
+    assert env._onboard is not None
+    env._onboard.estimator.reset(None)  # forget the start; the next fixes say we are 0.45 m on
+    from dataclasses import replace as _replace
+
+    original = env.world.readings
+
+    def shifted() -> list:  # type: ignore[type-arg]
+        out = []
+        for r in original():
+            if r.fix is not None:
+                x, y, z = r.fix.position_m
+                r = _replace(r, fix=_replace(r.fix, position_m=(x + 0.45, y, z)))
+            out.append(r)
+        return out
+
+    env.world.readings = shifted  # type: ignore[method-assign]
+    info: dict = {}  # type: ignore[type-arg]
+    for _ in range(200):
+        *_, terminated, truncated, info = env.step(np.array([0.5, 0.5], dtype=np.float32))
+        if terminated or truncated:
+            break
+    env.close()
+    assert info["failure"] == "missed_goal" and not info["is_success"]
