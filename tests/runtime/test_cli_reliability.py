@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from protocols.contract import PolicyContract
+from protocols.mavlink import mavlink2
 from sim_vehicle.stack import REPO, stack
 from sim_vehicle.stack import child_env as _env
 from tests.policy_fixture import p_controller_model
@@ -188,3 +189,69 @@ def test_help_shows_defaults(module: str, options: list[str]) -> None:
     for option in options:
         after = text.split(option, 2)[-1][:400]  # its help entry (the last mention)
         assert "default" in after, (option, after)
+
+
+@pytest.mark.slow
+def test_bad_sensor_replies_are_refused_with_counts_and_the_vehicle_keeps_running(
+    p_controller_onnx: Path,
+) -> None:
+    """A vehicle backend that answers the real runtime over UDP with sensor replies gone bad:
+    null and non-number fields, parts of the wrong shape, readings whose time goes backwards, a
+    JSON NaN token. The runtime keeps running (heartbeats, no exit), counts what it refused, and
+    its estimate of the rover at rest is not poisoned."""
+    import json
+    import socket
+
+    from protocols.sensors import EncoderReading, ImuReading, PositionFix, SensorReading
+    from protocols.sitl_json import SENSORS_KEY, ServoPacket, StateReply, readings_to_json
+    from sim_vehicle.stack import Gcs, start_runtime, stop
+
+    backend = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    backend.bind(("127.0.0.1", 0))
+    backend.settimeout(10)
+    gcs = Gcs()
+    runtime = start_runtime(p_controller_onnx, backend.getsockname()[1], gcs.port)
+    try:
+        count, frame = None, 0
+        while frame < 40:
+            data, sender = backend.recvfrom(65536)
+            packet = ServoPacket.decode(data)
+            resend = packet.frame_count == count  # the last reply was refused: a good one now
+            if not resend:
+                count, frame = packet.frame_count, frame + 1
+            t0 = (frame - 1) * 0.1
+            readings = [
+                SensorReading(
+                    round(t0 + k * 0.01, 6),
+                    imu=ImuReading(round(t0 + k * 0.01, 6), (0.0, 0.0, 0.0), (0.0, 0.0, 9.81)),
+                    encoders=EncoderReading(round(t0 + k * 0.01, 6), (0.0,) * 4),
+                    fix=PositionFix(round(t0, 6), (0.0, 0.0, 0.1), 0.015) if k == 10 else None,
+                )
+                for k in range(1, 11)
+            ]
+            wire = readings_to_json(readings)
+            if frame % 5 == 0:
+                wire[3]["imu"]["gyro_rad_s"] = [None, "x", 0.0]  # NaN for the estimator
+            if frame % 7 == 0:
+                wire[4]["imu"] = {"time_s": wire[4]["time_s"], "gyro_rad_s": [0.0]}  # wrong shape
+            if frame % 9 == 0:
+                wire.append(json.loads(json.dumps(wire[0])))  # a reading from the past
+            reply = StateReply(round(t0 + 0.1, 6), (0.0, 0.0, 0.0), (0.0, 0.0, -9.81),
+                               extra={SENSORS_KEY: wire}).encode()  # fmt: skip
+            if frame == 20 and not resend:  # a JSON NaN token: the whole reply is refused
+                reply = reply.replace(b'"accel_body":[0.0', b'"accel_body":[NaN', 1)
+            backend.sendto(reply, sender)
+        alive = runtime.poll() is None
+        beat = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=5)
+        position = gcs.wait("LOCAL_POSITION_NED", lambda m: True, timeout_s=5)
+    finally:
+        code, _, err = stop(runtime)
+        backend.close()
+        gcs.close()
+    assert alive and code == 0 and beat.system_status != mavlink2.MAV_STATE_EMERGENCY
+    assert abs(position.x) < 0.05 and abs(position.y) < 0.05  # at rest at the origin
+    assert "malformed sensor parts dropped" in err
+    counts = err.split("estimator:", 1)[1]
+    # every 5th frame a NaN gyro, every 7th an IMU part dropped, every 9th a reading from the past
+    for reason in ("imu_nan 8", "imu_missing 5", "now_backwards 4"):
+        assert reason in counts, err

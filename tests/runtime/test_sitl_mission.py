@@ -183,3 +183,33 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     # (on field's lagging motors the escapes cover 0.29-0.4 m in these 40 s).
     assert len(driving) > 300 and math.dist(stack_path[0], stack_path[-1]) > 0.2
     assert np.abs(stack_path - replay).max() < 1e-6
+
+
+def test_a_fix_outage_trips_the_estimate_failsafe_over_real_udp(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """field with the RTK fix lost from t = 4 s and an estimator that allows 2 s without one:
+    the runtime, on its sensors alone, drives, then HOLDs with the failsafe's STATUSTEXT and
+    reports the lost fix in GPS_RAW_INT; the replies carried no exact state."""
+    sim_args = ("--map", "1", "--perturb", "fix_outage_s=4,1000")
+    with stack(p_controller_onnx, sim_args, ("--estimator", "max_fix_gap_s=2")) as (gcs, res):
+        gcs.wait("GPS_RAW_INT", lambda m: m.fix_type == mavlink2.GPS_FIX_TYPE_RTK_FIXED)
+        assert gcs.upload([(8.0, 0.0)]) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        text = gcs.wait(
+            "STATUSTEXT", lambda m: m.text.startswith("Failsafe: estimate"), timeout_s=60
+        )
+        hold = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        lost = gcs.wait("GPS_RAW_INT", lambda m: m.fix_type == mavlink2.GPS_FIX_TYPE_NO_FIX)
+        status = gcs.wait("ESTIMATOR_STATUS", lambda m: True)
+        refused = gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10)
+    assert "no_fix" in text.text and text.severity == mavlink2.MAV_SEVERITY_CRITICAL
+    assert hold.custom_mode == 4 and hold.system_status == mavlink2.MAV_STATE_CRITICAL
+    assert lost.fix_type == mavlink2.GPS_FIX_TYPE_NO_FIX
+    assert not status.flags & mavlink2.ESTIMATOR_POS_HORIZ_ABS
+    assert refused == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    positions = [m for m in gcs.seen if m.get_type() == "LOCAL_POSITION_NED"]
+    assert max(m.y for m in positions) > 0.2  # it drove east on the estimate before the outage
+    code, _, err = res["runtime"]
+    assert code == 0 and "estimator:" in err and "fix_accepted" in err
