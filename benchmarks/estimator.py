@@ -11,13 +11,18 @@ observing the estimate the env makes from the simulated sensors as the runtime w
 1. ``field`` (RTK fix, MEMS IMU, encoders): horizontal position error RMSE and max, heading
    error RMSE, over all steps of the four cases. Targets: RMSE <= 5 cm, heading <= 1 deg.
 2. ``field`` with a ``--outage-s`` fix outage starting 20 s into each case
-   (``--perturb fix_outage_s=20,50``): the dead-reckoning drift, the horizontal error at the
-   last step before the first fix after the outage, as a share of the distance driven since
-   the last fix before it. No target (the lunar figure below is the one the rover lives on).
+   (``--perturb fix_outage_s=20,50``): the dead-reckoning drift over the outage (below). No
+   target (the lunar figure is the one the rover lives on).
 3. ``lunar`` (no GNSS: odometry + IMU, a sun-sensor heading, a map-matched fix every 30 s):
-   position and heading errors as in 1, and the drift between fixes: for every interval
-   between two accepted fixes, the error just before the second as a share of the distance
-   driven since the first. Target: every interval's drift <= 2 % of its distance.
+   position and heading errors as in 1, and the drift between fixes. Target: every interval's
+   drift <= 2 % of its distance.
+
+Drift. For an interval between two accepted fixes, how far the position error (estimate minus
+truth, horizontal) moved between the step the first fix came in and the step before the
+second, as a share of the distance driven: what dead reckoning added. The error at the
+interval's end, as a share of the distance, is printed too: it also holds what the fixes left
+(a 0.25 m map fix leaves tens of centimetres for the first few intervals, whatever the
+odometry).
 
 An episode that ends early (a policy failure: the shipped policy was trained on exact state) is
 still measured over the steps it drove, and the table says how many cases succeeded. About 3
@@ -49,7 +54,9 @@ class Track:
 
     position_errors_m: list[float] = field(default_factory=list)
     heading_errors_rad: list[float] = field(default_factory=list)
-    drifts: list[tuple[float, float, float]] = field(default_factory=list)  # m, m, s
+    drifts: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """Per interval between accepted fixes: the error at its end, the error vector's change over
+    it (the dead reckoning's own drift), the distance driven and the time, in m, m, m, s."""
     successes: int = 0
     cases: int = 0
 
@@ -57,9 +64,8 @@ class Track:
 def drive(
     model: str, map_name: str, profile: str, perturb: dict[str, Any], seed: int, track: Track
 ) -> None:
-    """The four cases under ``profile``; fills ``track``, with one drift interval per pair of
-    successive accepted fixes: the error just before the second, the distance driven and the
-    time since the first."""
+    """The four cases under ``profile``; fills ``track``, with one interval per pair of
+    successive accepted fixes (see ``Track.drifts``)."""
     from trainer.env import CloverPpmcEnv
     from trainer.evaluation.protocol import PAPER_CASES, evaluation_settings, trial_start
     from trainer.evaluation.trials import load_policy
@@ -76,18 +82,22 @@ def drive(
             yaw, start = trial_start(seed)
             options = {"waypoints": list(waypoints), "yaw_rad": yaw, "start_xy_m": start}
             obs, info = env.reset(seed=seed, options=options)
-            fixes, since_s, driven, error = 0, 0.0, 0.0, 0.0
+            fixes, since_s, driven = 0, 0.0, 0.0
+            start_error = error = (0.0, 0.0)
             previous = info["truth"].position_m
             while True:
                 obs, _, terminated, truncated, info = env.step(policy(obs))
                 truth, estimate = info["truth"], info["estimate"]
                 accepted = onboard.health.counts.get("fix_accepted", 0)
+                new_error = (estimate.position_m[0] - truth.position_m[0],
+                             estimate.position_m[1] - truth.position_m[1])  # fmt: skip
                 if accepted > fixes:  # a fix came in this step: the interval before it ends
                     if fixes:
-                        track.drifts.append((error, driven, since_s))
-                    fixes, since_s, driven = accepted, 0.0, 0.0
-                error = math.dist(truth.position_m[:2], estimate.position_m[:2])
-                track.position_errors_m.append(error)
+                        grown = math.dist(error, start_error)
+                        track.drifts.append((math.hypot(*error), grown, driven, since_s))
+                    fixes, since_s, driven, start_error = accepted, 0.0, 0.0, new_error
+                error = new_error
+                track.position_errors_m.append(math.hypot(*error))
                 track.heading_errors_rad.append(abs(wrap_angle(truth.yaw_rad - estimate.yaw_rad)))
                 driven += math.dist(previous[:2], truth.position_m[:2])
                 since_s += env.dt_s
@@ -136,19 +146,26 @@ def main(argv: list[str] | None = None) -> int:
         figures[name] = {"position_rmse_m": rmse, "position_max_m": peak,
                          "heading_rmse_deg": heading, "steps": len(track.position_errors_m),
                          "successes": track.successes, "cases": track.cases}  # fmt: skip
-    shares = [e / d for e, d, t in outage_track.drifts if t >= args.outage_s and d > 0]
+    shares = [g / d for _, g, d, t in outage_track.drifts if t >= args.outage_s and d > 0]
     rows.append(
         (f"field: {args.outage_s:g} s outage drift (max of {len(shares)})",
          f"{100 * max(shares):.2f} %" if shares else "-", "-", None)
     )  # fmt: skip
     figures["field_outage"] = {"outage_s": args.outage_s, "drift_shares": shares}
-    lunar = [e / d for e, d, _ in lunar_track.drifts if d > 1.0]  # intervals of at least 1 m
+    long = [x for x in lunar_track.drifts if x[2] > 1.0]  # intervals of at least 1 m driven
+    lunar = [g / d for _, g, d, _ in long]
+    ends = [e / d for e, _, d, _ in long]
     worst = max(lunar) if lunar else math.nan
-    rows.append(
+    rows += [
         (f"lunar: drift between fixes (max of {len(lunar)})",
-         f"{100 * worst:.2f} %", "<= 2 %", bool(lunar) and worst <= 0.02)
-    )  # fmt: skip
+         f"{100 * worst:.2f} %", "<= 2 %", bool(lunar) and worst <= 0.02),
+        ("lunar: drift between fixes (median)", f"{100 * float(np.median(lunar)):.2f} %",
+         "-", None),
+        ("lunar: error before a fix / distance (median)", f"{100 * float(np.median(ends)):.2f} %",
+         "-", None),
+    ]  # fmt: skip
     figures["lunar"]["drift_shares"] = lunar
+    figures["lunar"]["end_error_shares"] = ends
     print(f"model {args.model}, map {args.map}, seed {args.seed}, the paper's 4 test cases")
     print_figures(rows)
     if args.json:
