@@ -272,9 +272,21 @@ def test_export_then_evaluate_the_onnx(tiny_run: Path, tmp_path: Path) -> None:
         "--out",
         str(out),
         "--no-progress",
+        "--sim-profile",
+        "lunar",
+        "--perturb",
+        "wheel_friction=0.7",
+        "com_offset_m=0.01,0",
     )
     assert done.returncode == 0, done.stderr
     doc = json.loads((out / "results.json").read_text())
+    profile = doc["protocol"]["profile"]  # the world it ran in, every setting of it
+    assert profile["name"] == "lunar" and profile["gravity_m_s2"] == 1.62
+    assert profile["perturbations"] == {"com_offset_m": [0.01, 0.0], "wheel_friction": 0.7}
+    assert profile["sensors"]["map_fix"]["rate_hz"] == 1 / 30
+    assert doc["protocol"]["env"]["sim_profile"] == "lunar"
+    bad = run("ppmc-eval", str(onnx_path), "--out", str(out), "--perturb", "mass=2")
+    assert bad.returncode == 2 and "perturbation 'mass' is unknown" in bad.stderr
     assert [(r["case"], r["map"]) for r in doc["rows"]] == [("short", "2"), ("short", "random:1")]
     for row in doc["rows"]:
         assert {"case", "map", "trials", "successes", "spl", "mean_time_s"} <= set(row)
