@@ -41,13 +41,24 @@ def _fly(gcs, waypoints, timeout_s: float = 60.0):  # type: ignore[no-untyped-de
     )
 
 
-def test_mission_reaches_every_waypoint(p_controller_onnx: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("profile", ["field", "paper"])
+def test_mission_reaches_every_waypoint(
+    p_controller_onnx: Path, tmp_path: Path, profile: str
+) -> None:
+    """On field the runtime flies on its sensors alone (no exact state on the wire); on paper
+    on the exact state (--state-source truth, as ppmc-sitl starts it there)."""
     waypoints = [(2.0, 1.0), (0.5, 2.5), (-0.5, 1.5)]
     log = tmp_path / "path.csv"
-    with stack(p_controller_onnx, ("--map", "1", "--log", str(log))) as (gcs, results):
+    sim_args = ("--map", "1", "--log", str(log), "--sim-profile", profile)
+    with stack(p_controller_onnx, sim_args) as (gcs, results):
         complete = _fly(gcs, waypoints)
         reached = [m.seq for m in gcs.seen if m.get_type() == "MISSION_ITEM_REACHED"]
         heartbeat = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        gcs.pump(0.6)  # the 2 Hz GPS_RAW_INT, where there is one
+    fixes = [m for m in gcs.seen if m.get_type() == "GPS_RAW_INT"]
+    assert bool(fixes) == (profile == "field")
+    source = "truth" if profile == "paper" else "sensors"
+    assert f"state from {source}" in results["runtime"][1]
     assert reached == [0, 1, 2]
     assert complete.seq == 2 and complete.total == 3
     assert heartbeat.custom_mode == 4  # HOLD after completion

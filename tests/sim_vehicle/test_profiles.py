@@ -170,3 +170,17 @@ def test_from_dict_refuses_a_record_this_build_would_not_make() -> None:
     record["motors"]["time_constant_s"] = 0.3  # a profile changed since the record
     with pytest.raises(ValueError, match=r"differs .* in: motors"):
         Profile.from_dict(record)
+
+
+def test_ppmc_sitl_configures_the_runtime_for_the_profiles_rover() -> None:
+    from sim_vehicle.sitl import runtime_arguments
+
+    assert runtime_arguments(get_profile("paper"), 0.5) == ["--state-source", "truth"]
+    assert runtime_arguments(get_profile("field"), 0.5) == ["--start-yaw", "0.5"]
+    lunar = runtime_arguments(get_profile("lunar"), -1.0)
+    assert lunar[:3] == ["--start-yaw", "-1.0", "--estimator"]
+    assert set(lunar[3:]) == {"gravity_m_s2=1.62", "max_fix_gap_s=75.0"}
+    moved = runtime_arguments(get_profile("field").apply({"gravity_m_s2": 3.7}), 0.0)
+    assert "gravity_m_s2=3.7" in moved  # the rover knows its gravity; not its sensors' noise
+    noisy = runtime_arguments(get_profile("field").apply({"sensor_noise_scale": 3.0}), 0.0)
+    assert noisy == ["--start-yaw", "0.0"]
