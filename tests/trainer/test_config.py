@@ -117,7 +117,7 @@ def test_an_unknown_key_is_refused_in_any_file_of_the_chain(tmp_path: Path) -> N
 
 
 def test_every_config_loads() -> None:
-    paths = sorted(p for p in CONFIGS.rglob("*.yaml") if "missions" not in p.parts)
+    paths = sorted(p for p in CONFIGS.rglob("*.yaml") if not {"missions", "suites"} & set(p.parts))
     assert len(paths) >= 14
     for path in paths:
         TrainConfig.load(path)

@@ -4,6 +4,7 @@ MODEL is a run folder, an SB3 zip, an exported ONNX file or ``scripted`` (see
 ``trainer.evaluation.trials``). Writes ``results.json``, ``table.md`` and figures into
 ``--out`` (``trainer.evaluation.report``), with every trial journalled in ``trials.jsonl`` as it
 ends, so that ``--resume`` continues an interrupted evaluation (``trainer.evaluation.journal``).
+``--suite`` runs the protocol under a matrix of worlds instead (``trainer.evaluation.suite``).
 """
 
 from __future__ import annotations
@@ -13,10 +14,25 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from sim_vehicle.profiles import add_world_arguments, parse_perturbations
+from sim_vehicle.profiles import DEFAULT_PROFILE, add_world_arguments, parse_perturbations
 from trainer.evaluation.protocol import STUCK_TIME_S, EvalSpec, load_cases
 from trainer.evaluation.report import write_outputs
+from trainer.evaluation.suite import cell_specs, load_suite, run_suite, write_suite
 from trainer.evaluation.trials import evaluate, load_policy
+
+SUITES = Path(__file__).resolve().parents[2] / "configs" / "suites"
+
+
+def _suite_path(name: str) -> Path:
+    """A suite file as given, or ``configs/suites/NAME.yaml``."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    shipped = SUITES / f"{name}.yaml"
+    if shipped.is_file():
+        return shipped
+    known = ", ".join(sorted(p.stem for p in SUITES.glob("*.yaml")))
+    raise ValueError(f"suite {name!r} is neither a file nor one of configs/suites ({known})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--maps",
         nargs="+",
-        default=["1", "2", "3"],
-        help="maps: 1, 2, 3 or random:SEED (default: 1 2 3)",
+        default=None,
+        help="maps: 1, 2, 3 or random:SEED (default: the suite's, else 1 2 3)",
     )
     parser.add_argument("--trials", type=int, default=30, help="trials per case and map")
     parser.add_argument(
@@ -52,6 +68,13 @@ def main(argv: list[str] | None = None) -> int:
         "its contract or run names",
     )
     add_world_arguments(parser)
+    parser.add_argument(
+        "--suite",
+        metavar="FILE",
+        help="run a matrix of worlds instead of one: a suite file, or the name of one in "
+        "configs/suites (e.g. robustness); each cell is the protocol under its profile and "
+        "perturbations (see trainer/evaluation/suite.py); not with --sim-profile/--perturb",
+    )
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument(
@@ -63,9 +86,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
+        suite = cells = None
+        maps = args.maps
+        if args.suite:
+            if args.perturb or args.sim_profile != DEFAULT_PROFILE:
+                raise ValueError("--suite sets the world of each cell: leave out --sim-profile "
+                                 "and --perturb")  # fmt: skip
+            suite = _suite_path(args.suite)
+            cells, suite_maps = load_suite(suite)
+            maps = maps or suite_maps
         spec = EvalSpec(
             model=args.model,
-            maps=tuple(args.maps),
+            maps=tuple(maps or ("1", "2", "3")),
             trials=args.trials,
             seed=args.seed,
             stuck_time_s=args.stuck_time,
@@ -76,6 +108,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
         _, settings, description = load_policy(spec.model, spec.recovery)
+        if suite is not None and cells is not None:
+            specs = cell_specs(spec, cells)
+            by_cell = run_suite(specs, args.out, args.workers, not args.no_progress, args.resume)
+            write_suite(suite, specs, by_cell, args.out, description)
+            print((args.out / "table.md").read_text())
+            print(f"results: {args.out / 'results.json'}")
+            return 0
         results = evaluate(
             spec,
             args.workers,

@@ -98,6 +98,7 @@ def evaluate(
     journal: Path | None = None,
     resume: bool = False,
     stop_at_failure: bool = False,
+    desc: str = "trials",
 ) -> list[TrialResult]:
     """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
     it as it ends, and with ``resume`` keep the trials it already holds. ``stop_at_failure``
@@ -121,9 +122,7 @@ def evaluate(
             todo = []
         workers = workers or os.cpu_count() or 1
         kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
-        bar = tqdm(
-            total=len(tasks), initial=kept, desc="trials", unit="trial", disable=not progress
-        )
+        bar = tqdm(total=len(tasks), initial=kept, desc=desc, unit="trial", disable=not progress)
         with get_context("forkserver").Pool(workers, _init_worker, (spec,)) as pool:
             for result in pool.imap_unordered(_run_task, todo):
                 results.append(result)
