@@ -221,12 +221,6 @@ class CloverWorld:
         """Advance by ``physics_steps`` Bullet steps (default: one control period)."""
         s = self.settings
         n = s.steps_per_control if physics_steps is None else physics_steps
-        if self._motors is None and self._sensors is None:
-            for _ in range(n):
-                p.stepSimulation(physicsClientId=self._id)
-            self._steps_done += n
-            self._time_s = self._steps_done * s.physics_dt_s
-            return
         for _ in range(n):
             if self._motors is not None:
                 self._apply(*self._motors.step(*self._command))

@@ -315,7 +315,6 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         if self._onboard is not None:
             sensor_seed = int(options.get("sensor_seed", rng.integers(2**31)))
             self._onboard.reset(yaw)
-        self.sensor_seed = sensor_seed
         self._state = self.world.reset(float(start[0]), float(start[1]), yaw, sensor_seed)
         self._seen = self._sense()
         info = self._info()
@@ -360,7 +359,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._net_turn_rad += (state.yaw_rad - prev.yaw_rad + math.pi) % (2 * math.pi) - math.pi
 
         # Reaching is the rover's own judgement, on what it knows (the runtime's executor);
-        # arriving at the last waypoint counts only if the truth is in its box too.
+        # arriving at the last waypoint succeeds only with the truth within goal_tolerance_m
+        # of its box (below).
         bx, by = s.reach_box_m
         seen_x, seen_y = self._seen.position_m[0], self._seen.position_m[1]
         if abs(seen_x - goal[0]) <= bx and abs(seen_y - goal[1]) <= by:
