@@ -422,11 +422,9 @@ class Runtime:
         now = self.clock.on_state(state.time_s, wall)
         out = self._handle_gcs(now, wall)
         throttle = max(abs(c) for c in self.command) / self.mapping.max_wheel_speed_rad_s
-        if self.onboard is not None:
-            health, fix = self.onboard.health, self.onboard.last_fix
-            out += self.vehicle.update(state, now, throttle, health, fix)
-        else:
-            out += self.vehicle.update(state, now, throttle)
+        onboard = self.onboard
+        health, fix = (onboard.health, onboard.last_fix) if onboard is not None else (None, None)
+        out += self.vehicle.update(state, now, throttle, health, fix)
         out += self.vehicle.poll(now, wall)
         self._send(out)
         guidance = self.vehicle.guidance(now)

@@ -59,7 +59,13 @@ from protocols.sitl_json import (
     readings_to_json,
 )
 from protocols.state import VehicleState
-from sim_vehicle.profiles import Profile, add_world_arguments, get_profile, profile_from_arguments
+from sim_vehicle.profiles import (
+    DEFAULT_PROFILE,
+    Profile,
+    add_world_arguments,
+    get_profile,
+    profile_from_arguments,
+)
 from sim_vehicle.sensors import specific_force_body_m_s2
 from sim_vehicle.terrain import map_params
 
@@ -80,7 +86,7 @@ class SimServerSettings:
     start_yaw_rad: float = 0.0
     busy_poll_s: float = 0.005
     """How long to spin for the next frame before blocking (0: always block); see ``_receive``."""
-    profile: Profile = field(default_factory=lambda: get_profile("field"))
+    profile: Profile = field(default_factory=lambda: get_profile(DEFAULT_PROFILE))
     """The simulated world: sensors, motors, gravity and perturbations."""
     send_truth: bool = False
     """Also send the exact state (always, on a profile without sensors: it is all there is)."""
@@ -106,7 +112,7 @@ def state_reply(
     gravity_m_s2: float,
     readings: Sequence[SensorReading] | None = None,
     send_truth: bool = True,
-    held_imu: ImuReading | None = None,
+    imu: ImuReading | None = None,
 ) -> StateReply:
     """The JSON-SITL reply for ``state``: NED / body FRD as ArduPilot expects, plus extras.
 
@@ -115,13 +121,12 @@ def state_reply(
     body rates and the specific force, ``sim_vehicle.sensors.specific_force_body_m_s2``: the
     velocity change since ``previous`` minus gravity), with position, velocity, attitude, the
     wheels and ``EXACT_STATE_KEY``; otherwise the IMU fields hold the newest IMU sample among
-    ``readings`` (``held_imu``, the one before, when a fast frame holds none) and nothing else
-    of the truth goes out.
+    (``imu``: the newest IMU sample, or the one before when a fast frame holds none) and nothing
+    else of the truth goes out.
     """
     extra: dict[str, Any] = {}
     if readings is not None:
         extra[SENSORS_KEY] = readings_to_json(readings)
-    imu = next((r.imu for r in reversed(readings or ()) if r.imu is not None), held_imu)
     truth: dict[str, Any] = {}
     if send_truth or imu is None:
         gyro = state.angular_velocity_body_rad_s
@@ -236,18 +241,17 @@ class SimServer:
         self.frames += 1
         self._log_row(self._state, command)
         readings = self.world.readings() if self.settings.profile.sensors is not None else None
-        reply = state_reply(
+        self._held_imu = next(
+            (r.imu for r in reversed(readings or ()) if r.imu is not None), self._held_imu
+        )
+        self._last_reply = state_reply(
             self._state,
             self._previous,
             self.physics.gravity_m_s2,
             readings,
             self.send_truth,
             self._held_imu,
-        )
-        self._held_imu = next(
-            (r.imu for r in reversed(readings or ()) if r.imu is not None), self._held_imu
-        )
-        self._last_reply = reply.encode()
+        ).encode()
         if self.settings.realtime:
             delay = self._wall0 + self._state.time_s - time.monotonic()
             if delay > 0:

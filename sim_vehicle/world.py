@@ -231,12 +231,11 @@ class CloverWorld:
                 self._sample(self.state())
 
     def _sample(self, state: VehicleState) -> None:
+        """The sensors of ``state``, just read by :meth:`state` (with the wheel angles)."""
         assert self._sensors is not None
         force = specific_force_body_m_s2(state, self._sensed, self.settings.gravity_m_s2)
         self._sensed = state
-        joints = p.getJointStates(self._rover, self._wheels, physicsClientId=self._id)
-        angles = (joints[0][0], joints[1][0], joints[2][0], joints[3][0])
-        reading = self._sensors.sample(state, force, angles)
+        reading = self._sensors.sample(state, force, self._angles)
         if reading is not None:
             self._readings.append(reading)
 
@@ -264,6 +263,7 @@ class CloverWorld:
         w_body = rot.T @ np.asarray(ang)
         roll, pitch, yaw = p.getEulerFromQuaternion(quat, physicsClientId=cid)
         joints = p.getJointStates(self._rover, self._wheels, physicsClientId=cid)
+        self._angles = (joints[0][0], joints[1][0], joints[2][0], joints[3][0])  # encoders'
         return VehicleState(
             time_s=self._time_s,
             position_m=(float(pos[0]), float(pos[1]), float(pos[2])),

@@ -13,6 +13,7 @@ import argparse
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from sim_vehicle.profiles import DEFAULT_PROFILE, add_world_arguments, parse_perturbations
 from trainer.evaluation.protocol import STUCK_TIME_S, EvalSpec, load_cases
@@ -86,8 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
-        suite = cells = None
-        maps = args.maps
+        suite, maps = None, args.maps
+        cells: dict[str, dict[str, Any]] = {}
         if args.suite:
             if args.perturb or args.sim_profile != DEFAULT_PROFILE:
                 raise ValueError("--suite sets the world of each cell: leave out --sim-profile "
@@ -108,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cases:
             spec = replace(spec, cases=tuple(load_cases(args.cases).items()))
         _, settings, description = load_policy(spec.model, spec.recovery)
-        if suite is not None and cells is not None:
+        if suite is not None:
             specs = cell_specs(spec, cells)
             by_cell = run_suite(specs, args.out, args.workers, not args.no_progress, args.resume)
             write_suite(suite, specs, by_cell, args.out, description)

@@ -20,7 +20,6 @@ from typing import IO, Any
 
 import numpy as np
 
-from sim_vehicle.profiles import get_profile
 from sim_vehicle.settings import SimSettings
 from trainer.evaluation.protocol import EvalSpec, TrialResult
 
@@ -30,11 +29,10 @@ def _header(spec: EvalSpec) -> dict[str, Any]:
     file, its content."""
     model = Path(spec.model)
     digest = hashlib.sha256(model.read_bytes()).hexdigest() if model.is_file() else None
-    profile = get_profile(spec.sim_profile).apply(dict(spec.perturb)).to_dict()
     header = {
         "spec": asdict(spec),
         "physics": asdict(SimSettings()),
-        "profile": profile,
+        "profile": spec.profile.to_dict(),
         "model_sha256": digest,
     }
     return dict(json.loads(json.dumps(header)))

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, get_profile
+from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, Profile, get_profile
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import map_params
 from trainer.env import CloverPpmcEnv, PpmcSettings
@@ -165,8 +165,13 @@ class EvalSpec:
     def __post_init__(self) -> None:
         if self.trials < 1:
             raise ValueError(f"--trials must be >= 1, got {self.trials}")
-        checked = get_profile(self.sim_profile).apply(dict(self.perturb)).perturbations
+        checked = self.profile.perturbations
         object.__setattr__(self, "perturb", tuple(checked.items()))
+
+    @property
+    def profile(self) -> Profile:
+        """The world the trials run in: the named profile with the perturbations applied."""
+        return get_profile(self.sim_profile).apply(dict(self.perturb))
         for m in self.maps:
             map_params(m)
         if not self.cases:

@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 
-from sim_vehicle.profiles import get_profile
 from trainer.env import PpmcSettings
 from trainer.evaluation.protocol import EvalSpec, TrialResult, evaluation_settings, summarize
 
@@ -47,7 +46,7 @@ def write_outputs(
             settings, spec.maps[0], spec.stuck_time_s, spec.sim_profile, spec.perturb
         ).to_dict()
         | {"map": list(spec.maps)},
-        "profile": get_profile(spec.sim_profile).apply(dict(spec.perturb)).to_dict(),
+        "profile": spec.profile.to_dict(),
         "start": "origin, heading uniform in [-pi, pi), jitter +-3 cm, seed = base_seed + trial",
         "time_budget": "each leg max(100 s, 2 x leg length / top speed)",
     }

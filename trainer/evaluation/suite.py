@@ -23,7 +23,6 @@ rows and full settings, ``OUT/table.md`` the cells' success, SPL and mean time, 
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -116,7 +115,7 @@ def write_suite(
         cells.append(
             {
                 "cell": name,
-                "profile": get_profile(spec.sim_profile).apply(dict(spec.perturb)).to_dict(),
+                "profile": spec.profile.to_dict(),
                 "trials": len(trials),
                 "successes": len(ok),
                 "success_rate": len(ok) / len(trials),
@@ -161,7 +160,7 @@ def suite_table(cells: list[dict[str, Any]]) -> str:
         lines.append(
             f"| {c['cell']} | {settings} | {100 * c['success_rate']:.1f}% "
             f"({c['successes']}/{c['trials']}) | {c['spl']:.3f} | "
-            f"{'-' if t is None or math.isnan(t) else f'{t:.1f}'} |"
+            f"{'-' if t is None else f'{t:.1f}'} |"
         )
     return "\n".join(lines) + "\n"
 
