@@ -167,17 +167,17 @@ class EvalSpec:
             raise ValueError(f"--trials must be >= 1, got {self.trials}")
         checked = self.profile.perturbations
         object.__setattr__(self, "perturb", tuple(checked.items()))
-
-    @property
-    def profile(self) -> Profile:
-        """The world the trials run in: the named profile with the perturbations applied."""
-        return get_profile(self.sim_profile).apply(dict(self.perturb))
         for m in self.maps:
             map_params(m)
         if not self.cases:
             raise ValueError("no test cases")
         if not (self.stuck_time_s >= 0 and math.isfinite(self.stuck_time_s)):
             raise ValueError(f"--stuck-time must be >= 0, got {self.stuck_time_s}")
+
+    @property
+    def profile(self) -> Profile:
+        """The world the trials run in: the named profile with the perturbations applied."""
+        return get_profile(self.sim_profile).apply(dict(self.perturb))
 
 
 def load_cases(path: Path) -> Cases:
