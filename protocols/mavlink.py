@@ -68,9 +68,11 @@ VEHICLE_CAPABILITIES = (
     mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
 )
-"""AUTOPILOT_VERSION.capabilities: MISSION_INT | COMMAND_INT | MAVLINK2. MAVSDK fails every
-upload to a vehicle without MISSION_INT; fence/rally bits stay off because they are not stored."""
+"""AUTOPILOT_VERSION.capabilities: MISSION_INT | COMMAND_INT | MAVLINK2 | MISSION_RALLY. MAVSDK
+fails every upload to a vehicle without MISSION_INT; QGC fetches rally points on connect only
+when MISSION_RALLY is set. The fence bit stays off: the vehicle stores no FENCE list."""
 
 
 class MavState(IntEnum):

@@ -16,12 +16,16 @@ Field knowledge baked in (what MAVProxy, QGroundControl and MAVSDK do; docs/desi
   any error or timeout leaves the stored mission exactly as it was.
 * Seq 0 is the first mission item (the PX4 rule), not a home position: MAVProxy's ``wp load``
   sends a file's row 0 as it is, and this vehicle takes its home from ``protocols.geo``.
+* The vehicle stores one list per mission type it has a validator for (MISSION always; RALLY
+  and FENCE when the runtime gives validators for them), each uploaded, downloaded, cleared
+  and versioned on its own; other types are answered UNSUPPORTED (uploads) or empty
+  (downloads), so QGC's connect sequence never waits on them.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum, IntEnum
 from typing import Any, Literal
@@ -280,10 +284,12 @@ class BasicMissionValidator:
 
 @dataclass(frozen=True)
 class MissionChanged:
-    """The stored mission was replaced (upload) or emptied (clear); the runtime takes it over."""
+    """A stored list was replaced (upload) or emptied (clear); the runtime takes it over.
+    ``mission_type``: which list (MAV_MISSION_TYPE); ``mission_id`` counts that list's changes."""
 
     items: tuple[MissionItem, ...]
     mission_id: int
+    mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION
 
 
 @dataclass(frozen=True)
@@ -347,8 +353,12 @@ def _ack(peer: Peer, result: int, mission_type: int) -> Any:
     return mavlink2.MAVLink_mission_ack_message(peer[0], peer[1], int(result), mission_type)
 
 
+_MISSION = mavlink2.MAV_MISSION_TYPE_MISSION
+
+
 class VehicleMissionServer:
-    """The vehicle's side: stores one MISSION-type mission and serves uploads and downloads.
+    """The vehicle's side: stores one list per supported mission type and serves uploads and
+    downloads of each (the MISSION list, plus the types ``type_validators`` names).
 
     Transitions (anything not listed is ignored; ``peer`` = the GCS that started the upload):
 
@@ -356,7 +366,7 @@ class VehicleMissionServer:
     state      input                                  effect
     =========  =====================================  ====================================
     any        COUNT n, another GCS mid-upload        ACK DENIED to that GCS
-    any        COUNT, type != MISSION                 ACK UNSUPPORTED
+    any        COUNT, type not supported              ACK UNSUPPORTED
     any        COUNT n > max_items                    ACK NO_SPACE
     any        COUNT 0                                clear; ACK ACCEPTED
     any        COUNT n (restarts peer's own upload)   RECEIVING; REQUEST_INT 0
@@ -368,10 +378,10 @@ class VehicleMissionServer:
                                                       ACK OPERATION_CANCELLED, IDLE
     RECEIVING  ACK OPERATION_CANCELLED from peer      IDLE (mission unchanged)
     not RECV   ITEM from the last upload's GCS        repeat that upload's ACK (it was lost)
-    any        REQUEST_LIST (cancels peer's upload)   COUNT (0 for FENCE/RALLY); SENDING
+    any        REQUEST_LIST (cancels peer's upload)   COUNT (0 for unsupported types); SENDING
     any        REQUEST_INT/REQUEST seq                ITEM_INT seq, or ACK INVALID_SEQUENCE
     SENDING    ACK from the downloading GCS           IDLE
-    any        CLEAR_ALL (DENIED mid-upload of other) clear; ACK ACCEPTED
+    any        CLEAR_ALL (DENIED mid-upload of other) clear that type (ALL: every type); ACK
     =========  =====================================  ====================================
     """
 
@@ -379,11 +389,17 @@ class VehicleMissionServer:
         self,
         settings: MissionServerSettings | None = None,
         validator: MissionValidator | None = None,
+        type_validators: Mapping[int, MissionValidator] | None = None,
     ) -> None:
         self.settings = settings or MissionServerSettings()
         self.validator: MissionValidator = validator or BasicMissionValidator()
-        self._mission: tuple[MissionItem, ...] = ()
-        self._mission_id = 0
+        """Judges MISSION uploads; the runtime replaces it when the fence parameters change."""
+        self.type_validators: dict[int, MissionValidator] = dict(type_validators or {})
+        """Validators of the other mission types this vehicle stores (RALLY, FENCE)."""
+        if {_MISSION, mavlink2.MAV_MISSION_TYPE_ALL} & set(self.type_validators):
+            raise ValueError("type_validators names other types than MISSION and ALL")
+        self._stored: dict[int, tuple[MissionItem, ...]] = {}
+        self._ids: dict[int, int] = {}
         self._upload: _Upload | None = None
         self._download: _Download | None = None
         self._last_upload: tuple[Peer, int, MissionResult] | None = None
@@ -402,12 +418,26 @@ class VehicleMissionServer:
     @property
     def mission(self) -> tuple[MissionItem, ...]:
         """The stored mission; changes only on an accepted upload, a clear or ``load``."""
-        return self._mission
+        return self.items(_MISSION)
 
     @property
     def mission_id(self) -> int:
         """Incremented on every change of the stored mission, so consumers can spot a swap."""
-        return self._mission_id
+        return self.items_id(_MISSION)
+
+    def items(self, mission_type: int) -> tuple[MissionItem, ...]:
+        """The stored list of a mission type (empty for a type this vehicle does not store)."""
+        return self._stored.get(mission_type, ())
+
+    def items_id(self, mission_type: int) -> int:
+        """Incremented on every change of that type's list."""
+        return self._ids.get(mission_type, 0)
+
+    def supports(self, mission_type: int) -> bool:
+        return mission_type == _MISSION or mission_type in self.type_validators
+
+    def _validator_of(self, mission_type: int) -> MissionValidator:
+        return self.validator if mission_type == _MISSION else self.type_validators[mission_type]
 
     @property
     def state(self) -> ServerState:
@@ -422,12 +452,16 @@ class VehicleMissionServer:
         events, self._events = self._events, []
         return events
 
-    def load(self, items: Iterable[MissionItem]) -> MissionResult:
-        """Replace the mission locally (e.g. a file given on the command line), validated."""
-        numbered = tuple(replace(item, seq=i) for i, item in enumerate(items))
-        result = self.validator(numbered) if numbered else MissionResult.ACCEPTED
+    def load(self, items: Iterable[MissionItem], mission_type: int = _MISSION) -> MissionResult:
+        """Replace a list locally (a restored mission or rally list), validated as an upload."""
+        if not self.supports(mission_type):
+            return MissionResult.UNSUPPORTED
+        numbered = tuple(
+            replace(item, seq=i, mission_type=mission_type) for i, item in enumerate(items)
+        )
+        result = self._validator_of(mission_type)(numbered) if numbered else MissionResult.ACCEPTED
         if result == MissionResult.ACCEPTED:
-            self._store(numbered)
+            self._store(numbered, mission_type)
         return result
 
     def handle(self, msg: Any, now: float) -> list[Any]:
@@ -458,10 +492,10 @@ class VehicleMissionServer:
 
     # --- internals -------------------------------------------------------------------------
 
-    def _store(self, items: tuple[MissionItem, ...]) -> None:
-        self._mission = items
-        self._mission_id += 1
-        self._events.append(MissionChanged(items, self._mission_id))
+    def _store(self, items: tuple[MissionItem, ...], mission_type: int) -> None:
+        self._stored[mission_type] = items
+        self._ids[mission_type] = mission_id = self.items_id(mission_type) + 1
+        self._events.append(MissionChanged(items, mission_id, mission_type))
 
     def _request(self, up: _Upload) -> Any:
         return mavlink2.MAVLink_mission_request_int_message(
@@ -481,13 +515,13 @@ class VehicleMissionServer:
         if self._busy_with_other(peer):
             return [_ack(peer, MissionResult.DENIED, mission_type)]
         self._upload = None
-        if mission_type != mavlink2.MAV_MISSION_TYPE_MISSION:
+        if not self.supports(mission_type):
             return [self._finish_upload(peer, mission_type, MissionResult.UNSUPPORTED)]
         if count > self.settings.max_items:
             return [self._finish_upload(peer, mission_type, MissionResult.NO_SPACE)]
         if count == 0:
-            if self._mission:
-                self._store(())
+            if self.items(mission_type):
+                self._store((), mission_type)
             return [self._finish_upload(peer, mission_type, MissionResult.ACCEPTED)]
         self._upload = _Upload(peer, mission_type, count, last_request_s=now)
         return [self._request(self._upload)]
@@ -522,16 +556,16 @@ class VehicleMissionServer:
         if len(up.items) < up.count:
             return [self._request(up)]
         candidate = tuple(up.items)
-        result = self.validator(candidate)
+        result = self._validator_of(up.mission_type)(candidate)
         if result == MissionResult.ACCEPTED:
-            self._store(candidate)
+            self._store(candidate, up.mission_type)
         return [self._finish_upload(peer, up.mission_type, result)]
 
     def _on_request_list(self, msg: Any, now: float) -> list[Any]:
         peer, mission_type = _peer(msg), msg.mission_type
         if self._upload is not None and self._upload.peer == peer:
             self._upload = None  # that GCS gave up on its upload
-        items = self._mission if mission_type == mavlink2.MAV_MISSION_TYPE_MISSION else ()
+        items = self.items(mission_type)
         self._download = _Download(peer, mission_type, items, now)
         return [mavlink2.MAVLink_mission_count_message(peer[0], peer[1], len(items), mission_type)]
 
@@ -540,10 +574,8 @@ class VehicleMissionServer:
         down = self._download
         if down is not None and down.peer == peer and down.mission_type == mission_type:
             items, down.last_activity_s = down.items, now
-        elif mission_type == mavlink2.MAV_MISSION_TYPE_MISSION:
-            items = self._mission
         else:
-            items = ()
+            items = self.items(mission_type)
         if seq >= len(items):
             return [_ack(peer, MissionResult.INVALID_SEQUENCE, mission_type)]
         return [replace(items[seq], mission_type=mission_type).to_message(*peer)]
@@ -567,10 +599,15 @@ class VehicleMissionServer:
         if self._busy_with_other(peer):
             return [_ack(peer, MissionResult.DENIED, mission_type)]
         self._upload = None
-        if mission_type not in (mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_ALL):
+        if mission_type == mavlink2.MAV_MISSION_TYPE_ALL:
+            types = [_MISSION, *self.type_validators]
+        elif self.supports(mission_type):
+            types = [mission_type]
+        else:
             return [_ack(peer, MissionResult.UNSUPPORTED, mission_type)]
-        if self._mission:
-            self._store(())
+        for cleared in types:
+            if self.items(cleared):
+                self._store((), cleared)
         return [_ack(peer, MissionResult.ACCEPTED, mission_type)]
 
 

@@ -29,7 +29,8 @@ One exchange waits at most FS_LINK_TIMEOUT / 2 for a state, so the failsafe fire
 1.5 x FS_LINK_TIMEOUT of the last state. The GCS-heartbeat failsafe gets the wall clock
 separately (``RoverVehicle.handle/poll(wall_s=...)``): ground stations beat in real time.
 
-State. The accepted mission, the parameters and the signing timestamp live in ``--state-dir``
+State. The accepted mission, the rally points, the parameters and the signing timestamp live
+in ``--state-dir``
 (``runtime.persist``: atomic writes), are loaded at start and saved before the MISSION_ACK or
 PARAM_VALUE that reports them goes out, so an acknowledged change survives a SIGKILL.
 Signing: ``runtime.signing``.
@@ -63,7 +64,7 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     read_signing_key,
     statustext,
 )
-from protocols.mission import MissionResult
+from protocols.mission import MissionItem, MissionResult
 from protocols.onboard import OnboardState
 from protocols.recovery import StallRecovery
 from protocols.state import StallClock, VehicleState
@@ -78,6 +79,7 @@ from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAV
 
 
 STATE_SOURCES = ("sensors", "truth")
+_MISSION, _RALLY = mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_RALLY
 STEP_TIMES_KEPT = 100_000
 """Driving periods whose onboard step time is kept for the figures printed at exit (2.8 h)."""
 
@@ -251,7 +253,7 @@ class Runtime:
         self.recovery = StallRecovery(recovery) if recovery else None
         self._state_time_s: float | None = None
         self._startup_notes = self._restore()
-        self._saved = (self.vehicle.mission_server.mission_id, self.vehicle.params_version)
+        self._saved = self._versions()
         self.budget = ReplyBudget()
         self._gcs_datagrams = isinstance(gcs, mavutil.mavudp)
         self._report_rejected = _DoublingReport()
@@ -271,35 +273,47 @@ class Runtime:
         self._no_source = 0
 
     def _restore(self) -> list[Any]:
-        """Parameters first (the fence they set judges the mission), then the mission."""
+        """Parameters first (the fence they set judges the mission and the rally points),
+        then the mission and the rally points, each validated as an upload."""
         notes = []
         for warning in self.vehicle.load_params(self.store.load_params()):
             notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, f"Saved params: {warning}"))
-        items = self.store.load_mission()
-        if items:
-            result = self.vehicle.mission_server.load(items)
+        saved: tuple[tuple[str, Path, list[MissionItem] | None, int], ...] = (
+            ("mission", self.store.mission_path, self.store.load_mission(), _MISSION),
+            ("rally points", self.store.rally_path, self.store.load_rally(), _RALLY),
+        )
+        for what, path, items, mission_type in saved:
+            if not items:
+                continue
+            result = self.vehicle.mission_server.load(items, mission_type)
             if result != MissionResult.ACCEPTED:
                 raise StateFileError(
-                    f"{self.store.mission_path}: saved mission refused ({result.name}); "
+                    f"{path}: saved {what} refused ({result.name}); "
                     "move it away or fix the parameters"
                 )
             self.vehicle.handle_mission_events(0.0)
             notes.append(
-                statustext(mavlink2.MAV_SEVERITY_INFO, f"Restored mission: {len(items)} items")
+                statustext(mavlink2.MAV_SEVERITY_INFO, f"Restored {what}: {len(items)} items")
             )
         return notes
+
+    def _versions(self) -> tuple[int, int, int]:
+        server = self.vehicle.mission_server
+        return (server.mission_id, server.items_id(_RALLY), self.vehicle.params_version)
 
     def _persist(self) -> None:
         """Save what changed, before the messages that acknowledge it are sent. A write that
         fails (here, in the signing timestamp's save or at start) turns persistence off
         without stopping the rover (``runtime.persist``); the GCS and stderr hear of it once."""
         v = self.vehicle
-        mission_id, params_version = v.mission_server.mission_id, v.params_version
-        if mission_id != self._saved[0]:
+        versions = self._versions()
+        if versions[0] != self._saved[0]:
             self.store.save_mission(v.mission_server.mission)
-        if params_version != self._saved[1]:
+        if versions[1] != self._saved[1]:
+            self.store.save_rally(v.mission_server.items(_RALLY))
+        if versions[2] != self._saved[2]:
             self.store.save_params(v.params)
-        self._saved = (mission_id, params_version)
+        self._saved = versions
         failure = self.store.take_write_failure()
         if failure is not None:
             print(
@@ -659,7 +673,7 @@ def _parser() -> argparse.ArgumentParser:
         "--state-dir",
         type=Path,
         default=None,
-        help="directory for the persisted mission, parameters and signing state "
+        help="directory for the persisted mission, rally points, parameters and signing state "
         f"(default: {default_state_dir()})",
     )
     parser.add_argument(

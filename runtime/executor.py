@@ -76,6 +76,21 @@ def mission_waypoints(items: Sequence[MissionItem], home: GeoOrigin) -> tuple[Wa
     return tuple(out)
 
 
+def rally_points(items: Sequence[MissionItem], home: GeoOrigin) -> tuple[Waypoint, ...]:
+    """The rally points of an accepted RALLY list, in local ENU."""
+    out = []
+    for item in items:
+        if item.command == mavlink2.MAV_CMD_NAV_RALLY_POINT:
+            x, y, _ = home.to_enu(item.lat_deg, item.lon_deg, home.alt_m)
+            out.append(Waypoint(item.seq, x, y))
+    return tuple(out)
+
+
+def nearest(points: Sequence[Waypoint], x_m: float, y_m: float) -> Waypoint | None:
+    """The point closest to (x, y); the first of equals; None for no points."""
+    return min(points, key=lambda p: math.hypot(p.x_m - x_m, p.y_m - y_m), default=None)
+
+
 @dataclass(frozen=True)
 class RoverMissionValidator:
     """Accepts only missions the executor can fly: at least one waypoint, global frames, and
@@ -85,7 +100,8 @@ class RoverMissionValidator:
     (latitude, MISSION_ITEM_INT x) -> INVALID_PARAM5_X, east (longitude, y) ->
     INVALID_PARAM6_Y; one on the map but beyond ``fence_radius_m`` of home -> DENIED (the item
     is well-formed, the vehicle's fence forbids it). Refusing at upload is better than tripping
-    the fence failsafe halfway through the mission.
+    the fence failsafe halfway through the mission. ``check_point`` is the same rule for one
+    point: GUIDED targets and rally points are judged by it too.
     """
 
     home: GeoOrigin | None = None
@@ -105,15 +121,41 @@ class RoverMissionValidator:
         if not any(item.command in NAV_COMMANDS for item in items):
             return MissionResult.INVALID
         if self.home is not None:
-            for wp in mission_waypoints(items, self.home):
-                if self.map_half_m is not None and abs(wp.y_m) > self.map_half_m:
-                    return MissionResult.INVALID_PARAM5_X
-                if self.map_half_m is not None and abs(wp.x_m) > self.map_half_m:
-                    return MissionResult.INVALID_PARAM6_Y
-                if self.fence_radius_m is not None and math.hypot(wp.x_m, wp.y_m) > (
-                    self.fence_radius_m
-                ):
-                    return MissionResult.DENIED
+            return self._check_points(mission_waypoints(items, self.home))
+        return MissionResult.ACCEPTED
+
+    def check_point(self, x_m: float, y_m: float) -> MissionResult:
+        """Whether a local ENU point may be driven to: finite, on the map, inside the fence."""
+        if not math.isfinite(y_m) or (self.map_half_m is not None and abs(y_m) > self.map_half_m):
+            return MissionResult.INVALID_PARAM5_X
+        if not math.isfinite(x_m) or (self.map_half_m is not None and abs(x_m) > self.map_half_m):
+            return MissionResult.INVALID_PARAM6_Y
+        if self.fence_radius_m is not None and math.hypot(x_m, y_m) > self.fence_radius_m:
+            return MissionResult.DENIED
+        return MissionResult.ACCEPTED
+
+    def _check_points(self, points: Sequence[Waypoint]) -> MissionResult:
+        for wp in points:
+            result = self.check_point(wp.x_m, wp.y_m)
+            if result != MissionResult.ACCEPTED:
+                return result
+        return MissionResult.ACCEPTED
+
+
+@dataclass(frozen=True)
+class RoverRallyValidator(RoverMissionValidator):
+    """Accepts RALLY lists RTL can drive to: NAV_RALLY_POINT items in global frames, each on
+    the map and inside the fence (the mission rule, ``check_point``); an empty list clears."""
+
+    def __call__(self, items: Sequence[MissionItem]) -> MissionResult:
+        supported = frozenset({mavlink2.MAV_CMD_NAV_RALLY_POINT})
+        result = BasicMissionValidator(supported_commands=supported)(items)
+        if result != MissionResult.ACCEPTED:
+            return result
+        if not all(item.is_global for item in items):
+            return MissionResult.UNSUPPORTED_FRAME
+        if self.home is not None:
+            return self._check_points(rally_points(items, self.home))
         return MissionResult.ACCEPTED
 
 

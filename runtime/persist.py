@@ -19,6 +19,7 @@ write removes its temporary file.
 Layout of ``--state-dir``::
 
     mission.json     {"format": "ppmc-mission/1", "items": [{MissionItem fields}, ...]}
+    rally.json       {"format": "ppmc-rally/1", "items": [...]}: the rally points, as missions
     params.json      {"format": "ppmc-params/1", "params": {"NAME": value, ...}}
     signing.json     {"format": "ppmc-signing/1", "timestamp": last MAVLink 2 signing timestamp}
     signing.key      the key set by SETUP_SIGNING (mode 0600), when no --signing-key is given
@@ -39,6 +40,7 @@ from typing import Any
 from protocols.mission import MissionItem
 
 MISSION_FORMAT = "ppmc-mission/1"
+RALLY_FORMAT = "ppmc-rally/1"
 PARAMS_FORMAT = "ppmc-params/1"
 SIGNING_FORMAT = "ppmc-signing/1"
 _ITEM_FIELDS = tuple(f.name for f in dataclasses.fields(MissionItem))
@@ -127,6 +129,7 @@ class StateStore:
     def __init__(self, directory: Path) -> None:
         self.directory = directory
         self.mission_path = directory / "mission.json"
+        self.rally_path = directory / "rally.json"
         self.params_path = directory / "params.json"
         self.signing_path = directory / "signing.json"
         self.key_path = directory / "signing.key"
@@ -179,25 +182,38 @@ class StateStore:
     # --- mission ---------------------------------------------------------------------------
 
     def save_mission(self, items: Sequence[MissionItem]) -> bool:
-        rows = [dataclasses.asdict(item) for item in items]
-        return self._save(self.mission_path, {"format": MISSION_FORMAT, "items": rows})
+        return self._save_items(self.mission_path, MISSION_FORMAT, items)
 
     def load_mission(self) -> list[MissionItem] | None:
         """The saved mission, None if there is none; StateFileError if it is damaged."""
-        data = _read_json(self.mission_path, MISSION_FORMAT)
+        return self._load_items(self.mission_path, MISSION_FORMAT)
+
+    def save_rally(self, items: Sequence[MissionItem]) -> bool:
+        return self._save_items(self.rally_path, RALLY_FORMAT, items)
+
+    def load_rally(self) -> list[MissionItem] | None:
+        """The saved rally points, None if there are none; StateFileError if damaged."""
+        return self._load_items(self.rally_path, RALLY_FORMAT)
+
+    def _save_items(self, path: Path, fmt: str, items: Sequence[MissionItem]) -> bool:
+        rows = [dataclasses.asdict(item) for item in items]
+        return self._save(path, {"format": fmt, "items": rows})
+
+    def _load_items(self, path: Path, fmt: str) -> list[MissionItem] | None:
+        data = _read_json(path, fmt)
         if data is None:
             return None
         rows = data.get("items")
         if not isinstance(rows, list):
-            raise StateFileError(f"{self.mission_path}: 'items' must be a list")
+            raise StateFileError(f"{path}: 'items' must be a list")
         items = []
         for index, row in enumerate(rows):
             if not isinstance(row, dict) or set(row) != set(_ITEM_FIELDS):
-                raise StateFileError(f"{self.mission_path}: item {index} is malformed")
+                raise StateFileError(f"{path}: item {index} is malformed")
             try:
                 items.append(MissionItem(**row))
             except (TypeError, ValueError) as error:
-                raise StateFileError(f"{self.mission_path}: item {index}: {error}") from None
+                raise StateFileError(f"{path}: item {index}: {error}") from None
         return items
 
     # --- parameters ------------------------------------------------------------------------

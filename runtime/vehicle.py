@@ -12,16 +12,33 @@ Modes (ArduPilot Rover numbers, which MAVProxy and QGC pick for MAV_TYPE_GROUND_
 * HOLD (4): stopped. Entered on mission completion and on failsafes.
 * AUTO (10): drive the mission with the policy while armed. Entering AUTO needs a mission;
   a PAUSED mission resumes, a COMPLETE one starts over.
+* GUIDED (15): drive to a target the ground station gives: MAV_CMD_DO_REPOSITION
+  (COMMAND_INT, degE7; with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE it also enters GUIDED, as in
+  ArduPilot), SET_POSITION_TARGET_GLOBAL_INT / SET_POSITION_TARGET_LOCAL_NED (position fields;
+  these have no acknowledgement in MAVLink, so a refusal is a STATUSTEXT), or MISSION_ITEM(_INT)
+  with ``current`` = 2 (MAVProxy's ``guided``; MISSION_ACK). A new target replaces the old at
+  once; on arrival the rover stops there, still in GUIDED. Entering GUIDED from another mode
+  stops the rover until a target arrives.
+* RTL (11): drive to the nearest rally point (mission type RALLY), or home if there is none,
+  then HOLD.
+
+GUIDED and RTL targets are driven as a one-waypoint route of their own ``MissionExecutor``
+(``target``), so the policy sees the same (goal, next goal) window and the same reach box as on
+a mission (the final waypoint doubles as the next goal). Every target is judged by the rule of
+mission waypoints (``RoverMissionValidator.check_point``: finite, on the map, inside the fence)
+before anything changes; a refused one leaves mode and target as they were.
 
 The mission is ACTIVE (and the policy drives) exactly while the vehicle is armed and in AUTO;
 disarming or leaving AUTO pauses it. The policy's episode clock starts when it first becomes
-active. A mission uploaded while driving takes over at once, from its first item.
+active (a GUIDED or RTL target's when it does). A mission uploaded while driving takes over at
+once, from its first item.
 
 Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.md``):
 
 * vehicle link (FS_LINK_TIMEOUT, 0.5 s): no vehicle state for that long -> HOLD (the process
   sends neutral wheel commands whenever no state arrives);
-* GCS heartbeat (FS_GCS_ENABLE off, FS_GCS_TIMEOUT 5 s) -> HOLD;
+* GCS heartbeat (FS_GCS_ENABLE off, FS_GCS_TIMEOUT 5 s) -> FS_ACTION: HOLD (2, the default) or
+  RTL (1) while armed, ArduPilot's numbers;
 * roll-over (FS_CRASH_ANGLE, 60 deg of ``protocols.state.tilt_rad``, training's fail criterion)
   -> neutral and disarm;
 * stuck (FS_STUCK_TIME 2 s at FS_STUCK_SPEED 0.02 m/s on ``protocols.state.StallClock``, training's
@@ -32,8 +49,8 @@ Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.
   setting makes a NaN wheel command safe;
 * estimate (FS_EKF_ACTION 1, FS_EKF_POS 0.5 m): the onboard estimator's state is unusable (no
   IMU, heading unknown or too uncertain, no fix for longer than its profile allows, or its
-  horizontal position std beyond FS_EKF_POS) -> HOLD while in AUTO, and AUTO is refused
-  until it is usable again.
+  horizontal position std beyond FS_EKF_POS) -> HOLD while driving (AUTO, GUIDED, RTL), and
+  those modes are refused until it is usable again.
 
 The state ``update`` takes is the runtime's: the estimate from the rover's sensors
 (``protocols.onboard``), or the simulator's exact state with ``--state-source truth``. With an
@@ -72,7 +89,13 @@ from protocols.mavlink import (
     mavlink2,
     statustext,
 )
-from protocols.mission import MissionServerSettings, VehicleMissionServer
+from protocols.mission import (
+    GLOBAL_FRAMES,
+    MissionItem,
+    MissionResult,
+    MissionServerSettings,
+    VehicleMissionServer,
+)
 from protocols.sensors import PositionFix
 from protocols.state import StallClock, VehicleState, tilt_rad
 from runtime.executor import (
@@ -82,7 +105,11 @@ from runtime.executor import (
     MissionState,
     Reached,
     RoverMissionValidator,
+    RoverRallyValidator,
+    Waypoint,
     mission_waypoints,
+    nearest,
+    rally_points,
 )
 
 DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
@@ -103,7 +130,30 @@ FIX_STALE_S = 2.0
 
 ARM_FORCE_VALUES = (ARM_FORCE_MAGIC, MAVPROXY_ARM_FORCE)
 
-_IMPLEMENTED_MODES = frozenset({RoverMode.MANUAL, RoverMode.HOLD, RoverMode.AUTO})
+_DRIVING_MODES = frozenset({RoverMode.AUTO, RoverMode.GUIDED, RoverMode.RTL})
+"""The modes in which the policy drives (while armed)."""
+_IMPLEMENTED_MODES = _DRIVING_MODES | {RoverMode.MANUAL, RoverMode.HOLD}
+_TARGET_MODES = frozenset({RoverMode.GUIDED, RoverMode.RTL})
+_RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
+SAME_TARGET_M = 0.01
+"""A target this close to the one being driven to is the same target: a GCS that streams
+SET_POSITION_TARGET_* at 10 Hz must not restart the route (and its clock) every message."""
+FS_ACTION_RTL, FS_ACTION_HOLD = 1, 2
+"""FS_ACTION values (ArduPilot Rover's numbers)."""
+_LOCAL_NED_FRAMES = frozenset(
+    {
+        mavlink2.MAV_FRAME_LOCAL_NED,
+        mavlink2.MAV_FRAME_LOCAL_OFFSET_NED,
+        mavlink2.MAV_FRAME_BODY_NED,
+        mavlink2.MAV_FRAME_BODY_OFFSET_NED,
+    }
+)
+"""SET_POSITION_TARGET_LOCAL_NED frames taken: LOCAL_NED from home; LOCAL_OFFSET_NED from the
+rover, north/east; BODY_NED and BODY_OFFSET_NED from the rover, forward/right (ArduPilot reads
+both body frames as offsets rotated by the heading)."""
+_POSITION_IGNORED = (
+    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+)
 
 
 @dataclass(frozen=True)
@@ -115,6 +165,8 @@ class Parameter:
     low: float
     high: float
     description: str
+    integer: bool = False
+    """Only whole numbers are valid (an enumeration such as FS_ACTION)."""
 
     def __post_init__(self) -> None:
         if not 1 <= len(self.name) <= 16:
@@ -129,6 +181,14 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("WP_BOX_M", 0.5, 0.05, 10.0, "half-width of the waypoint reach box (m)"),
     Parameter("FS_GCS_ENABLE", 0.0, 0.0, 1.0, "1: HOLD when the GCS heartbeat stops"),
     Parameter("FS_GCS_TIMEOUT", 5.0, 2.0, 120.0, "GCS heartbeat gap that trips the failsafe (s)"),
+    Parameter(
+        "FS_ACTION",
+        FS_ACTION_HOLD,
+        FS_ACTION_RTL,
+        FS_ACTION_HOLD,
+        "GCS failsafe action while armed: 1 RTL, 2 HOLD",
+        integer=True,
+    ),
     Parameter(
         "FS_LINK_TIMEOUT", 0.5, 0.2, 30.0, "vehicle-state gap that trips the link failsafe (s)"
     ),
@@ -223,11 +283,16 @@ class RoverVehicle:
         self.mission_server = VehicleMissionServer(
             MissionServerSettings(system_id=s.system_id, component_id=s.component_id),
             validator=self._validator(),
+            type_validators={_RALLY: self._rally_validator()},
         )
         self._param_specs = {p.name: p for p in s.parameters}
         self._param_index = {p.name: i for i, p in enumerate(s.parameters)}
         box = self.params["WP_BOX_M"]
         self.executor = MissionExecutor(ExecutorSettings((box, box)))
+        self.target = MissionExecutor(ExecutorSettings((box, box)))
+        """The GUIDED or RTL target as a one-waypoint route (see the module docstring)."""
+        self.rally: tuple[Waypoint, ...] = ()
+        """The stored rally points in local ENU, where RTL goes (the nearest one)."""
         self.mode = RoverMode.HOLD
         self.armed = False
         self.state: VehicleState | None = None
@@ -278,14 +343,21 @@ class RoverVehicle:
     def heartbeat(self) -> Any:
         return heartbeat(self.mode, self.armed, self.system_status)
 
+    def _route(self) -> MissionExecutor | None:
+        """The route the mode drives: the mission in AUTO, the target in GUIDED and RTL."""
+        if self.mode is RoverMode.AUTO:
+            return self.executor
+        if self.mode in _TARGET_MODES:
+            return self.target
+        return None
+
     def guidance(self, now: float) -> Guidance | None:
         """The goal window while the policy should drive, None while the wheels must stop."""
-        if not (self.armed and self.mode is RoverMode.AUTO):
+        route = self._route()
+        if not self.armed or route is None or route.state is not MissionState.ACTIVE:
             return None
-        if self.executor.state is not MissionState.ACTIVE:
-            return None
-        goal, next_goal = self.executor.goals()
-        return Guidance(goal, next_goal, self.executor.elapsed_s(now))
+        goal, next_goal = route.goals()
+        return Guidance(goal, next_goal, route.elapsed_s(now))
 
     @property
     def failsafes_fired(self) -> list[str]:
@@ -299,6 +371,8 @@ class RoverVehicle:
             if msg.type == mavlink2.MAV_TYPE_GCS and msg.get_srcSystem() != self.settings.system_id:
                 return self._gcs_heartbeat(now if wall_s is None else wall_s)
             return []
+        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and self._guided_item(msg):
+            return self._guided_request(msg, now)
         out = self.mission_server.handle(msg, now)
         out += self._mission_events(now)
         if out or (kind.startswith("MISSION_") and kind != "MISSION_SET_CURRENT"):
@@ -317,6 +391,10 @@ class RoverVehicle:
             return self._param_read(msg)
         if kind == "PARAM_SET":
             return self._param_set(msg)
+        if kind == "SET_POSITION_TARGET_GLOBAL_INT":
+            return self._position_target_global(msg, now)
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            return self._position_target_local(msg, now)
         return []
 
     def update(
@@ -352,6 +430,15 @@ class RoverVehicle:
                 out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "Mission complete"))
                 self.mode = RoverMode.HOLD
                 out.append(self.heartbeat())
+        for event in self.target.update(state):
+            if not isinstance(event, Completed):
+                continue
+            if self.mode is RoverMode.RTL:
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "RTL: arrived, HOLD"))
+                self.mode = RoverMode.HOLD
+                out.append(self.heartbeat())
+            else:
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "Guided: arrived, holding"))
         if out:
             out.append(self._mission_current())
         return out
@@ -388,8 +475,8 @@ class RoverVehicle:
             spec = self._param_specs.get(name)
             if spec is None:
                 warnings.append(f"unknown parameter {name} ignored")
-            elif not (isinstance(value, int | float) and spec.low <= value <= spec.high):
-                warnings.append(f"{name}={value!r} outside [{spec.low:g}, {spec.high:g}], ignored")
+            elif not (isinstance(value, int | float) and _param_valid(spec, value)):
+                warnings.append(f"{name}={value!r} not {_param_range(spec)}, ignored")
             else:
                 self._apply_param(name, float(value))
         return warnings
@@ -399,7 +486,7 @@ class RoverVehicle:
         out = self.mission_server.poll(now)
         if self.state is not None and now - self._fs.last_state_s > self.params["FS_LINK_TIMEOUT"]:
             out += self.link_lost(now)
-        out += self._check_gcs_failsafe(now if wall_s is None else wall_s)
+        out += self._check_gcs_failsafe(now, now if wall_s is None else wall_s)
         if now >= self._next_heartbeat_s:
             interval_s = self.settings.heartbeat_interval_s
             self._next_heartbeat_s = _next_due(self._next_heartbeat_s, now, interval_s)
@@ -420,6 +507,7 @@ class RoverVehicle:
             return []
         self.mode = RoverMode.HOLD
         self.executor.pause()
+        self.target.pause()
         return [self.heartbeat(), self._mission_current()]
 
     def _set_mode(self, mode: RoverMode | None, now: float) -> tuple[int, list[Any]]:
@@ -430,27 +518,41 @@ class RoverVehicle:
                 statustext(mavlink2.MAV_SEVERITY_WARNING, "AUTO refused: no mission")
             ]
         unusable = self._estimate_unusable()
-        if mode is RoverMode.AUTO and unusable:
+        if mode in _DRIVING_MODES and unusable:
             return mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, [
                 statustext(
                     mavlink2.MAV_SEVERITY_WARNING,
-                    f"AUTO refused: estimate unusable ({', '.join(unusable)})",
+                    f"{mode.name} refused: estimate unusable ({', '.join(unusable)})",
                 )
             ]
+        out: list[Any] = []
+        if mode is RoverMode.RTL:
+            destination = self._rtl_destination()
+            self.target.load((destination,))
+            where = "home" if destination.seq < 0 else f"rally point #{destination.seq}"
+            out.append(statustext(mavlink2.MAV_SEVERITY_INFO, f"RTL to {where}"))
+        elif mode is RoverMode.GUIDED and self.mode is not RoverMode.GUIDED:
+            self.target.load(())  # stopped until a target arrives
         if mode is not RoverMode.AUTO:
             self.executor.pause()
         elif self.executor.state is MissionState.COMPLETE:
             self.executor.restart()
         self.mode = mode
         self._activate(now)
-        return mavlink2.MAV_RESULT_ACCEPTED, [self.heartbeat(), self._mission_current()]
+        return mavlink2.MAV_RESULT_ACCEPTED, [*out, self.heartbeat(), self._mission_current()]
+
+    def _rtl_destination(self) -> Waypoint:
+        """The rally point nearest the rover (home while it has no state), else home (seq -1)."""
+        x, y = (0.0, 0.0) if self.state is None else self.state.position_m[:2]
+        return nearest(self.rally, x, y) or Waypoint(-1, 0.0, 0.0)
 
     def _activate(self, now: float) -> None:
-        """Start or resume the mission whenever armed and in AUTO, pause otherwise."""
-        if self.armed and self.mode is RoverMode.AUTO:
-            self.executor.start(now)
-        else:
-            self.executor.pause()
+        """Start or resume the route of the mode whenever armed, pause the others."""
+        for route in (self.executor, self.target):
+            if self.armed and route is self._route():
+                route.start(now)
+            else:
+                route.pause()
 
     def _cmd_arm(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         if p[0] == 0.0:
@@ -517,6 +619,11 @@ class RoverVehicle:
     def _mission_events(self, now: float) -> list[Any]:
         out: list[Any] = []
         for event in self.mission_server.pop_events():
+            if event.mission_type == _RALLY:
+                self.rally = rally_points(event.items, self.settings.home)
+                text = f"Rally points: {len(self.rally)}" if self.rally else "Rally points cleared"
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, text))
+                continue
             waypoints = mission_waypoints(event.items, self.settings.home)
             self.executor.load(waypoints)
             if waypoints:
@@ -566,6 +673,138 @@ class RoverVehicle:
         self._activate(now)
         return [self._mission_current()]
 
+    # --- GUIDED targets ---------------------------------------------------------------------
+
+    def _set_target(self, x_m: float, y_m: float, now: float) -> MissionResult:
+        """Drive to (x, y) ENU in GUIDED, replacing any target, if the fence rule allows it
+        (``RoverMissionValidator.check_point``); a refused target changes nothing."""
+        result = self._validator().check_point(x_m, y_m)
+        if result != MissionResult.ACCEPTED:
+            return result
+        current = self.target.current
+        if current is None or math.hypot(current.x_m - x_m, current.y_m - y_m) > SAME_TARGET_M:
+            self.target.load((Waypoint(0, x_m, y_m),))
+            self._activate(now)
+        return MissionResult.ACCEPTED
+
+    def _target_refused(self, what: str, why: str) -> Any:
+        return statustext(mavlink2.MAV_SEVERITY_WARNING, f"{what} refused: {why}")
+
+    def _cmd_reposition(self, msg: Any, now: float) -> list[Any]:
+        """MAV_CMD_DO_REPOSITION as ArduPilot Rover takes it: COMMAND_INT only, lat/lon degE7
+        in a global frame; outside GUIDED only with MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, which
+        enters GUIDED. Invalid fields and targets the fence forbids are DENIED; a mode the
+        estimate cannot drive is TEMPORARILY_REJECTED. Nothing changes unless ACCEPTED."""
+        if msg.get_type() != "COMMAND_INT":
+            return [command_ack(msg, mavlink2.MAV_RESULT_COMMAND_INT_ONLY)]
+        flags = msg.param2
+        change_mode = math.isfinite(flags) and (
+            int(flags) & mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        )
+        denied = [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
+        if self.mode is not RoverMode.GUIDED and not change_mode:
+            return [*denied, self._target_refused("Reposition", "not in GUIDED")]
+        if msg.frame not in GLOBAL_FRAMES:
+            return [*denied, self._target_refused("Reposition", f"frame {msg.frame}")]
+        if abs(msg.x) > 90 * 10**7 or abs(msg.y) > 180 * 10**7:
+            return [*denied, self._target_refused("Reposition", "lat/lon out of range")]
+        x, y, _ = self.settings.home.to_enu(msg.x / 1e7, msg.y / 1e7, self.settings.home.alt_m)
+        check = self._validator().check_point(x, y)
+        if check != MissionResult.ACCEPTED:
+            return [*denied, self._target_refused("Reposition", "outside the fence")]
+        out: list[Any] = []
+        if self.mode is not RoverMode.GUIDED:
+            result, out = self._set_mode(RoverMode.GUIDED, now)
+            if result != mavlink2.MAV_RESULT_ACCEPTED:
+                return [command_ack(msg, result), *out]
+        self._set_target(x, y, now)
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), *out]
+
+    @staticmethod
+    def _guided_item(msg: Any) -> bool:
+        """MISSION_ITEM(_INT) with current = 2: ArduPilot's GUIDED target, not an upload."""
+        return bool(msg.current == 2 and msg.mission_type == mavlink2.MAV_MISSION_TYPE_MISSION)
+
+    def _guided_request(self, msg: Any, now: float) -> list[Any]:
+        """MAVProxy's ``guided`` (with ``guided_use_reposition`` off): a NAV_WAYPOINT item with
+        current = 2, answered with a MISSION_ACK as ArduPilot does: ERROR outside GUIDED, the
+        mission validator's codes for a bad item or a forbidden target."""
+        if not self._addressed(msg):
+            return []
+        result = self._guided_item_result(msg, now)
+        ack = mavlink2.MAVLink_mission_ack_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), int(result), msg.mission_type
+        )
+        if result == MissionResult.ACCEPTED:
+            return [ack]
+        return [ack, self._target_refused("Guided target", result.name)]
+
+    def _guided_item_result(self, msg: Any, now: float) -> MissionResult:
+        if self.mode is not RoverMode.GUIDED:
+            return MissionResult.ERROR
+        if msg.command != mavlink2.MAV_CMD_NAV_WAYPOINT:
+            return MissionResult.UNSUPPORTED
+        if msg.frame not in GLOBAL_FRAMES:
+            return MissionResult.UNSUPPORTED_FRAME
+        scale = 1e7 if msg.get_type() == "MISSION_ITEM" else 1.0
+        lat_e7, lon_e7 = msg.x * scale, msg.y * scale
+        if not (math.isfinite(lat_e7) and abs(lat_e7) <= 90 * 10**7):
+            return MissionResult.INVALID_PARAM5_X
+        if not (math.isfinite(lon_e7) and abs(lon_e7) <= 180 * 10**7):
+            return MissionResult.INVALID_PARAM6_Y
+        item = MissionItem.from_message(msg)
+        home = self.settings.home
+        x, y, _ = home.to_enu(item.lat_deg, item.lon_deg, home.alt_m)
+        return self._set_target(x, y, now)
+
+    def _position_target(self, msg: Any, what: str) -> Any | None:
+        """Why a SET_POSITION_TARGET_* is refused (a STATUSTEXT: the message has no ack), or
+        None when it may set the target."""
+        if self.mode is not RoverMode.GUIDED:
+            return self._target_refused(what, "not in GUIDED")
+        if msg.type_mask & _POSITION_IGNORED:
+            return self._target_refused(what, "position ignored in type_mask")
+        return None
+
+    def _position_target_global(self, msg: Any, now: float) -> list[Any]:
+        what = "Position target"
+        refusal = self._position_target(msg, what)
+        if refusal is not None:
+            return [refusal]
+        if msg.coordinate_frame not in GLOBAL_FRAMES:
+            return [self._target_refused(what, f"frame {msg.coordinate_frame}")]
+        if abs(msg.lat_int) > 90 * 10**7 or abs(msg.lon_int) > 180 * 10**7:
+            return [self._target_refused(what, "lat/lon out of range")]
+        home = self.settings.home
+        x, y, _ = home.to_enu(msg.lat_int / 1e7, msg.lon_int / 1e7, home.alt_m)
+        result = self._set_target(x, y, now)
+        return [] if result == MissionResult.ACCEPTED else [self._target_refused(what, result.name)]
+
+    def _position_target_local(self, msg: Any, now: float) -> list[Any]:
+        what = "Position target"
+        refusal = self._position_target(msg, what)
+        if refusal is not None:
+            return [refusal]
+        frame, north, east = msg.coordinate_frame, float(msg.x), float(msg.y)
+        if frame not in _LOCAL_NED_FRAMES:
+            return [self._target_refused(what, f"frame {frame}")]
+        if not (math.isfinite(north) and math.isfinite(east)):
+            return [self._target_refused(what, "x/y not finite")]
+        x, y = east, north
+        if frame != mavlink2.MAV_FRAME_LOCAL_NED:
+            if self.state is None:
+                return [self._target_refused(what, "no vehicle state yet")]
+            px, py = self.state.position_m[0], self.state.position_m[1]
+            if frame == mavlink2.MAV_FRAME_LOCAL_OFFSET_NED:
+                x, y = px + east, py + north
+            else:  # body frames: x forward, y right
+                yaw = self.state.yaw_rad
+                forward, right = north, east
+                x = px + forward * math.cos(yaw) + right * math.sin(yaw)
+                y = py + forward * math.sin(yaw) - right * math.cos(yaw)
+        result = self._set_target(x, y, now)
+        return [] if result == MissionResult.ACCEPTED else [self._target_refused(what, result.name)]
+
     # --- parameters -------------------------------------------------------------------------
 
     def _param_value(self, name: str) -> Any:
@@ -592,13 +831,10 @@ class RoverVehicle:
         if spec is None:
             return [statustext(mavlink2.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")]
         value = float(msg.param_value)
-        if not (math.isfinite(value) and spec.low <= value <= spec.high):
+        if not _param_valid(spec, value):
             # Answered with the unchanged value, as ArduPilot does, so the GCS sees the refusal.
             return [
-                statustext(
-                    mavlink2.MAV_SEVERITY_WARNING,
-                    f"{name} must be in [{spec.low:g}, {spec.high:g}]",
-                ),
+                statustext(mavlink2.MAV_SEVERITY_WARNING, f"{name} must be {_param_range(spec)}"),
                 self._param_value(name),
             ]
         self._apply_param(name, value)
@@ -609,11 +845,13 @@ class RoverVehicle:
         self.params_version += 1
         if name == "WP_BOX_M":
             self.executor.settings = ExecutorSettings((value, value))
+            self.target.settings = ExecutorSettings((value, value))
         if name in _FENCE_PARAMS:
             self.mission_server.validator = self._validator()
+            self.mission_server.type_validators[_RALLY] = self._rally_validator()
 
     def _validator(self) -> RoverMissionValidator:
-        """Missions are checked against the fence as it is when they arrive."""
+        """Missions (and targets) are checked against the fence as it is when they arrive."""
         p = self.params
         enabled = p["FENCE_ENABLE"] >= 0.5
         return RoverMissionValidator(
@@ -621,6 +859,11 @@ class RoverVehicle:
             map_half_m=p["FENCE_MAP_HALF"] if enabled else None,
             fence_radius_m=p["FENCE_RADIUS"] if enabled else None,
         )
+
+    def _rally_validator(self) -> RoverRallyValidator:
+        """Rally points by the same fence rule: RTL must be able to reach every one."""
+        v = self._validator()
+        return RoverRallyValidator(v.home, v.map_half_m, v.fence_radius_m)
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -638,6 +881,8 @@ class RoverVehicle:
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                       msg.param7)  # fmt: skip
+        if msg.command == mavlink2.MAV_CMD_DO_REPOSITION:
+            return self._cmd_reposition(msg, now)  # needs the frame and the degE7 integers
         handler = self._commands.get(msg.command)
         if handler is None:
             return [command_ack(msg, mavlink2.MAV_RESULT_UNSUPPORTED)]
@@ -685,7 +930,9 @@ class RoverVehicle:
             return [statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: GCS heartbeat")]
         return []
 
-    def _check_gcs_failsafe(self, wall_s: float) -> list[Any]:
+    def _check_gcs_failsafe(self, now: float, wall_s: float) -> list[Any]:
+        """FS_ACTION once the GCS heartbeat has been gone FS_GCS_TIMEOUT: RTL while armed and
+        not holding (HOLD when RTL is refused: the estimate cannot drive it), HOLD otherwise."""
         last = self._fs.last_gcs_heartbeat_s
         if self._fs.gcs or last is None or self.params["FS_GCS_ENABLE"] < 0.5:
             return []
@@ -693,6 +940,12 @@ class RoverVehicle:
             return []
         self._fs.gcs = True
         self._fs.fired.append("gcs")
+        rtl = self.params["FS_ACTION"] == FS_ACTION_RTL and self.armed
+        if rtl and self.mode is not RoverMode.HOLD:
+            text = "Failsafe: GCS heartbeat lost, RTL"
+            result, out = self._set_mode(RoverMode.RTL, now)
+            if result == mavlink2.MAV_RESULT_ACCEPTED:
+                return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, text), *out]
         return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: GCS heartbeat lost, HOLD"),
                 *self._enter_hold()]  # fmt: skip
 
@@ -717,7 +970,7 @@ class RoverVehicle:
                 fs.estimate = False
                 return [statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: estimate")]
             return []
-        if fs.estimate or not (self.armed and self.mode is RoverMode.AUTO):
+        if fs.estimate or not (self.armed and self.mode in _DRIVING_MODES):
             return []
         fs.estimate = True
         fs.fired.append("estimate")
@@ -759,8 +1012,8 @@ class RoverVehicle:
                 ]
             return []
         if self._fs.fence:
-            # Already tripped: stay stopped if someone switches back to AUTO outside the fence.
-            return self._enter_hold() if self.mode is RoverMode.AUTO else []
+            # Already tripped: stay stopped if someone switches back to driving outside the fence.
+            return self._enter_hold() if self.mode in _DRIVING_MODES else []
         self._fs.fence = True
         self._fs.fired.append("fence")
         return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: outside the geofence, HOLD"),
@@ -851,7 +1104,7 @@ class RoverVehicle:
                 speed, speed, round(math.degrees(heading)) % 360, 0, -down, -vd
             )
         if msg_id == mavlink2.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT:
-            current = self.executor.current
+            current = (self._route() or self.executor).current
             bearing, dist = 0, 0.0
             if current is not None:
                 dx, dy = current.x_m - state.position_m[0], current.y_m - state.position_m[1]
@@ -920,6 +1173,18 @@ def _next_due(due_s: float, now: float, interval_s: float) -> float:
     """
     due_s += interval_s
     return due_s if due_s > now else now + interval_s
+
+
+def _param_valid(spec: Parameter, value: float) -> bool:
+    """In range, finite, and whole where the parameter is an enumeration."""
+    if not (math.isfinite(value) and spec.low <= value <= spec.high):
+        return False
+    return not spec.integer or float(value).is_integer()
+
+
+def _param_range(spec: Parameter) -> str:
+    kind = "a whole number" if spec.integer else "a number"
+    return f"{kind} in [{spec.low:g}, {spec.high:g}]"
 
 
 def _cm(v_m_s: float) -> int:

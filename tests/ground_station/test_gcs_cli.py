@@ -139,8 +139,8 @@ def test_bad_uploads_leave_the_stored_mission(rover: Rover, tmp_path: Path) -> N
 def test_rejected_commands_print_the_mav_result(rover: Rover) -> None:
     out = rover.gcs("start", expect=EXIT_FAILED)  # no mission stored yet
     assert "mission start rejected by the vehicle: MAV_RESULT_FAILED" in out
-    out = rover.gcs("mode", "GUIDED", expect=EXIT_FAILED)  # a Rover mode it does not implement
-    assert "mode GUIDED rejected by the vehicle: MAV_RESULT_UNSUPPORTED" in out
+    out = rover.gcs("mode", "ACRO", expect=EXIT_FAILED)  # a Rover mode it does not implement
+    assert "mode ACRO rejected by the vehicle: MAV_RESULT_UNSUPPORTED" in out
     out = rover.gcs("watch", "--timeout", "20", expect=EXIT_FAILED)
     assert "the vehicle has no mission" in out
 

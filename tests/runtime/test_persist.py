@@ -42,6 +42,20 @@ def test_round_trip_and_damaged_files_are_refused(tmp_path: Path) -> None:
         store.load_params()
 
 
+def test_rally_points_persist_apart_from_the_mission(tmp_path: Path) -> None:
+    store = StateStore(tmp_path / "s")
+    store.prepare()
+    assert store.load_rally() is None
+    rally = [MissionItem(seq=0, frame=3, command=5100, x=352_900_000, y=-1_207_000_000,
+                         mission_type=2)]  # fmt: skip
+    store.save_mission(items(2))
+    store.save_rally(rally)
+    assert store.load_rally() == rally and store.load_mission() == items(2)
+    store.rally_path.write_text(json.dumps({"format": "ppmc-mission/1", "items": []}))
+    with pytest.raises(StateFileError, match=r"rally\.json is not a ppmc-rally/1 file"):
+        store.load_rally()
+
+
 def test_atomic_write_sets_the_mode_before_any_byte_is_written(tmp_path: Path) -> None:
     path = tmp_path / "key"
     atomic_write(path, b"secret", 0o600)

@@ -111,7 +111,9 @@ def test_modes_by_both_do_set_mode_encodings_and_set_mode() -> None:
     assert ack(v.handle(cmd(176, 1, 4, 3), 0.0)).result == 0 and v.mode == 4  # PX4 LOITER
     assert ack(v.handle(cmd(176, 1, 4, 4), 0.0)).result == 0 and v.mode == 10  # PX4 MISSION
     assert ack(v.handle(cmd(176, 1, 0), 0.0)).result == 0 and v.mode == 0  # MANUAL
-    assert ack(v.handle(cmd(176, 1, 15), 0.0)).result == 3 and v.mode == 0  # GUIDED: no
+    assert ack(v.handle(cmd(176, 1, 15), 0.0)).result == 0 and v.mode == 15  # GUIDED
+    assert ack(v.handle(cmd(176, 1, 4, 5), 0.0)).result == 0 and v.mode == 11  # PX4 RTL
+    assert ack(v.handle(cmd(176, 1, 1), 0.0)).result == 3 and v.mode == 11  # ACRO: no
     out = v.handle(wire(mavlink2.MAVLink_set_mode_message(1, 1, 10)), 0.0)
     assert ack(out).command == 11 and ack(out).result == 0 and v.mode == 10
     assert of(out, "HEARTBEAT")[0].custom_mode == 10
