@@ -5,11 +5,14 @@ MODEL is a run folder, an SB3 zip, an exported ONNX file or ``scripted`` (see
 ``--out`` (``trainer.evaluation.report``), with every trial journalled in ``trials.jsonl`` as it
 ends, so that ``--resume`` continues an interrupted evaluation (``trainer.evaluation.journal``).
 ``--suite`` runs the protocol under a matrix of worlds instead (``trainer.evaluation.suite``).
+``--ray [ADDRESS]`` runs every trial as a Ray task, on a Ray started here or on a cluster
+(``trainer.cluster``), with the same outputs.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -77,6 +80,15 @@ def main(argv: list[str] | None = None) -> int:
         "perturbations (see trainer/evaluation/suite.py); not with --sim-profile/--perturb",
     )
     parser.add_argument("--workers", type=int, default=0, help="processes (default: all cores)")
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        metavar="ADDRESS",
+        help="run every trial as a Ray task (the cluster extra): alone, on a Ray started on this "
+        "machine (--workers CPUs); with auto or HOST:PORT, on that running cluster (--workers: "
+        "at most that many trials at once); see docs/cluster.md",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument(
         "--resume",
@@ -87,6 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
+        on_ray = args.ray is not None
+        session: contextlib.AbstractContextManager[None] = contextlib.nullcontext()
+        if on_ray:
+            from trainer.cluster import RaySettings, ray_session, require_ray
+
+            require_ray()
+            session = ray_session(RaySettings(args.ray or None, args.workers))
         suite, maps = None, args.maps
         cells: dict[str, dict[str, Any]] = {}
         if args.suite:
@@ -111,18 +130,22 @@ def main(argv: list[str] | None = None) -> int:
         _, settings, description = load_policy(spec.model, spec.recovery)
         if suite is not None:
             specs = cell_specs(spec, cells)
-            by_cell = run_suite(specs, args.out, args.workers, not args.no_progress, args.resume)
+            with session:
+                progress = not args.no_progress
+                by_cell = run_suite(specs, args.out, args.workers, progress, args.resume, on_ray)
             write_suite(suite, specs, by_cell, args.out, description)
             print((args.out / "table.md").read_text())
             print(f"results: {args.out / 'results.json'}")
             return 0
-        results = evaluate(
-            spec,
-            args.workers,
-            progress=not args.no_progress,
-            journal=args.out / "trials.jsonl",
-            resume=args.resume,
-        )
+        with session:
+            results = evaluate(
+                spec,
+                args.workers,
+                progress=not args.no_progress,
+                journal=args.out / "trials.jsonl",
+                resume=args.resume,
+                ray=on_ray,
+            )
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -85,13 +85,15 @@ def run_suite(
     workers: int = 0,
     progress: bool = True,
     resume: bool = False,
+    ray: bool = False,
 ) -> dict[str, list[TrialResult]]:
-    """Every cell's trials, each journalled in ``out/cells/NAME/trials.jsonl``."""
+    """Every cell's trials, each journalled in ``out/cells/NAME/trials.jsonl`` (``ray``: as Ray
+    tasks, see ``trials.evaluate``)."""
     results = {}
     for i, (name, spec) in enumerate(specs.items()):
         journal = out / "cells" / name / "trials.jsonl"
         desc = f"cell {i + 1}/{len(specs)} {name}"
-        results[name] = evaluate(spec, workers, progress, journal, resume, desc=desc)
+        results[name] = evaluate(spec, workers, progress, journal, resume, desc=desc, ray=ray)
     return results
 
 

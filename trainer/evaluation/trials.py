@@ -3,12 +3,16 @@
 MODEL is a run folder, an SB3 zip, an exported ONNX file (run through onnxruntime by the same
 ``runtime.policy.Policy`` the vehicle flies) or ``scripted`` (the hand-written follower of
 ``trainer.scripted``, a baseline with a known outcome). Each worker process loads the policy
-once and keeps one env per map, so a trial costs only its own steps.
+once and keeps one env per map, so a trial costs only its own steps. With ``ray=True`` the
+trials are Ray tasks on the connected cluster instead (``trainer.cluster``), each computed by
+the same ``run_task``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -69,6 +73,16 @@ def _load_policy(model: str) -> tuple[Policy, PpmcSettings, str]:
     return act, trained.settings, f"SB3 {trained.algo} {trained.model_path}"
 
 
+@contextlib.contextmanager
+def _pool_runner(
+    spec: EvalSpec, workers: int
+) -> Iterator[Callable[[Iterable[Any]], Iterator[TrialResult]]]:
+    """The local pool: ``run(tasks)`` yields trials as they end; leaving the block terminates
+    the trials still running."""
+    with get_context("forkserver").Pool(workers, _init_worker, (spec,)) as pool:
+        yield lambda todo: pool.imap_unordered(_run_task, todo)
+
+
 _worker: dict[str, Any] = {}
 """A worker process's policy, its env settings, the evaluation's spec and its env per map."""
 
@@ -77,6 +91,16 @@ def _init_worker(spec: EvalSpec) -> None:
     _worker["policy"], _worker["settings"], _ = load_policy(spec.model, spec.recovery)
     _worker["spec"] = spec
     _worker["envs"] = {}
+
+
+def run_task(
+    spec: EvalSpec, task: tuple[str, tuple[tuple[float, float], ...], str, int]
+) -> TrialResult:
+    """One trial of ``spec`` in this process, its policy and envs kept for the next (a Ray
+    worker's way in: it may run trials of several evaluations)."""
+    if _worker.get("spec") != spec:
+        _init_worker(spec)
+    return _run_task(task)
 
 
 def _run_task(task: tuple[str, tuple[tuple[float, float], ...], str, int]) -> TrialResult:
@@ -99,13 +123,16 @@ def evaluate(
     resume: bool = False,
     stop_at_failure: bool = False,
     desc: str = "trials",
+    ray: bool = False,
 ) -> list[TrialResult]:
     """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
     it as it ends, and with ``resume`` keep the trials it already holds. ``stop_at_failure``
     ends the evaluation at the first failed trial (or runs none if a kept one failed): to
     screen checkpoints against a 100 % target, where one failure decides, in minutes rather
     than the hour a full evaluation takes. Trials start in the spec's order (case, map, seed),
-    so put the cells most likely to fail first."""
+    so put the cells most likely to fail first. ``ray``: each trial a Ray task on the cluster
+    this process is connected to (``trainer.cluster.ray_session``), ``workers`` then at most
+    that many at once (0: as many as the cluster has CPUs)."""
     tasks = [
         (case, wps, m, spec.seed + i)
         for case, wps in spec.cases
@@ -120,11 +147,16 @@ def evaluate(
         todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
         if stop_at_failure and not all(r.success for r in results):
             todo = []
-        workers = workers or os.cpu_count() or 1
         kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
         bar = tqdm(total=len(tasks), initial=kept, desc=desc, unit="trial", disable=not progress)
-        with get_context("forkserver").Pool(workers, _init_worker, (spec,)) as pool:
-            for result in pool.imap_unordered(_run_task, todo):
+        if ray:
+            from trainer.cluster import ray_trial_runner
+
+            runner = ray_trial_runner(spec, workers)
+        else:
+            runner = _pool_runner(spec, workers or os.cpu_count() or 1)
+        with runner as run_all:
+            for result in run_all(todo):
                 results.append(result)
                 log.write(trial_record(result) + "\n")
                 log.flush()
@@ -132,7 +164,7 @@ def evaluate(
                 bar.set_postfix_str(f"{done}/{len(results)} successful")
                 bar.update()
                 if stop_at_failure and not result.success:
-                    break  # leaving the pool's block terminates the trials still running
+                    break  # leaving the runner's block ends the trials still running
         bar.close()
     order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
     results.sort(key=lambda r: (order[(r.case, r.map)], r.seed))
