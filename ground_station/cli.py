@@ -25,7 +25,13 @@ from ground_station.link import (
     VehicleLink,
     result_name,
 )
-from ground_station.missions import format_table, local_mission, parse_local_points
+from ground_station.missions import (
+    format_table,
+    goto_target,
+    local_mission,
+    parse_local_points,
+    rally_items,
+)
 from ground_station.settings import DEFAULT_CONNECT, GcsSettings
 from ground_station.ui import Reporter, make_reporter
 from ground_station.watch import MissionReplaced, MissionWatcher
@@ -57,6 +63,8 @@ examples (one machine, runtime started with its default --gcs udpout:127.0.0.1:1
   ppmc-gcs upload --local "2,0 2,2"        # metres east,north of home
   ppmc-gcs arm && ppmc-gcs mode AUTO && ppmc-gcs watch --timeout 300
   ppmc-gcs download mission.waypoints
+  ppmc-gcs goto 3,-2 && ppmc-gcs arm         # GUIDED: drive 3 m east, 2 m south of home
+  ppmc-gcs rally upload rally.txt && ppmc-gcs mode RTL
   ppmc-gcs --connect udpin:0.0.0.0:14551 --tlog flight.tlog watch
 
 exit status: 0 done; 1 refused by the vehicle or mission failed; 2 bad arguments or mission
@@ -233,6 +241,39 @@ def build_parser() -> argparse.ArgumentParser:
     start.add_argument("--first", type=int, default=0, help="first item (default 0)")
     start.add_argument("--last", type=int, default=0, help="last item (default 0: to the end)")
 
+    goto = sub.add_parser(
+        "goto",
+        help="drive to a point in GUIDED (MAV_CMD_DO_REPOSITION)",
+        description="Set the GUIDED target with MAV_CMD_DO_REPOSITION (COMMAND_INT, degE7, "
+        "change-mode flag set): the vehicle enters GUIDED and, once armed, drives there and "
+        "stops. A new goto replaces the target at once. Refused (exit 1) when the point is "
+        "outside the vehicle's fence or its estimate cannot drive.",
+    )
+    goto.add_argument(
+        "point",
+        nargs="?",
+        metavar="E,N",
+        help="metres east,north of --home; one starting with a minus sign goes after --, "
+        "e.g. `goto -- -3,2`",
+    )
+    goto.add_argument("--latlon", metavar="LAT,LON", help="the target in decimal degrees instead")
+    _add_home(goto, argparse.SUPPRESS)
+
+    rally = sub.add_parser(
+        "rally",
+        help="rally points, where RTL goes: upload FILE | download [FILE] | clear",
+        description="The vehicle's rally points (mission type RALLY): RTL drives to the "
+        "nearest one, or home without any. Files are QGC WPL 110 with NAV_RALLY_POINT rows, "
+        "as MAVProxy's `rally save` writes them.",
+    )
+    rally_sub = rally.add_subparsers(dest="rally_command", required=True, metavar="ACTION")
+    rally_up = rally_sub.add_parser("upload", help="replace the rally points with FILE's")
+    rally_up.add_argument("file", type=Path, help="QGC WPL 110 file of NAV_RALLY_POINT rows")
+    rally_down = rally_sub.add_parser("download", help="print the rally points, or save them")
+    rally_down.add_argument("file", nargs="?", type=Path, help="write them here (WPL 110)")
+    _add_home(rally_down, argparse.SUPPRESS)
+    rally_sub.add_parser("clear", help="delete the rally points (RTL then goes home)")
+
     watch = sub.add_parser(
         "watch",
         help="follow the mission live until it completes or fails",
@@ -256,7 +297,9 @@ def build_parser() -> argparse.ArgumentParser:
 # --- subcommands -----------------------------------------------------------------------------
 
 
-def _client(link: VehicleLink) -> GroundMissionClient:
+def _client(
+    link: VehicleLink, mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION
+) -> GroundMissionClient:
     s, v = link.settings, link.vehicle
     assert v is not None
     return GroundMissionClient(
@@ -267,6 +310,7 @@ def _client(link: VehicleLink) -> GroundMissionClient:
             target_component=v.component_id,
             timeout_s=s.reply_timeout_s,
             max_retries=s.retries,
+            mission_type=mission_type,
         )
     )
 
@@ -283,8 +327,13 @@ def _transfer_failed(result: TransferResult, link: VehicleLink) -> GcsError:
     return GcsError(f"{verb[result.operation]} by the vehicle: {result.error}", EXIT_FAILED)
 
 
-def _download(link: VehicleLink, reporter: Reporter, on_message: Any = None) -> list[MissionItem]:
-    client = _client(link)
+def _download(
+    link: VehicleLink,
+    reporter: Reporter,
+    on_message: Any = None,
+    mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION,
+) -> list[MissionItem]:
+    client = _client(link, mission_type)
     result = link.run_transfer(
         client,
         client.start_download(time.monotonic()),
@@ -322,6 +371,16 @@ def _mission_to_upload(args: argparse.Namespace) -> list[MissionItem]:
             EXIT_USAGE,
         )
     return items
+
+
+def _rally_to_upload(path: Path) -> list[MissionItem]:
+    """The rally points of a WPL file, checked before any socket opens."""
+    try:
+        return rally_items(read_wpl(path), str(path))
+    except OSError as error:
+        raise GcsError(f"cannot read {path}: {error.strerror or error}", EXIT_USAGE) from None
+    except (ValueError, UnicodeDecodeError) as error:
+        raise GcsError(str(error), EXIT_USAGE) from None
 
 
 def cmd_upload(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
@@ -439,6 +498,57 @@ def cmd_start(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -
     return 0
 
 
+def cmd_goto(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
+    lat, lon = args.target_deg
+    link.connect()
+    result = link.command_int(
+        mavlink2.MAV_CMD_DO_REPOSITION,
+        mavlink2.MAV_FRAME_GLOBAL_INT,
+        (-1.0, mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE),  # default speed; enter GUIDED
+        round(lat * 1e7),
+        round(lon * 1e7),
+        0.0,
+    )
+    _expect_accepted(result, "goto")
+    east, north, _ = args.home.to_enu(lat, lon, args.home.alt_m)
+    print(f"GUIDED to {lat:.7f},{lon:.7f} ({east:.2f} m east, {north:.2f} m north of home)")
+    return 0
+
+
+_RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
+
+
+def cmd_rally(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
+    link.connect()
+    action = args.rally_command
+    if action == "download":
+        items = _download(link, reporter, mission_type=_RALLY)
+        reporter.close()
+        if args.file is None:
+            print(format_table(items, args.home) if items else "(no rally points)")
+            return 0
+        try:
+            write_wpl(args.file, items)
+        except OSError as error:
+            raise GcsError(f"cannot write {args.file}: {error.strerror}", EXIT_USAGE) from None
+        print(f"downloaded {len(items)} rally points to {args.file}")
+        return 0
+    client = _client(link, _RALLY)
+    now = time.monotonic()
+    if action == "upload":
+        first = client.start_upload(args.items, now)
+        result = link.run_transfer(
+            client, first, lambda done, total: reporter.transfer("rally", done, total)
+        )
+    else:
+        result = link.run_transfer(client, client.start_clear(now))
+    reporter.close()
+    if not result.ok:
+        raise _transfer_failed(result, link)
+    print(f"uploaded {len(args.items)} rally points" if action == "upload" else "rally cleared")
+    return 0
+
+
 def cmd_watch(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
     started = time.monotonic()
     limit_s: float | None = args.watch_timeout_s
@@ -484,6 +594,8 @@ _COMMANDS = {
     "disarm": cmd_arm,
     "mode": cmd_mode,
     "start": cmd_start,
+    "goto": cmd_goto,
+    "rally": cmd_rally,
     "watch": cmd_watch,
 }
 
@@ -515,6 +627,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.items = _mission_to_upload(args)
         elif args.command == "mode":
             args.mode_number = parse_mode(args.name)
+        elif args.command == "goto":
+            try:
+                args.target_deg = goto_target(args.point, args.latlon, args.home)
+            except ValueError as error:
+                raise GcsError(str(error), EXIT_USAGE) from None
+        elif args.command == "rally" and args.rally_command == "upload":
+            args.items = _rally_to_upload(args.file)
         reporter = make_reporter(args.plain)
         try:
             with VehicleLink(settings) as link:

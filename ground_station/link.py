@@ -12,7 +12,7 @@ from __future__ import annotations
 import collections
 import struct
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, BinaryIO
 
@@ -282,16 +282,34 @@ class VehicleLink:
         no ack arrives at all.
         """
         v = self._require_vehicle()
-        s = self.settings
         padded = [float(p) for p in params] + [0.0] * (7 - len(params))
-        for confirmation in range(s.retries + 1):
-            self.send(
-                [
-                    mavlink2.MAVLink_command_long_message(
-                        v.system_id, v.component_id, command, min(confirmation, 255), *padded
-                    )
-                ]
+
+        def build(confirmation: int) -> Any:
+            return mavlink2.MAVLink_command_long_message(
+                v.system_id, v.component_id, command, min(confirmation, 255), *padded
             )
+
+        return self._until_acked(command, build, accept_in_progress)
+
+    def command_int(
+        self, command: int, frame: int, params: Sequence[float], x: int, y: int, z: float
+    ) -> int:
+        """COMMAND_INT (positions as degE7 integers, e.g. MAV_CMD_DO_REPOSITION) until its
+        COMMAND_ACK; returns the MAV_RESULT. COMMAND_INT has no confirmation field: a resend
+        is the same message."""
+        v = self._require_vehicle()
+        p1, p2, p3, p4 = ([float(p) for p in params] + [0.0] * 4)[:4]
+        msg = mavlink2.MAVLink_command_int_message(
+            v.system_id, v.component_id, frame, command, 0, 0, p1, p2, p3, p4, x, y, z
+        )
+        return self._until_acked(command, lambda confirmation: msg, False)
+
+    def _until_acked(
+        self, command: int, build: Callable[[int], Any], accept_in_progress: bool
+    ) -> int:
+        s = self.settings
+        for confirmation in range(s.retries + 1):
+            self.send([build(confirmation)])
             deadline = self._clock() + s.reply_timeout_s
             while (remaining := deadline - self._clock()) > 0:
                 msg = self.recv(remaining)

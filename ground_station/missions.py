@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 
 from protocols.geo import GeoOrigin
 from protocols.mavlink import mavlink2
@@ -111,3 +112,50 @@ def format_table(items: Sequence[MissionItem], home: GeoOrigin) -> str:
             f"{lat} {lon} {it.z:7.2f} {east} {north} {it.param1:6.2f} {it.param2:6.2f}"
         )
     return "\n".join(rows)
+
+
+def parse_point(text: str, what: str) -> tuple[float, float]:
+    """``"3,-2"`` -> (3.0, -2.0): one pair of finite numbers; ValueError names ``what``."""
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"{what} {text!r}: expected two numbers separated by a comma")
+    try:
+        a, b = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"{what} {text!r}: not a number") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{what} {text!r}: coordinates must be finite")
+    return a, b
+
+
+def goto_target(point: str | None, latlon: str | None, home: GeoOrigin) -> tuple[float, float]:
+    """The (lat, lon) degrees of ``goto E,N`` (metres east,north of ``home``) or
+    ``goto --latlon LAT,LON``; ValueError for a malformed or out-of-range point."""
+    if latlon is not None and point is not None:
+        raise ValueError("goto takes EAST,NORTH metres or --latlon LAT,LON, not both")
+    if latlon is not None:
+        lat, lon = parse_point(latlon, "--latlon")
+        if not (abs(lat) <= 90.0 and abs(lon) <= 180.0):
+            raise ValueError(f"--latlon {latlon!r}: latitude within +-90, longitude +-180")
+        return lat, lon
+    if point is None:
+        raise ValueError("goto needs EAST,NORTH metres or --latlon LAT,LON")
+    east, north = parse_point(point, "goto")
+    lat, lon, _ = home.from_enu(east, north)
+    return lat, lon
+
+
+def rally_items(items: Sequence[MissionItem], source: str) -> list[MissionItem]:
+    """A WPL file's rows as a RALLY list: every row a NAV_RALLY_POINT in a global frame (what
+    MAVProxy's ``rally save`` writes); ValueError naming the first row that is not."""
+    if not items:
+        raise ValueError(f"{source}: no rally points (use `ppmc-gcs rally clear` to remove them)")
+    out = []
+    for index, item in enumerate(items):
+        if item.command != mavlink2.MAV_CMD_NAV_RALLY_POINT or not item.is_global:
+            raise ValueError(
+                f"{source}: row {index} is {command_name(item.command)} in frame {item.frame}, "
+                "not a NAV_RALLY_POINT with latitude/longitude"
+            )
+        out.append(replace(item, mission_type=mavlink2.MAV_MISSION_TYPE_RALLY))
+    return out

@@ -138,7 +138,7 @@ _RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
 SAME_TARGET_M = 0.01
 """A target this close to the one being driven to is the same target: a GCS that streams
 SET_POSITION_TARGET_* at 10 Hz must not restart the route (and its clock) every message."""
-FS_ACTION_RTL, FS_ACTION_HOLD = 1, 2
+FS_ACTION_RTL, FS_ACTION_HOLD = 1.0, 2.0
 """FS_ACTION values (ArduPilot Rover's numbers)."""
 _LOCAL_NED_FRAMES = frozenset(
     {

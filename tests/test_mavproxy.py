@@ -24,7 +24,7 @@ import ground_station  # noqa: F401  (MAVLink 2 before pymavlink.mavutil loads)
 from ground_station.missions import local_mission
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mavlink import RoverMode, mavlink2
-from protocols.wpl import write_wpl
+from protocols.wpl import read_wpl, write_wpl
 from sim_vehicle.stack import free_udp_port
 from tests.ground_station.helpers import BIN, SimulatedRover
 
@@ -243,3 +243,78 @@ def test_mavproxy_signing_setup_is_refused_without_the_option(
     assert "Signing key set" not in logs
     assert not any(m.get_header().incompat_flags & 1 for m in listener.seen)  # none signed
     assert "1 SETUP_SIGNING refused in all" in logs, logs
+
+
+def test_mavproxy_rally_load_guided_and_mode_rtl(p_controller_onnx: Path, tmp_path: Path) -> None:
+    """`rally load` (mission type RALLY), `guided LAT LON ALT` both ways MAVProxy sends it
+    (MAV_CMD_DO_REPOSITION by default, MISSION_ITEM_INT current = 2 with
+    `guided_use_reposition` off), `rally save` of what the vehicle stores, and `mode rtl` to
+    the nearest rally point, ending in HOLD."""
+    rally_xy, targets = [(-1.0, 1.5), (8.0, -8.0)], [(2.0, 0.0), (1.0, 2.0)]
+    rally = tmp_path / "rally.txt"
+    rows = ["QGC WPL 110"]
+    for seq, (x, y) in enumerate(rally_xy):  # as MAVProxy's `rally save` writes them
+        lat, lon, _ = DEFAULT_ORIGIN.from_enu(x, y)
+        rows.append(f"{seq}\t0\t3\t5100\t0.0\t0.0\t0.0\t0.0\t{lat:f}\t{lon:f}\t0.0\t0")
+    rally.write_text("\n".join(rows) + "\n")
+    saved = tmp_path / "saved-rally.txt"
+    vehicle_port, out_port = free_udp_port(), free_udp_port()
+    listener = Listener(out_port)
+    mp_log = tmp_path / "mavproxy.out"
+    with (
+        SimulatedRover(p_controller_onnx, vehicle_port, tmp_path) as rover,
+        open(mp_log, "w") as log,
+    ):
+        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
+        command = console.command
+
+        def context() -> str:
+            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
+
+        def at(target: tuple[float, float]) -> Callable[[Any], bool]:
+            return lambda m: abs(m.y - target[0]) <= 0.6 and abs(m.x - target[1]) <= 0.6
+
+        try:
+            usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS
+            listener.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), 60, "", context)
+            command(f"rally load {rally}")
+            listener.wait("STATUSTEXT", lambda m: m.text == "Rally points: 2", 30, "", context)
+            command(f"rally save {saved}")
+            command("arm throttle")
+            listener.wait(
+                "HEARTBEAT",
+                lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+                30,
+                "showing the vehicle armed",
+                context,
+            )
+            command("mode guided")
+            listener.wait("HEARTBEAT", lambda m: m.custom_mode == 15, 30, "in GUIDED", context)
+            for target in targets:
+                lat, lon, _ = DEFAULT_ORIGIN.from_enu(*target)
+                command(f"guided {lat:.7f} {lon:.7f} 0")
+                arrived = listener.wait(
+                    "STATUSTEXT", lambda m: m.text == "Guided: arrived, holding", 60, "", context
+                )
+                listener.wait("LOCAL_POSITION_NED", at(target), 5, f"at {target}", context)
+                command("set guided_use_reposition 0")  # the second as MISSION_ITEM_INT
+                listener.seen.remove(arrived)  # each leg must bring its own
+            command("mode rtl")
+            listener.wait("HEARTBEAT", lambda m: m.custom_mode == 4, 60, "in HOLD", context)
+            listener.wait("LOCAL_POSITION_NED", at(rally_xy[0]), 10, "at the rally point", context)
+        finally:
+            console.close()
+            listener.close()
+        rover.check_alive()
+        logs = rover.logs()
+    texts = [m.text for m in listener.seen if m.get_type() == "STATUSTEXT"]
+    assert "Guided: arrived, holding" not in texts, texts  # once per leg, no more
+    assert "RTL to rally point #0" in texts and "RTL: arrived, HOLD" in texts, texts
+    acks = [m for m in listener.seen if m.get_type() == "MISSION_ACK" and m.mission_type == 0]
+    assert [a.type for a in acks] == [mavlink2.MAV_MISSION_ACCEPTED], logs  # the current=2 item
+    stored = read_wpl(saved)
+    assert [i.command for i in stored] == [mavlink2.MAV_CMD_NAV_RALLY_POINT] * 2
+    assert [(i.lat_deg, i.lon_deg) for i in stored] == [
+        (round(DEFAULT_ORIGIN.from_enu(x, y)[0], 6), round(DEFAULT_ORIGIN.from_enu(x, y)[1], 6))
+        for x, y in rally_xy
+    ]

@@ -97,6 +97,30 @@ def _mavlink_corpus(signed: bool) -> list[bytes]:
         m.MAVLink_param_request_list_message(1, 1),
         m.MAVLink_param_request_read_message(1, 1, b"WP_BOX_M", -1),
         m.MAVLink_param_set_message(1, 1, b"WP_BOX_M", 0.7, 9),
+        m.MAVLink_param_set_message(1, 1, b"FS_ACTION", 1, 9),
+        # GUIDED and RTL: modes, the four ways a target arrives, rally points
+        m.MAVLink_command_long_message(1, 1, 176, 0, 1, 15, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 176, 0, 1, 11, 0, 0, 0, 0, 0),
+        m.MAVLink_command_int_message(
+            1, 1, 6, 192, 0, 0, -1, 1, 0, 0, round(lat * 1e7), round(lon * 1e7), 0
+        ),
+        m.MAVLink_command_long_message(1, 1, 192, 0, -1, 1, 0, 0, lat, lon, 0),
+        m.MAVLink_mission_item_int_message(
+            1, 1, 0, 3, 16, 2, 0, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 0
+        ),
+        m.MAVLink_mission_item_message(1, 1, 0, 3, 16, 2, 0, 0, 0, 0, 0, lat, lon, 0, 0),
+        m.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, 6, 0xDF8, round(lat * 1e7), round(lon * 1e7), 0, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        m.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, 1, 0xDF8, 1.0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        ),
+        m.MAVLink_mission_count_message(1, 1, 1, 2),
+        m.MAVLink_mission_item_int_message(
+            1, 1, 0, 3, 5100, 0, 0, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 2
+        ),
+        m.MAVLink_mission_request_list_message(1, 1, 2),
+        m.MAVLink_mission_clear_all_message(1, 1, 2),
         m.MAVLink_setup_signing_message(1, 1, KEY, 0),
         m.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0),
     ]
@@ -173,7 +197,8 @@ class FuzzReport:
 
 def _snapshot(v: RoverVehicle) -> tuple[Any, ...]:
     return (v.mode, v.armed, v.mission_server.mission, dict(v.params), v.executor.state,
-            v.mission_server.state, v.state)  # fmt: skip
+            v.mission_server.state, v.state, v.target.state, v.target.waypoints, v.rally,
+            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_RALLY))  # fmt: skip
 
 
 def _judge_setup(

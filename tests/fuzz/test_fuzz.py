@@ -6,7 +6,9 @@
 * hypothesis: well-formed MAVLink messages with arbitrary field values (what survives the CRC
   and reaches the state machines), SETUP_SIGNINGs with arbitrary fields, unsigned or signed
   with the key or another one, against the signing policy, and invalid mission items, each of
-  which must get its MAV_MISSION_RESULT and leave the stored mission as it was.
+  which must get its MAV_MISSION_RESULT and leave the stored mission as it was, and GUIDED
+  targets with bad fields (NaN, out-of-range lat/lon, unknown frames), each refused with its
+  MAV_RESULT, MAV_MISSION_RESULT or STATUSTEXT and nothing changed.
 """
 
 from __future__ import annotations
@@ -51,12 +53,25 @@ TARGET = st.sampled_from([0, 1, 2, 255])
 MESSAGES = st.one_of(
     st.builds(
         mavlink2.MAVLink_command_long_message, TARGET, TARGET,
-        st.sampled_from([176, 224, 300, 400, 410, 511, 512, 520, 0, 65535]), u8,
+        st.sampled_from([176, 192, 224, 300, 400, 410, 511, 512, 520, 0, 65535]), u8,
         f32, f32, f32, f32, f32, f32, f32,
     ),
     st.builds(
         mavlink2.MAVLink_command_int_message, TARGET, TARGET, u8,
-        st.sampled_from([176, 224, 300, 400, 512]), u8, u8, f32, f32, f32, f32, i32, i32, f32,
+        st.sampled_from([176, 192, 224, 300, 400, 512]), u8, u8, f32, f32, f32, f32, i32, i32,
+        f32,
+    ),
+    st.builds(
+        mavlink2.MAVLink_mission_item_message, TARGET, TARGET, u16, u8, u16, u8, u8,
+        f32, f32, f32, f32, f32, f32, f32, u8,
+    ),
+    st.builds(
+        mavlink2.MAVLink_set_position_target_global_int_message, u16, TARGET, TARGET, u8, u16,
+        i32, i32, f32, f32, f32, f32, f32, f32, f32, f32, f32,
+    ),
+    st.builds(
+        mavlink2.MAVLink_set_position_target_local_ned_message, u16, TARGET, TARGET, u8, u16,
+        f32, f32, f32, f32, f32, f32, f32, f32, f32, f32, f32,
     ),
     st.builds(mavlink2.MAVLink_set_mode_message, TARGET, u8, st.integers(0, 2**32 - 1)),
     st.builds(mavlink2.MAVLink_mission_count_message, TARGET, TARGET, u16, u8),
@@ -69,7 +84,9 @@ MESSAGES = st.one_of(
     st.builds(mavlink2.MAVLink_mission_set_current_message, TARGET, TARGET, u16),
     st.builds(
         mavlink2.MAVLink_param_set_message, TARGET, TARGET,
-        st.sampled_from([b"WP_BOX_M", b"FS_LINK_TIMEOUT", b"FENCE_RADIUS", b"X" * 16, b""]),
+        st.sampled_from(
+            [b"WP_BOX_M", b"FS_LINK_TIMEOUT", b"FENCE_RADIUS", b"FS_ACTION", b"X" * 16, b""]
+        ),
         f32, u8,
     ),
     st.builds(mavlink2.MAVLink_param_request_read_message, TARGET, TARGET, st.just(b""),
@@ -92,6 +109,7 @@ def test_arbitrary_well_formed_messages_never_break_the_vehicle(msgs: list[Any])
     for name, value in v.params.items():  # nothing out of range got in
         spec = next(p for p in v.settings.parameters if p.name == name)
         assert spec.low <= value <= spec.high and math.isfinite(value)
+        assert value.is_integer() or not spec.integer
 
 
 SIGNERS = st.sampled_from([None, "key", "other"])
@@ -181,3 +199,80 @@ def test_invalid_mission_items_get_their_result_and_change_nothing(case: tuple[i
     assert ack.type == expected
     assert v.mission_server.mission == before and v.mission_server.mission_id == before_id
     assert [w.seq for w in v.executor.waypoints] == [0]
+
+
+def _guided_snapshot(v: RoverVehicle) -> tuple[Any, ...]:
+    return (v.mode, v.armed, v.target.state, v.target.waypoints, v.executor.state,
+            v.mission_server.mission)  # fmt: skip
+
+
+def _guided_vehicle() -> RoverVehicle:
+    """Armed, in GUIDED, driving to a target at (1, 1) that a refusal must leave alone."""
+    v = RoverVehicle()
+    v.update(state(), 0.0)
+    lat, lon, _ = DEFAULT_ORIGIN.from_enu(1.0, 1.0)
+    v.handle(wire(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)), 0.0)
+    reposition = mavlink2.MAVLink_command_int_message(
+        1, 1, 6, 192, 0, 0, -1, 1, 0, 0, round(lat * 1e7), round(lon * 1e7), 0
+    )
+    assert of(v.handle(wire(reposition), 0.0), "COMMAND_ACK")[0].result == 0
+    assert v.guidance(0.0) is not None
+    return v
+
+
+GLOBAL = frozenset({0, 3, 5, 6, 10, 11})
+BAD_FRAME = st.integers(0, 255).filter(lambda f: f not in GLOBAL)
+BAD_LAT = st.one_of(st.integers(900_000_001, 2**31 - 1), st.integers(-(2**31), -900_000_001))
+BAD_LON = st.one_of(st.integers(1_800_000_001, 2**31 - 1), st.integers(-(2**31), -1_800_000_001))
+OK_LAT, OK_LON = st.just(lat_e7(1.0)), st.just(lon_e7(1.0))
+BAD_GLOBAL = st.one_of(
+    st.tuples(BAD_FRAME, OK_LAT, OK_LON),
+    st.tuples(st.sampled_from(sorted(GLOBAL)), BAD_LAT, OK_LON | BAD_LON),
+    st.tuples(st.sampled_from(sorted(GLOBAL)), OK_LAT, BAD_LON),
+    st.tuples(st.just(6), st.floats(20.5, 5000).map(lat_e7), OK_LON),  # off the map
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(BAD_GLOBAL)
+def test_bad_global_targets_are_refused_and_change_nothing(case: tuple[int, int, int]) -> None:
+    """The same bad (frame, lat, lon) as DO_REPOSITION (DENIED), as SET_POSITION_TARGET_GLOBAL_INT
+    (a STATUSTEXT: it has no ack) and as a MISSION_ITEM_INT current = 2 (a MISSION_ACK error)."""
+    frame, lat, lon = case
+    v = _guided_vehicle()
+    before = _guided_snapshot(v)
+    reposition = mavlink2.MAVLink_command_int_message(
+        1, 1, frame, 192, 0, 0, -1, 1, 0, 0, lat, lon, 0
+    )
+    assert of(v.handle(wire(reposition), 0.1), "COMMAND_ACK")[0].result == 2  # DENIED
+    target = mavlink2.MAVLink_set_position_target_global_int_message(
+        0, 1, 1, frame, 0xDF8, lat, lon, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    assert [m.get_type() for m in v.handle(wire(target), 0.1)] == ["STATUSTEXT"]
+    guided = mavlink2.MAVLink_mission_item_int_message(
+        1, 1, 0, frame, 16, 2, 0, 0, 0, 0, 0, lat, lon, 0, 0
+    )
+    (ack,) = of(v.handle(wire(guided), 0.1), "MISSION_ACK")
+    assert ack.type in (2, 10, 11, 14)  # UNSUPPORTED_FRAME, INVALID_PARAM5_X / 6_Y, DENIED
+    assert _guided_snapshot(v) == before
+
+
+BAD_XY = st.floats(allow_nan=True, allow_infinity=True, width=32).filter(
+    lambda f: not math.isfinite(f) or abs(f) > 21
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 255), BAD_XY, st.floats(-5, 5, width=32), st.booleans())
+def test_bad_local_targets_are_refused_and_change_nothing(
+    frame: int, bad: float, good: float, swap: bool
+) -> None:
+    """SET_POSITION_TARGET_LOCAL_NED with a NaN, infinite or off-the-map x or y, in any frame."""
+    v = _guided_vehicle()
+    before = _guided_snapshot(v)
+    x, y = (good, bad) if swap else (bad, good)
+    msg = mavlink2.MAVLink_set_position_target_local_ned_message(
+        0, 1, 1, frame, 0xDF8, x, y, 0, 0, 0, 0, 0, 0, 0, 0, 0
+    )
+    assert [m.get_type() for m in v.handle(wire(msg), 0.1)] == ["STATUSTEXT"]
+    assert _guided_snapshot(v) == before

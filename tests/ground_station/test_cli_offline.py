@@ -130,3 +130,48 @@ def test_files_are_sent_as_written_unless_skip_home(tmp_path: Path) -> None:
     assert [(it.frame, it.current) for it in as_is] == [(0, 1), (3, 0)]
     skipped = _mission_to_upload(build_parser().parse_args(["upload", str(path), "--skip-home"]))
     assert [(it.frame, it.current, it.x) for it in skipped] == [(3, 1, 352901000)]
+
+
+RALLY_ROW = "0\t0\t3\t5100\t0\t0\t0\t0\t35.29\t-111.45\t0\t0"
+LOCAL_RALLY_ROW = "0\t0\t1\t5100\t0\t0\t0\t0\t3.0\t4.0\t0\t0"
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["goto"], "goto needs EAST,NORTH metres or --latlon LAT,LON"),
+        (["goto", "3"], "goto '3': expected two numbers"),
+        (["goto", "3,x"], "goto '3,x': not a number"),
+        (["goto", "nan,1"], "coordinates must be finite"),
+        (["goto", "--latlon", "91,0"], "latitude within +-90"),
+        (["goto", "--latlon", "35,1", "2,2"], "not both"),
+        (["rally", "upload", "missing.txt"], "cannot read missing.txt"),
+    ],
+)
+def test_bad_goto_and_rally_arguments_send_nothing(
+    argv: list[str], fragment: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Refused before a socket opens: ``--timeout 30`` would otherwise wait for a vehicle."""
+    started = time.monotonic()
+    code = main(["--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "30", *argv])
+    assert code == EXIT_USAGE and time.monotonic() - started < 5
+    err = capsys.readouterr().err
+    assert fragment in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("content", "fragment"),
+    [
+        ("QGC WPL 110\n", "no rally points"),
+        (f"QGC WPL 110\n{GOOD_ROW}\n", "row 0 is NAV_WAYPOINT in frame 3, not a NAV_RALLY_POINT"),
+        (f"QGC WPL 110\n{LOCAL_RALLY_ROW}\n", "NAV_RALLY_POINT in frame 1"),
+    ],
+)
+def test_bad_rally_files_send_nothing(
+    tmp_path: Path, content: str, fragment: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "rally.txt"
+    path.write_text(content)
+    code = main(["--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "30",
+                 "rally", "upload", str(path)])  # fmt: skip
+    assert code == EXIT_USAGE and fragment in capsys.readouterr().err

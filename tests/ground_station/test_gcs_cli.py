@@ -16,12 +16,14 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from ground_station.link import EXIT_FAILED, EXIT_TIMEOUT, EXIT_USAGE
 from ground_station.missions import local_mission
 from protocols.geo import DEFAULT_ORIGIN
+from protocols.mavlink import RoverMode
 from protocols.mission import MissionItem
 from protocols.wpl import format_wpl, read_wpl
 from sim_vehicle.stack import free_udp_port
@@ -208,3 +210,64 @@ def test_watch_fails_on_a_vehicle_failsafe(realtime_rover: Rover) -> None:
     assert code == EXIT_FAILED, out
     assert "vehicle reports: Failsafe: vehicle link lost" in out
     assert time.monotonic() - started < 15  # FS_LINK_TIMEOUT is 0.5 s
+
+
+def _listen(port: int) -> Any:
+    """pymavlink on the GCS port between two ppmc-gcs runs, to see where the rover went."""
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+
+
+def _wait_at(rover: Rover, target: tuple[float, float], mode: int, timeout_s: float) -> None:
+    """Until the vehicle reports ``mode`` and a LOCAL_POSITION_NED within BOX_M of ``target``."""
+    conn = _listen(rover.port)
+    try:
+        _wait_on(conn, target, mode, timeout_s)
+    except AssertionError as error:
+        raise AssertionError(f"{error}\n{rover.sim.logs()}") from None
+    finally:
+        conn.close()
+
+
+def _wait_on(conn: Any, target: tuple[float, float], mode: int, timeout_s: float) -> None:
+    deadline, in_mode, at = time.monotonic() + timeout_s, False, False
+    while time.monotonic() < deadline and not (in_mode and at):
+        msg = conn.recv_match(blocking=True, timeout=0.2)
+        if msg is None or msg.get_srcSystem() != 1:
+            continue
+        if msg.get_type() == "HEARTBEAT":
+            in_mode = msg.custom_mode == mode
+        elif msg.get_type() == "LOCAL_POSITION_NED":
+            at = near(msg.y, msg.x, target)
+    assert in_mode and at, f"not at {target} in mode {mode} within {timeout_s} s ({in_mode}, {at})"
+
+
+def test_goto_and_rally_then_mode_rtl(rover: Rover, tmp_path: Path) -> None:
+    """A rally file as MAVProxy's `rally save` writes it (%f fields), `goto` E,N, then RTL."""
+    lat, lon, _ = DEFAULT_ORIGIN.from_enu(-1.0, 1.5)
+    rally = tmp_path / "rally.txt"
+    rally.write_text(
+        "QGC WPL 110\n"
+        f"0\t0\t3\t5100\t0.000000\t0.000000\t0.000000\t0.000000\t{lat:f}\t{lon:f}\t0.000000\t0\n"
+    )
+    assert "uploaded 1 rally points" in rover.gcs("rally", "upload", str(rally))
+    saved = tmp_path / "saved.txt"
+    rover.gcs("rally", "download", str(saved))
+    (point,) = read_wpl(saved)
+    assert (point.command, point.lat_deg, point.lon_deg) == (5100, round(lat, 6), round(lon, 6))
+    assert "NAV_RALLY_POINT" in rover.gcs("rally", "download")
+
+    out = rover.gcs("goto", "99,0", expect=EXIT_FAILED)  # off the map: nothing changes
+    assert "goto rejected by the vehicle: MAV_RESULT_DENIED" in out
+    for _ in range(20):  # the estimate needs its first fixes before a driving mode is taken
+        done = run_gcs(rover.port, "goto", "2,1", cwd=tmp_path)
+        if done.returncode == 0 or "TEMPORARILY_REJECTED" not in done.stderr:
+            break
+        time.sleep(0.5)
+    assert done.returncode == 0, done.stderr
+    assert "2.00 m east, 1.00 m north of home" in done.stdout
+    rover.gcs("arm")
+    _wait_at(rover, (2.0, 1.0), RoverMode.GUIDED, 60)
+    assert "mode RTL" in rover.gcs("mode", "RTL")
+    _wait_at(rover, (-1.0, 1.5), RoverMode.HOLD, 60)
+    assert "rally cleared" in rover.gcs("rally", "clear")
+    assert "(no rally points)" in rover.gcs("rally", "download")

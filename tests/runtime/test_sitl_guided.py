@@ -1,0 +1,134 @@
+"""GUIDED and RTL over real UDP: ppmc-sim + ppmc-runtime + a plain pymavlink ground station.
+
+One short drive (lockstep, flat-ish map 2, the P-controller policy): a GUIDED target, bad
+target messages refused with their result codes while the target stays, the target replaced
+mid-drive, arrival within the reach box; then rally points uploaded and RTL to the nearest one,
+ending in HOLD. The many refusal cases are unit tests (``tests/runtime/test_guided.py``).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from protocols.mavlink import RoverMode, mavlink2
+from sim_vehicle.stack import Gcs, as_flown, stack, to_e7
+
+pytestmark = [pytest.mark.slow, pytest.mark.sim]
+
+BOX_M = 0.5
+"""The runtime's reach box (WP_BOX_M), on its estimate."""
+TRUTH_TOLERANCE_M = 0.25
+"""How far the simulator's truth may lie outside the box the estimate was in (the env's
+``goal_tolerance_m``)."""
+
+
+def reposition(gcs: Gcs, lat_e7: int, lon_e7: int, flags: int = 0, frame: int = 6) -> int:
+    gcs.mav.command_int_send(
+        1, 1, frame, mavlink2.MAV_CMD_DO_REPOSITION, 0, 0, -1, flags, 0, 0, lat_e7, lon_e7, 0
+    )
+    ack = gcs.wait("COMMAND_ACK", lambda m: m.command == mavlink2.MAV_CMD_DO_REPOSITION)
+    return int(ack.result)
+
+
+def upload_rally(gcs: Gcs, points: list[tuple[float, float]]) -> int:
+    rally = mavlink2.MAV_MISSION_TYPE_RALLY
+    gcs.mav.mission_count_send(1, 1, len(points), rally)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        for msg in gcs.pump():
+            if msg.get_type() == "MISSION_REQUEST_INT" and msg.mission_type == rally:
+                lat, lon = to_e7(*points[msg.seq])
+                gcs.mav.mission_item_int_send(
+                    1, 1, msg.seq, 3, mavlink2.MAV_CMD_NAV_RALLY_POINT, 0, 0, 0, 0, 0, 0,
+                    lat, lon, 0, rally,
+                )  # fmt: skip
+            elif msg.get_type() == "MISSION_ACK" and msg.mission_type == rally:
+                return int(msg.type)
+    raise AssertionError("rally upload did not finish")
+
+
+def position(gcs: Gcs) -> tuple[float, float]:
+    """(east, north) of the next LOCAL_POSITION_NED."""
+    msg = gcs.wait("LOCAL_POSITION_NED", lambda m: m.get_srcSystem() == 1)
+    return float(msg.y), float(msg.x)
+
+
+def texts(gcs: Gcs) -> list[str]:
+    return [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
+
+
+def target_distance(gcs: Gcs) -> int:
+    gcs.seen.clear()
+    return int(gcs.wait("NAV_CONTROLLER_OUTPUT", timeout_s=5).wp_dist)
+
+
+def in_box(xy: tuple[float, float], goal: tuple[float, float], box_m: float) -> bool:
+    return abs(xy[0] - goal[0]) <= box_m and abs(xy[1] - goal[1]) <= box_m
+
+
+def _truth(path: Path) -> list[tuple[float, float]]:
+    with path.open() as f:
+        return [(float(r["x_m"]), float(r["y_m"])) for r in csv.DictReader(f)]
+
+
+def test_guided_target_replaced_mid_drive_then_rtl_to_the_nearest_rally_point(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    log = tmp_path / "path.csv"
+    first, second, rally = (4.0, 0.0), (1.0, 2.5), [(-1.5, 2.5), (6.0, -6.0)]
+    with stack(p_controller_onnx, ("--map", "2", "--log", str(log))) as (gcs, results):
+        usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS  # driving modes wait for a usable estimate
+        gcs.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), timeout_s=30)
+        guided = RoverMode.GUIDED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, guided) == 0
+        assert reposition(gcs, *to_e7(*first)) == mavlink2.MAV_RESULT_ACCEPTED
+        assert target_distance(gcs) == 4
+
+        # Bad target messages: each refused with its code, the target unchanged.
+        denied = mavlink2.MAV_RESULT_DENIED
+        assert reposition(gcs, 91 * 10**7, 0) == denied  # latitude out of range
+        assert reposition(gcs, *to_e7(2.0, 2.0), frame=mavlink2.MAV_FRAME_LOCAL_NED) == denied
+        assert reposition(gcs, *to_e7(30.0, 0.0)) == denied  # off the map
+        gcs.mav.mission_item_send(1, 1, 0, 3, 16, 2, 0, 0, 0, 0, 0, math.nan, 0.0, 0, 0)
+        ack: Any = gcs.wait("MISSION_ACK")
+        assert ack.type == mavlink2.MAV_MISSION_INVALID_PARAM5_X
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0, math.nan, 1.0, 0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+        gcs.wait("STATUSTEXT", lambda m: "Position target refused" in m.text)
+        assert target_distance(gcs) == 4
+
+        # Drive; replace the target once the rover is a metre along.
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        while position(gcs)[0] < 1.0:
+            pass
+        north, east = second[1], second[0]
+        gcs.mav.set_position_target_local_ned_send(
+            0, 1, 1, mavlink2.MAV_FRAME_LOCAL_NED, 0b110111111000, north, east, 0,
+            0, 0, 0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+        gcs.wait("STATUSTEXT", lambda m: m.text == "Guided: arrived, holding", timeout_s=60)
+        arrived = position(gcs)
+        heartbeat = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        assert heartbeat.custom_mode == guided
+
+        # RTL: to the nearer of two rally points, then HOLD.
+        assert upload_rally(gcs, rally) == mavlink2.MAV_MISSION_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, RoverMode.RTL) == 0
+        gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RoverMode.HOLD, timeout_s=60)
+        home = position(gcs)
+    seen = texts(gcs)
+    assert "RTL to rally point #0" in seen and "RTL: arrived, HOLD" in seen
+    assert in_box(arrived, as_flown(*second), BOX_M + 0.05)  # telemetry is 4 Hz behind
+    assert in_box(home, as_flown(*rally[0]), BOX_M + 0.05)
+    truth = _truth(log)
+    assert max(x for x, _ in truth) < first[0] - 1.0  # it turned away from the first target
+    for goal in (second, rally[0]):  # the truth passed through each box (within tolerance)
+        assert any(in_box(p, goal, BOX_M + TRUTH_TOLERANCE_M) for p in truth)
+    assert results["runtime"][0] == 0 and results["sim"][0] == 0
