@@ -117,7 +117,9 @@ def test_an_unknown_key_is_refused_in_any_file_of_the_chain(tmp_path: Path) -> N
 
 
 def test_every_config_loads() -> None:
-    paths = sorted(p for p in CONFIGS.rglob("*.yaml") if not {"missions", "suites"} & set(p.parts))
+    paths = sorted(
+        p for p in CONFIGS.rglob("*.yaml") if not {"missions", "suites", "sweeps"} & set(p.parts)
+    )
     assert len(paths) >= 14
     for path in paths:
         TrainConfig.load(path)
