@@ -200,6 +200,22 @@ def wheel_command(action: Any, mapping: ActionMapping) -> tuple[float, float] | 
     return (left, right)
 
 
+def capped(
+    command: tuple[float, float], speed_cap_m_s: float | None, wheel_radius_m: float
+) -> tuple[float, float]:
+    """A mission's DO_CHANGE_SPEED as a wheel-speed cap: when the faster wheel would turn
+    faster than the cap (over the wheel radius), both wheels slow by the same factor, so the
+    rover drives the arc the policy chose, only slower. None: no cap."""
+    if speed_cap_m_s is None:
+        return command
+    cap_rad_s = speed_cap_m_s / wheel_radius_m
+    fastest = max(abs(command[0]), abs(command[1]))
+    if fastest <= cap_rad_s:
+        return command
+    scale = cap_rad_s / fastest
+    return (command[0] * scale, command[1] * scale)
+
+
 MAX_GCS_DATAGRAMS_PER_PERIOD = 1000
 """Bounded, so a flood cannot starve the control loop; above the 500 datagrams that 5 000 a
 second bring in a 0.1 s period, so such a flood is drained each period rather than left to fill
@@ -467,7 +483,9 @@ class Runtime:
                 if command is None:
                     self._send(self.vehicle.policy_fault("output", now))
                 else:
-                    self.command = self._recover(state, action, command, guidance.goal_xy_m)
+                    command = self._recover(state, action, command, guidance.goal_xy_m)
+                    wheel_radius_m = self.settings.estimator.wheel_radius_m
+                    self.command = capped(command, guidance.speed_cap_m_s, wheel_radius_m)
         if guidance is not None:  # the onboard step's own cost, without the link's wait
             self.step_times_us.append((time.perf_counter() - compute_start_s) * 1e6)
         if self.settings.realtime or guidance is None:

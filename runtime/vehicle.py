@@ -107,7 +107,7 @@ from runtime.executor import (
     RoverMissionValidator,
     RoverRallyValidator,
     Waypoint,
-    mission_waypoints,
+    mission_steps,
     nearest,
     rally_points,
 )
@@ -241,11 +241,13 @@ class VehicleSettings:
 
 @dataclass(frozen=True)
 class Guidance:
-    """What the policy needs besides the state: the goal window and the episode time."""
+    """What the policy needs besides the state: the goal window and the episode time; and the
+    ground speed a mission's DO_CHANGE_SPEED caps the wheels at (None: no cap)."""
 
     goal_xy_m: tuple[float, float]
     next_goal_xy_m: tuple[float, float]
     elapsed_s: float
+    speed_cap_m_s: float | None = None
 
 
 @dataclass
@@ -356,8 +358,10 @@ class RoverVehicle:
         route = self._route()
         if not self.armed or route is None or route.state is not MissionState.ACTIVE:
             return None
+        if route.holding:  # a waypoint's hold time: stopped
+            return None
         goal, next_goal = route.goals()
-        return Guidance(goal, next_goal, route.elapsed_s(now))
+        return Guidance(goal, next_goal, route.elapsed_s(now), route.speed_cap_m_s)
 
     @property
     def failsafes_fired(self) -> list[str]:
@@ -422,7 +426,7 @@ class RoverVehicle:
         out += self._check_tilt(state)
         out += self._check_fence(state)
         out += self._check_stuck(state, now, throttle)
-        for event in self.executor.update(state):
+        for event in self.executor.update(state, now):
             if isinstance(event, Reached):
                 out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
                 out.append(statustext(mavlink2.MAV_SEVERITY_INFO, f"Reached waypoint #{event.seq}"))
@@ -430,7 +434,7 @@ class RoverVehicle:
                 out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "Mission complete"))
                 self.mode = RoverMode.HOLD
                 out.append(self.heartbeat())
-        for event in self.target.update(state):
+        for event in self.target.update(state, now):
             if not isinstance(event, Completed):
                 continue
             if self.mode is RoverMode.RTL:
@@ -624,8 +628,8 @@ class RoverVehicle:
                 text = f"Rally points: {len(self.rally)}" if self.rally else "Rally points cleared"
                 out.append(statustext(mavlink2.MAV_SEVERITY_INFO, text))
                 continue
-            waypoints = mission_waypoints(event.items, self.settings.home)
-            self.executor.load(waypoints)
+            self.executor.load(mission_steps(event.items, self.settings.home, self.rally))
+            waypoints = self.executor.waypoints
             if waypoints:
                 out.append(
                     statustext(

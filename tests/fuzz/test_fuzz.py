@@ -154,12 +154,12 @@ def test_setup_signing_gets_in_only_signed_or_when_allowed(
 
 
 def item(seq: int, frame: int = 3, command: int = 16, x: int | None = None, y: int | None = None,
-         z: float = 0.0, p1: float = 0.0) -> Any:  # fmt: skip
+         z: float = 0.0, p1: float = 0.0, p2: float = 0.0) -> Any:  # fmt: skip
     lat, lon, _ = DEFAULT_ORIGIN.from_enu(1.0, 1.0)
     x = round(lat * 1e7) if x is None else x
     y = round(lon * 1e7) if y is None else y
     return mavlink2.MAVLink_mission_item_int_message(
-        1, 1, seq, frame, command, 0, 1, p1, 0, 0, 0, x, y, z, 0
+        1, 1, seq, frame, command, 0, 1, p1, p2, 0, 0, x, y, z, 0
     )
 
 
@@ -174,8 +174,15 @@ def lon_e7(east_m: float) -> int:
 INVALID = st.one_of(
     st.tuples(st.just(2), st.builds(item, st.just(1), frame=st.sampled_from([1, 2, 4, 7, 12, 99]))),
     st.tuples(
-        st.just(3), st.builds(item, st.just(1), command=st.sampled_from([17, 21, 22, 177, 999]))
+        st.just(3), st.builds(item, st.just(1), command=st.sampled_from([17, 21, 22, 31, 999]))
     ),
+    # hold and delay times < 0; DO_JUMP to itself, past the end, to a fraction, repeat < 0
+    st.tuples(st.just(6), st.builds(item, st.just(1), command=st.sampled_from([16, 19, 112]),
+                                    p1=st.floats(-1e9, -1e-3))),
+    st.tuples(st.just(6), st.builds(item, st.just(1), command=st.just(177),
+                                    p1=st.sampled_from([1.0, 2.0, 7.0, 0.5, -1.0, math.nan]))),
+    st.tuples(st.just(7), st.builds(item, st.just(1), command=st.just(177), p1=st.just(0.0),
+                                    p2=st.sampled_from([-1.0, 0.5, 10_001.0, math.nan]))),
     st.tuples(st.just(6), st.builds(item, st.just(1), p1=st.sampled_from([math.inf, -math.inf]))),
     st.tuples(st.just(12), st.builds(item, st.just(1), z=st.sampled_from([math.nan, math.inf]))),
     st.tuples(st.just(10), st.builds(item, st.just(1), x=st.integers(900_000_001, 2**31 - 1))),

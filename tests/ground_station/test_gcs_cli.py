@@ -217,6 +217,22 @@ def _listen(port: int) -> Any:
     return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
 
 
+def _relax_link_failsafe(rover: Rover) -> None:
+    """FS_LINK_TIMEOUT 5 s: a loaded 2-core CI machine can stall the simulator for half a
+    second, which would HOLD the rover mid-test (the failsafe's own tests keep 0.5 s)."""
+    conn = _listen(rover.port)
+    try:
+        conn.wait_heartbeat(timeout=10)  # udpin: learn the vehicle's address first
+        for _ in range(10):
+            conn.mav.param_set_send(1, 1, b"FS_LINK_TIMEOUT", 5.0, 9)
+            msg = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+            if msg is not None and msg.param_id == "FS_LINK_TIMEOUT" and msg.param_value == 5:
+                return
+        raise AssertionError(f"FS_LINK_TIMEOUT not set\n{rover.sim.logs()}")
+    finally:
+        conn.close()
+
+
 def _wait_at(rover: Rover, target: tuple[float, float], mode: int, timeout_s: float) -> None:
     """Until the vehicle reports ``mode`` and a LOCAL_POSITION_NED within BOX_M of ``target``."""
     conn = _listen(rover.port)
@@ -243,6 +259,7 @@ def _wait_on(conn: Any, target: tuple[float, float], mode: int, timeout_s: float
 
 def test_goto_and_rally_then_mode_rtl(rover: Rover, tmp_path: Path) -> None:
     """A rally file as MAVProxy's `rally save` writes it (%f fields), `goto` E,N, then RTL."""
+    _relax_link_failsafe(rover)
     lat, lon, _ = DEFAULT_ORIGIN.from_enu(-1.0, 1.5)
     rally = tmp_path / "rally.txt"
     rally.write_text(

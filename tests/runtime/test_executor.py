@@ -15,6 +15,7 @@ from runtime.executor import (
     Reached,
     RoverMissionValidator,
     Waypoint,
+    mission_steps,
     mission_waypoints,
 )
 
@@ -132,3 +133,137 @@ def test_validator_rejects_what_the_executor_cannot_fly() -> None:
     assert validate((local,)) == MissionResult.UNSUPPORTED_FRAME
     assert validate((MissionItem(seq=0, frame=2, command=178),)) == MissionResult.INVALID
     assert validate((_wp(0, 1.0, 1.0, command=22),)) == MissionResult.UNSUPPORTED  # TAKEOFF
+
+
+# --- mission commands ------------------------------------------------------------------------
+
+
+def cmd_item(seq: int, command: int, p1: float = 0.0, p2: float = 0.0) -> MissionItem:
+    return MissionItem(seq=seq, frame=2, command=command, param1=p1, param2=p2)
+
+
+def steps_of(*items: MissionItem) -> MissionExecutor:
+    assert RoverMissionValidator()(items) == MissionResult.ACCEPTED
+    ex = MissionExecutor()
+    ex.load(mission_steps(items, DEFAULT_ORIGIN))
+    ex.start(0.0)
+    return ex
+
+
+def drive(ex: MissionExecutor, until_s: float, period_s: float = 0.1) -> list[tuple[float, int]]:
+    """Teleport the rover onto each current goal at each period; (time, seq) of every reach."""
+    reached, t = [], 0.0
+    while t <= until_s and ex.state is MissionState.ACTIVE:
+        t = round(t + period_s, 6)
+        cur = ex.current
+        assert cur is not None
+        for event in ex.update(at(cur.x_m, cur.y_m), t):
+            if isinstance(event, Reached):
+                reached.append((t, event.seq))
+    return reached
+
+
+def test_waypoint_hold_and_loiter_time_stop_the_rover_then_go_on() -> None:
+    ex = steps_of(
+        MissionItem(**{**_wp(0, 1.0, 0.0).__dict__, "param1": 2.0}),  # hold 2 s
+        MissionItem(**{**_wp(1, 2.0, 0.0, command=19).__dict__, "param1": 1.0}),  # LOITER_TIME
+        _wp(2, 3.0, 0.0),
+    )
+    assert ex.update(at(1.0, 0.0), 1.0) == [Reached(0)]
+    assert ex.holding and ex.goals()[0] == pytest.approx((1.0, 0.0), abs=0.01)
+    assert ex.update(at(1.0, 0.0), 2.9) == [] and ex.holding
+    assert ex.update(at(1.0, 0.0), 3.0) == [] and not ex.holding
+    assert ex.goals()[0] == pytest.approx((2.0, 0.0), abs=0.01)
+    assert ex.update(at(2.0, 0.0), 3.1) == [Reached(1)] and ex.holding
+    ex.update(at(2.0, 0.0), 4.1)
+    assert ex.update(at(3.0, 0.0), 4.2) == [Reached(2), Completed(2)]
+
+
+@pytest.mark.parametrize("repeat", [0, 1, 3])
+def test_do_jump_repeats_its_loop_the_right_number_of_times(repeat: int) -> None:
+    """WP0, [WP1, WP2, JUMP->1 x repeat], WP4: the loop runs repeat + 1 times."""
+    ex = steps_of(
+        _wp(0, 1.0, 0.0), _wp(1, 2.0, 0.0), _wp(2, 2.0, 2.0),
+        cmd_item(3, 177, 1.0, float(repeat)), _wp(4, 0.0, 2.0),
+    )  # fmt: skip
+    reached = [seq for _, seq in drive(ex, 100.0)]
+    assert reached == [0, *([1, 2] * (repeat + 1)), 4]
+    assert ex.state is MissionState.COMPLETE
+
+
+def test_the_window_looks_through_a_jump_and_counts_its_repeats() -> None:
+    ex = steps_of(_wp(0, 1.0, 0.0), _wp(1, 2.0, 0.0), cmd_item(2, 177, 0.0, 1.0), _wp(3, 5.0, 5.0))
+    ex.update(at(1.0, 0.0), 0.1)
+    assert ex.goals()[1] == pytest.approx((1.0, 0.0), abs=0.01)  # WP1, then back to WP0
+    ex.update(at(2.0, 0.0), 0.2)
+    ex.update(at(1.0, 0.0), 0.3)
+    assert ex.goals()[1] == pytest.approx((5.0, 5.0), abs=0.01)  # the jump is spent
+
+
+def test_a_jump_forward_skips_items() -> None:
+    ex = steps_of(_wp(0, 1.0, 0.0), cmd_item(1, 177, 3.0, 1.0), _wp(2, 9.0, 9.0), _wp(3, 2.0, 0.0))
+    assert [seq for _, seq in drive(ex, 10.0)] == [0, 3]
+
+
+def test_change_speed_caps_and_condition_delay_holds_back_the_commands_after_it() -> None:
+    ex = steps_of(
+        cmd_item(0, 178, 1.0, 0.15),  # before the first waypoint: at the start
+        _wp(1, 5.0, 0.0),
+        cmd_item(2, 112, 3.0),  # CONDITION_DELAY 3 s: the speed change after it waits
+        cmd_item(3, 178, 1.0, 0.05),
+        _wp(4, 6.0, 0.0),
+        cmd_item(5, 178, 1.0, -2.0),  # back to the default: no cap
+    )
+    assert ex.speed_cap_m_s == 0.15
+    ex.update(at(0.0, 0.0), 2.9)
+    assert ex.speed_cap_m_s == 0.15
+    ex.update(at(0.0, 0.0), 3.0)
+    assert ex.speed_cap_m_s == 0.05
+    ex.update(at(5.0, 0.0), 3.1)  # WP1 reached: WP4's commands run at once
+    assert ex.speed_cap_m_s is None
+    assert ex.restart() and ex.speed_cap_m_s is None
+    ex.start(10.0)
+    assert ex.speed_cap_m_s == 0.15  # a restart runs the mission's commands afresh
+
+
+def test_commands_left_when_their_item_completes_are_skipped() -> None:
+    ex = steps_of(_wp(0, 1.0, 0.0), cmd_item(1, 112, 10.0), cmd_item(2, 178, 1.0, 0.05),
+                  _wp(3, 2.0, 0.0))  # fmt: skip
+    ex.update(at(1.0, 0.0), 1.0)  # WP0 reached before the delay ran out
+    ex.update(at(0.0, 0.0), 20.0)
+    assert ex.speed_cap_m_s is None
+
+
+def test_return_to_launch_goes_to_the_nearest_rally_point_and_ends_the_mission() -> None:
+    items = (_wp(0, 4.0, 4.0), MissionItem(seq=1, frame=2, command=20), _wp(2, 8.0, 8.0))
+    rally = (Waypoint(0, -3.0, 0.0), Waypoint(1, 3.0, 5.0))
+    ex = MissionExecutor()
+    ex.load(mission_steps(items, DEFAULT_ORIGIN, rally))
+    ex.start(0.0)
+    assert ex.update(at(4.0, 4.0), 0.1) == [Reached(0)]
+    assert ex.goals() == ((3.0, 5.0), (3.0, 5.0))  # the RTL is the last goal
+    assert ex.update(at(3.0, 5.0), 0.2) == [Reached(1), Completed(1)]
+    home = mission_steps(items, DEFAULT_ORIGIN)[1]
+    assert isinstance(home, Waypoint) and (home.x_m, home.y_m) == (0.0, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("items", "result"),
+    [
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 177, 1.0)), MissionResult.INVALID_PARAM1),  # to itself
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 177, 5.0)), MissionResult.INVALID_PARAM1),  # past the end
+        # a loop without a waypoint in it would spin without driving
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 112, 1.0), cmd_item(2, 177, 1.0, 2.0)),
+         MissionResult.INVALID_PARAM1),
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 177, 0.0, -1.0)), MissionResult.INVALID_PARAM2),
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 177, 0.0, 1e6)), MissionResult.INVALID_PARAM2),
+        ((_wp(0, 1.0, 0.0), cmd_item(1, 112, -1.0)), MissionResult.INVALID_PARAM1),
+        ((MissionItem(**{**_wp(0, 1.0, 0.0).__dict__, "param1": -2.0}),),
+         MissionResult.INVALID_PARAM1),
+        ((MissionItem(seq=0, frame=1, command=19, x=10000),), MissionResult.UNSUPPORTED_FRAME),
+    ],
+)  # fmt: skip
+def test_bad_mission_commands_are_refused(
+    items: tuple[MissionItem, ...], result: MissionResult
+) -> None:
+    assert RoverMissionValidator()(items) == result

@@ -3,7 +3,9 @@
 One short drive (lockstep, flat-ish map 2, the P-controller policy): a GUIDED target, bad
 target messages refused with their result codes while the target stays, the target replaced
 mid-drive, arrival within the reach box; then rally points uploaded and RTL to the nearest one,
-ending in HOLD. The many refusal cases are unit tests (``tests/runtime/test_guided.py``).
+ending in HOLD. And a mission whose DO_JUMP repeats a loop. The many refusal cases and
+mission-command rules are unit tests (``tests/runtime/test_guided.py``,
+``tests/runtime/test_executor.py``).
 """
 
 from __future__ import annotations
@@ -26,6 +28,15 @@ BOX_M = 0.5
 TRUTH_TOLERANCE_M = 0.25
 """How far the simulator's truth may lie outside the box the estimate was in (the env's
 ``goal_tolerance_m``)."""
+
+
+def ready(gcs: Gcs) -> None:
+    """A usable estimate (driving modes wait for one), and a vehicle-link failsafe that a
+    loaded 2-core CI machine does not trip by stalling the simulator for half a second."""
+    gcs.mav.param_set_send(1, 1, b"FS_LINK_TIMEOUT", 5.0, mavlink2.MAV_PARAM_TYPE_REAL32)
+    gcs.wait("PARAM_VALUE", lambda m: m.param_id == "FS_LINK_TIMEOUT" and m.param_value == 5.0)
+    usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS
+    gcs.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), timeout_s=30)
 
 
 def reposition(gcs: Gcs, lat_e7: int, lon_e7: int, flags: int = 0, frame: int = 6) -> int:
@@ -83,8 +94,7 @@ def test_guided_target_replaced_mid_drive_then_rtl_to_the_nearest_rally_point(
     log = tmp_path / "path.csv"
     first, second, rally = (4.0, 0.0), (1.0, 2.5), [(-1.5, 2.5), (6.0, -6.0)]
     with stack(p_controller_onnx, ("--map", "2", "--log", str(log))) as (gcs, results):
-        usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS  # driving modes wait for a usable estimate
-        gcs.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), timeout_s=30)
+        ready(gcs)
         guided = RoverMode.GUIDED
         assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, guided) == 0
         assert reposition(gcs, *to_e7(*first)) == mavlink2.MAV_RESULT_ACCEPTED
@@ -124,11 +134,50 @@ def test_guided_target_replaced_mid_drive_then_rtl_to_the_nearest_rally_point(
         gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RoverMode.HOLD, timeout_s=60)
         home = position(gcs)
     seen = texts(gcs)
-    assert "RTL to rally point #0" in seen and "RTL: arrived, HOLD" in seen
+    why = f"{seen}\n{results['runtime'][2][-3000:]}"
+    assert "RTL to rally point #0" in seen and "RTL: arrived, HOLD" in seen, why
     assert in_box(arrived, as_flown(*second), BOX_M + 0.05)  # telemetry is 4 Hz behind
     assert in_box(home, as_flown(*rally[0]), BOX_M + 0.05)
     truth = _truth(log)
     assert max(x for x, _ in truth) < first[0] - 1.0  # it turned away from the first target
     for goal in (second, rally[0]):  # the truth passed through each box (within tolerance)
         assert any(in_box(p, goal, BOX_M + TRUTH_TOLERANCE_M) for p in truth)
+    assert results["runtime"][0] == 0 and results["sim"][0] == 0
+
+
+def upload_items(gcs: Gcs, items: list[tuple[int, int, float, float, float, float]]) -> int:
+    """(frame, command, param1, param2, east_m, north_m) rows; returns the MISSION_ACK type."""
+    gcs.mav.mission_count_send(1, 1, len(items), 0)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        for msg in gcs.pump():
+            if msg.get_type() == "MISSION_REQUEST_INT" and msg.mission_type == 0:
+                frame, command, p1, p2, x, y = items[msg.seq]
+                lat, lon = to_e7(x, y) if frame == 3 else (0, 0)
+                gcs.mav.mission_item_int_send(
+                    1, 1, msg.seq, frame, command, int(msg.seq == 0), 1, p1, p2, 0, 0,
+                    lat, lon, 0, 0,
+                )  # fmt: skip
+            elif msg.get_type() == "MISSION_ACK" and msg.mission_type == 0:
+                return int(msg.type)
+    raise AssertionError("upload did not finish")
+
+
+def test_do_jump_repeats_a_loop_the_right_number_of_times(p_controller_onnx: Path) -> None:
+    """WP0, WP1, DO_JUMP to 0 twice, WP3: the loop is driven three times, then WP3."""
+    jump = mavlink2.MAV_CMD_DO_JUMP
+    mission = [(3, 16, 0, 0, 1.0, 0.0), (3, 16, 0, 0, 1.0, 1.2), (2, jump, 0, 2, 0, 0),
+               (3, 16, 0, 0, 0.0, 1.0)]  # fmt: skip
+    with stack(p_controller_onnx, ("--map", "2")) as (gcs, results):
+        ready(gcs)
+        assert upload_items(gcs, mission) == mavlink2.MAV_MISSION_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, RoverMode.AUTO) == 0
+        gcs.wait(
+            "MISSION_CURRENT",
+            lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE,
+            timeout_s=90,
+        )
+    reached = [m.seq for m in gcs.seen if m.get_type() == "MISSION_ITEM_REACHED"]
+    assert reached == [0, 1, 0, 1, 0, 1, 3]
     assert results["runtime"][0] == 0 and results["sim"][0] == 0

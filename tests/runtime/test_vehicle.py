@@ -249,3 +249,32 @@ def test_streams_keep_their_nominal_rates_whatever_the_polling_period() -> None:
         out += v.poll(now)
     assert len(of(out, "GLOBAL_POSITION_INT")) == 80
     assert len(of(out, "HEARTBEAT")) == 20
+
+
+def test_a_hold_time_stops_the_wheels_and_change_speed_reaches_the_guidance() -> None:
+    from runtime.cli import capped
+
+    v = RoverVehicle()
+    v.update(state(), 0.0)
+    lat, lon, _ = DEFAULT_ORIGIN.from_enu(2.0, 0.0)
+    items = [
+        mavlink2.MAVLink_mission_item_int_message(1, 1, 0, 2, 178, 0, 1, 1, 0.1, -1, 0, 0, 0, 0, 0),
+        mavlink2.MAVLink_mission_item_int_message(
+            1, 1, 1, 3, 16, 0, 1, 1.5, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 0
+        ),
+    ]
+    out = v.handle(wire(mavlink2.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    for msg in items:
+        out = v.handle(wire(msg), 0.0)
+    assert of(out, "MISSION_ACK")[0].type == 0
+    v.handle(cmd(400, 1), 0.0)
+    v.handle(cmd(176, 1, 10), 0.0)
+    g = v.guidance(0.0)
+    assert g is not None and g.speed_cap_m_s == pytest.approx(0.1)
+    v.update(state(2.0, 0.0, t=1.0), 1.0)  # reached: holds 1.5 s, wheels stopped
+    assert v.guidance(1.0) is None and v.mode == 10
+    out = v.update(state(2.0, 0.0, t=2.5), 2.5)
+    assert v.mode == 4 and "Mission complete" in [m.text for m in of(out, "STATUSTEXT")]
+    # the cap: the faster wheel at cap / radius, the other scaled with it (the same arc)
+    assert capped((2.0, 1.0), 0.1, 0.1) == pytest.approx((1.0, 0.5))
+    assert capped((-0.5, 0.4), 0.1, 0.1) == (-0.5, 0.4) and capped((2.0, 2.0), None, 0.1) == (2, 2)
