@@ -16,22 +16,30 @@ pure: plain Python floats, no clock (``now`` is passed in), no I/O, deterministi
   rate is removed first; forward acceleration is not (it is brief, and the gate and the time
   constant bound its effect to a fraction of a degree). Tilt is observable from gravity
   alone, so it needs no covariance and no replay.
-- *Planar motion* (plus height): an extended Kalman filter on ``[x, y, z, yaw, v, b]``: ENU
-  position, heading, forward speed and the z gyro's bias. It is propagated with the yaw rate
+- *Planar motion* (plus height): an extended Kalman filter on ``[x, y, z, yaw, v, b, s]``: ENU
+  position, heading, forward (ground) speed, the z gyro's bias and the wheels' slip, the rim
+  speed the encoders report beyond the ground speed. It is propagated with the yaw rate
   from the gyro through the tilt (``yaw' = (q sin(roll) + (r - b) cos(roll)) / cos(pitch)``)
   and the forward speed along the body's x axis (``x' = v cos(yaw) cos(pitch)``, ...,
   ``z' = -v sin(pitch)``; pitch is positive nose down, as PyBullet's Euler angles). Its
-  measurements are the encoders' mean wheel speed x wheel radius for ``v`` (noise: the
-  quantization plus a slip allowance of ``wheel_slip_fraction`` of the speed), the fix for
+  measurements are the encoders' mean wheel speed x wheel radius for ``v + s`` (noise: the
+  quantization plus a fast-slip allowance of ``wheel_slip_fraction`` of the speed), the fix for
   ``x, y`` and ``z`` (gated by the Mahalanobis distance of the innovation against chi-square
   thresholds) and the heading sensor for ``yaw`` (innovation wrapped, gated the same way).
   The gyro bias is observable from fixes or headings while the rover moves, so the filter
   learns it and dead-reckons on the corrected rate when fixes stop.
 
+**Slip.** ``s`` is a Gauss-Markov process (``wheel_slip_random_walk_m_s_sqrt_s``, fading with
+``wheel_slip_time_constant_s``): the fixes tell it from the encoders, so a rover that bogs down
+with its wheels spinning is seen to stop (the speed falls under the stall clock's 2 cm/s about
+1.4 s after it stopped, with 10 Hz RTK fixes), and a persistent error such as sinkage's shorter
+rolling radius is learned; without fixes it fades and dead reckoning trusts the encoders again.
+The price is the fixes' noise in the speed (about 8 mm/s RMS against 4 mm/s on the encoders
+alone). Sparse fixes cannot observe it; the profiles then pin it near zero
+(``sim_vehicle.profiles``).
+
 Body velocity is ``(v, 0, 0)``: skid-steer lateral slip is not modelled (it is a random walk
-of the position, ``position_random_walk_m_sqrt_s``), nor is the wheels' effective rolling radius
-(sinkage on soft ground scales the encoders' speed; that error goes straight into dead
-reckoning, and fixes absorb it).
+of the position, ``position_random_walk_m_sqrt_s``).
 
 **Latency.** A fix is valid at ``t_m`` but arrives later. The filter keeps ``history_s`` of
 steps (time, inputs, the measurements accepted there, the posterior state and covariance); a
@@ -42,14 +50,14 @@ take the same path, so any sensor may be stamped before the latest IMU sample. T
 state is the newest step's mean carried forward to ``now`` (at most ``max_reading_age_s``) on
 its inputs, so its ``time_s`` is the caller's clock.
 
-**Cost.** A step is a 6x6 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
+**Cost.** A step is a 7x7 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
 The history is capped at ``max_history_steps``, which bounds the worst call. It runs ten to
 twenty times per 0.1 s control period, onboard and in the training env, so the arithmetic is
 written for CPython, where numpy's per-call overhead on 6x6 arrays costs more than the
-arithmetic: the state is a list of six floats and the covariance, symmetric, a list of its 21
+arithmetic: the state is a list of seven floats and the covariance, symmetric, a list of its 28
 upper-triangle entries (row by row, ``_IJ``); the propagation ``F P F' + Q`` is written out for
-the Jacobian's eight non-zero off-diagonal entries, and an update is one scalar component at a
-time in closed form (``_update_component``). ``benchmarks/estimator_cost.py`` measures it: on a
+the Jacobian's nine entries off the identity, and an update is one scalar observation at a time
+in closed form (``_update_component``). ``benchmarks/estimator_cost.py`` measures it: on a
 2-core x86 machine about 25 us per reading and 0.4 ms per control period at the 99th
 percentile (a fix's replay included), against 70 us and 1.2 ms with 6x6 numpy arrays.
 
@@ -94,8 +102,11 @@ from protocols.sensors import SensorReading
 from protocols.state import Vec3, Vec4, VehicleState, wrap_angle
 
 # State indices.
-_X, _Y, _Z, _YAW, _V, _B = range(6)
-_N = 6
+_X, _Y, _Z, _YAW, _V, _B, _S = range(7)
+_N = 7
+_WHEELS = -1
+"""The index of the encoders' measurement in a :data:`_Measurement`: not one state component
+but the wheels' rim speed, ``v + s``."""
 _EPS_S = 1e-9
 """Two times this close are the same instant (fixes stamped on IMU ticks, up to rounding)."""
 _YAW_UNKNOWN_STD_RAD = 1.0
@@ -110,9 +121,9 @@ _TWO_PI = 2.0 * math.pi
 without a call): ``(a + _PI) % _TWO_PI - _PI``."""
 
 _Mean = list[float]
-"""The state ``[x, y, z, yaw, v, b]``; not changed in place once stored (steps share them)."""
+"""The state ``[x, y, z, yaw, v, b, s]``; not changed in place once stored (steps share them)."""
 _Cov = list[float]
-"""The covariance's upper triangle, row by row (``p[_IJ[i][j]]`` is entry i, j, 21 entries);
+"""The covariance's upper triangle, row by row (``p[_IJ[i][j]]`` is entry i, j, 28 entries);
 not changed in place once stored, as a :data:`_Mean`."""
 _IJ = tuple(
     tuple(min(i, j) * _N - min(i, j) * (min(i, j) - 1) // 2 + abs(j - i) for j in range(_N))
@@ -125,6 +136,7 @@ _COLUMN = tuple(operator.itemgetter(*_IJ[i]) for i in range(_N))
 """``_COLUMN[i](p)``: column i of the covariance as a tuple."""
 _PXX, _PXY, _PYY = _IJ[_X][_X], _IJ[_X][_Y], _IJ[_Y][_Y]
 _PYAW, _PYB, _PVV, _PBB = _IJ[_YAW][_YAW], _IJ[_YAW][_B], _IJ[_V][_V], _IJ[_B][_B]
+_PVS, _PSS = _IJ[_V][_S], _IJ[_S][_S]
 
 
 @dataclass(frozen=True)
@@ -154,7 +166,16 @@ class EstimatorSettings:
     # --- encoders ---
     encoder_speed_std_rad_s: float = 0.05  # 4096 counts/rev differenced at 100 Hz:
     # a 0.15 rad/s step, / sqrt(12)
-    wheel_slip_fraction: float = 0.05  # slip allowance: ground speed within ~5 % of wheel speed
+    wheel_slip_fraction: float = 0.05  # fast slip: ground speed within ~5 % of wheel speed
+    # over a sample (bumps, a wheel lifting); what persists is the slip state below
+    wheel_slip_random_walk_m_s_sqrt_s: float = 0.02  # persistent slip, learned from the fixes:
+    # a rover bogging down spins its wheels at 0.05-0.2 m/s rim speed while it stops; with
+    # 10 Hz RTK fixes this finds a 0.08 m/s spin in ~1.4 s (the speed error in normal driving
+    # doubles, to ~9 mm/s). Sparse fixes cannot observe it: Profile.estimator_settings
+    # lowers it there
+    wheel_slip_time_constant_s: float = 10.0  # slip fades back to none over this without fixes
+    # (dead reckoning then trusts the encoders again); its stationary spread is
+    # random walk x sqrt(time constant / 2): 0.045 m/s
     encoder_yaw_rate_fraction: float = 0.5  # skid-steer turns at 50-100 % of r dw / track
     # --- yaw rate without a gyro ---
     gyro_hold_s: float = 0.05  # a gyro sample stands for the yaw rate this long (5 samples)
@@ -242,7 +263,8 @@ class EstimatorHealth:
 
 
 _Measurement = tuple[tuple[int, ...], tuple[float, ...], tuple[float, ...]]
-"""(state indices, values, variances) of a direct observation of state components."""
+"""(state indices, values, variances) of a direct observation of state components, or of the
+wheels' rim speed (the one index :data:`_WHEELS`)."""
 
 
 class _Step:
@@ -307,6 +329,8 @@ class Estimator:
         self._q_gyro = s.gyro_noise_rad_s_sqrt_hz**2
         self._q_v = s.speed_random_walk_m_s_sqrt_s**2
         self._q_b = s.gyro_bias_random_walk_rad_s_sqrt_s**2
+        self._q_s = s.wheel_slip_random_walk_m_s_sqrt_s**2
+        self._slip_rate = 1.0 / s.wheel_slip_time_constant_s
         self._enc_var = (0.5 * s.wheel_radius_m * s.encoder_speed_std_rad_s) ** 2
         self._max_future_s = s.max_future_s
         self._tilt_bias_tc2 = s.tilt_time_constant_s * s.tilt_bias_time_constant_s
@@ -433,6 +457,7 @@ class Estimator:
             math.pi**2,
             s.initial_speed_std_m_s**2,
             s.gyro_bias_std_rad_s**2,
+            self._q_s * s.wheel_slip_time_constant_s / 2,  # the slip's stationary spread
         ]
         self._roll = self._pitch = 0.0
         self._tilt_known = False
@@ -445,7 +470,7 @@ class Estimator:
             if not at.is_finite():
                 raise ValueError(f"estimator reset state must be finite, got {at!r}")
             x = [float(v) for v in at.position_m]
-            x += [wrap_angle(float(at.yaw_rad)), float(at.velocity_body_m_s[0]), 0.0]
+            x += [wrap_angle(float(at.yaw_rad)), float(at.velocity_body_m_s[0]), 0.0, 0.0]
             diag[:5] = [s.reset_position_std_m**2] * 3 + [s.reset_yaw_std_rad**2, 0.05**2]
             self._roll, self._pitch, self._tilt_known = at.roll_rad, at.pitch_rad, True
             self._wheels = at.wheel_speeds_rad_s
@@ -625,7 +650,7 @@ class Estimator:
         var += (s.wheel_slip_fraction * speed) ** 2
         if not self._started:
             self._start(t)
-        spec: _Measurement = ((_V,), (speed,), (var,))
+        spec: _Measurement = ((_WHEELS,), (speed,), (var,))
         head = self._steps[-1]
         if abs(head.t - t) <= _EPS_S:  # with the IMU sample, at the head: nothing to replay
             out = self._correct(head.x, head.p, spec, None)
@@ -760,8 +785,7 @@ class Estimator:
         held = self._gyro_input(self._gyro) if self._gyro is not None else (0.0, 0.0, 0.0, 0.0)
         return (held[0], held[1], held[2], s.held_yaw_rate_std_rad_s**2)
 
-    @staticmethod
-    def _mean(x: _Mean, dt: float, step: _Step, heading_known: bool) -> _Mean:
+    def _mean(self, x: _Mean, dt: float, step: _Step, heading_known: bool) -> _Mean:
         """The motion model's mean over ``dt`` with ``step``'s inputs (midpoint heading); with
         the heading unknown the rover is not moved: it went somewhere within ``v dt``.
         (:meth:`_propagate` computes the same mean, inline.)"""
@@ -776,17 +800,19 @@ class Estimator:
             wrap_angle(x[_YAW] + rate * dt),
             x[_V],
             x[_B],
+            x[_S] * math.exp(-dt * self._slip_rate),
         ]
 
     def _propagate(self, x: _Mean, p: _Cov, dt: float, step: _Step) -> tuple[_Mean, _Cov]:
         """Mean and covariance over ``dt`` with ``step``'s inputs: ``F P F' + Q``.
 
-        The Jacobian ``F`` is the identity but for eight entries: the x and y rows' yaw, speed
-        and bias columns (``fx3 fx4 fx5``, ``fy3 fy4 fy5``), z's speed (``fz4``) and yaw's bias
-        (``f35``); rows v and b are the identity's. So ``M = F P`` differs from ``P`` only in
-        rows x, y, z, yaw, and ``F P F' = M F'`` from ``M`` only in columns x, y, z, yaw; both
-        are written out below for the upper triangle alone (the result is symmetric), about 80
-        multiply-adds instead of a 6x6 matrix product's 432.
+        The Jacobian ``F`` is the identity but for nine entries: the x and y rows' yaw, speed
+        and bias columns (``fx3 fx4 fx5``, ``fy3 fy4 fy5``), z's speed (``fz4``), yaw's bias
+        (``f35``) and the slip's decay (``f66``); rows v and b are the identity's. So
+        ``M = F P`` differs from ``P`` only in rows x, y, z, yaw and s, and ``F P F' = M F'``
+        from ``M`` only in columns x, y, z, yaw and s; both are written out below for the upper
+        triangle alone (the result is symmetric), about 100 multiply-adds instead of a 7x7
+        matrix product's 686.
         """
         b = x[_B]
         v = x[_V]
@@ -796,6 +822,7 @@ class Estimator:
         c_pitch, s_pitch = step.cos_pitch, step.sin_pitch
         known = p[_PYAW] <= _YAW_UNKNOWN_VAR
         vdt = v * dt * c_pitch if known else 0.0
+        f66 = math.exp(-dt * self._slip_rate)
         # The mean, as _mean: with the heading unknown the rover is not moved.
         xn = [
             x[_X] + vdt * c_yaw,
@@ -804,6 +831,7 @@ class Estimator:
             (x[_YAW] + rate * dt + _PI) % _TWO_PI - _PI,  # wrap_angle
             v,
             b,
+            x[_S] * f66,
         ]
         g = step.gain
         # With the heading unknown the displacement's direction is too: a random walk of
@@ -818,32 +846,38 @@ class Estimator:
         fy5 = -0.5 * vdt * dt * g * c_yaw
         fz4 = -dt * s_pitch
         f35 = -g * dt
-        (p00, p01, p02, p03, p04, p05,
-              p11, p12, p13, p14, p15,
-                   p22, p23, p24, p25,
-                        p33, p34, p35,
-                             p44, p45,
-                                  p55) = p  # fmt: skip
-        # M = F P, rows x, y, z, yaw (the columns M F' reads: from the row's own index on).
+        (p00, p01, p02, p03, p04, p05, p06,
+              p11, p12, p13, p14, p15, p16,
+                   p22, p23, p24, p25, p26,
+                        p33, p34, p35, p36,
+                             p44, p45, p46,
+                                  p55, p56,
+                                       p66) = p  # fmt: skip
+        # M = F P, rows x, y, z, yaw (the columns M F' reads: from the row's own index on);
+        # row s is f66 x P's, folded into the last column below.
         m00 = p00 + fx3 * p03 + fx4 * p04 + fx5 * p05
         m01 = p01 + fx3 * p13 + fx4 * p14 + fx5 * p15
         m02 = p02 + fx3 * p23 + fx4 * p24 + fx5 * p25
         m03 = p03 + fx3 * p33 + fx4 * p34 + fx5 * p35
         m04 = p04 + fx3 * p34 + fx4 * p44 + fx5 * p45
         m05 = p05 + fx3 * p35 + fx4 * p45 + fx5 * p55
+        m06 = p06 + fx3 * p36 + fx4 * p46 + fx5 * p56
         m11 = p11 + fy3 * p13 + fy4 * p14 + fy5 * p15
         m12 = p12 + fy3 * p23 + fy4 * p24 + fy5 * p25
         m13 = p13 + fy3 * p33 + fy4 * p34 + fy5 * p35
         m14 = p14 + fy3 * p34 + fy4 * p44 + fy5 * p45
         m15 = p15 + fy3 * p35 + fy4 * p45 + fy5 * p55
+        m16 = p16 + fy3 * p36 + fy4 * p46 + fy5 * p56
         m22 = p22 + fz4 * p24
         m23 = p23 + fz4 * p34
         m24 = p24 + fz4 * p44
         m25 = p25 + fz4 * p45
+        m26 = p26 + fz4 * p46
         m33 = p33 + f35 * p35
         m34 = p34 + f35 * p45
         m35 = p35 + f35 * p55
-        # M F' + Q: columns x, y, z, yaw change; columns v and b are M's (rows v, b: P's).
+        m36 = p36 + f35 * p56
+        # M F' + Q: columns x, y, z, yaw and s change; columns v and b are M's (rows v, b: P's).
         n33 = m33 + f35 * m35 + g * g * self._q_gyro * dt + step.rate_var * dt
         pn = [
             m00 + fx3 * m03 + fx4 * m04 + fx5 * m05 + q_pos * dt,
@@ -852,21 +886,28 @@ class Estimator:
             m03 + f35 * m05,
             m04,
             m05,
+            m06 * f66,
             m11 + fy3 * m13 + fy4 * m14 + fy5 * m15 + q_pos * dt,
             m12 + fz4 * m14,
             m13 + f35 * m15,
             m14,
             m15,
+            m16 * f66,
             m22 + fz4 * m24 + self._q_z * dt,
             m23 + f35 * m25,
             m24,
             m25,
+            m26 * f66,
             n33,
             m34,
             m35,
+            m36 * f66,
             p44 + self._q_v * dt,
             p45,
+            p46 * f66,
             p55 + self._q_b * dt,
+            p56 * f66,
+            p66 * f66 * f66 + self._q_s * dt,
         ]
         # An unknown heading is unknown, not more: keep its variance at most pi^2.
         if n33 > math.pi**2:
@@ -879,24 +920,33 @@ class Estimator:
     def _correct(
         self, x: _Mean, p: _Cov, meas: _Measurement, gate: float | None
     ) -> tuple[_Mean, _Cov] | None:
-        """Kalman update with a direct observation; None when gated out.
+        """Kalman update with a direct observation (or the wheels' ``v + s``); None when gated
+        out.
 
         The gate reads the joint Mahalanobis distance; the update then takes the components one
         at a time (the same result for a diagonal noise, without matrix inverses). Each is in
-        Joseph form, ``(I - k e_i') P (I - k e_i')' + r k k'``, right for any gain, so the gain
+        Joseph form, ``(I - k h') P (I - k h')' + r k k'``, right for any gain, so the gain
         may leave the heading and the bias alone while the heading is unknown.
         """
         idx, values, variances = meas
-        if len(idx) == 1:  # the usual case: speed, height or heading
+        if len(idx) == 1:  # the usual case: wheels, height or heading
             i = idx[0]
-            innovation = values[0] - x[i]
-            if i == _YAW:
-                innovation = wrap_angle(innovation)
-            d2 = innovation * innovation / (p[_IJ[i][i]] + variances[0])
+            if i == _WHEELS:
+                cv, cs = _COLUMN[_V](p), _COLUMN[_S](p)
+                col = tuple(a + b for a, b in zip(cv, cs, strict=True))
+                innovation = values[0] - x[_V] - x[_S]
+                s = col[_V] + col[_S] + variances[0]
+            else:
+                col = _COLUMN[i](p)
+                innovation = values[0] - x[i]
+                if i == _YAW:
+                    innovation = wrap_angle(innovation)
+                s = col[i] + variances[0]
+            d2 = innovation * innovation / s
             if not math.isfinite(d2) or (gate is not None and d2 > gate):
                 return None
             steer = i == _YAW or p[_PYAW] <= _YAW_UNKNOWN_VAR
-            x, p = self._update_component(x, p, i, innovation, variances[0], steer)
+            x, p = self._update_component(x, p, col, s, innovation, steer)
             x[_YAW] = (x[_YAW] + _PI) % _TWO_PI - _PI  # wrap_angle
             return x, p
         nu = [values[j] - x[i] for j, i in enumerate(idx)]
@@ -918,34 +968,38 @@ class Estimator:
             innovation = values[j] - x[i]
             if i == _YAW:
                 innovation = wrap_angle(innovation)
-            x, p = self._update_component(x, p, i, innovation, variances[j], free or i == _YAW)
+            col = _COLUMN[i](p)
+            x, p = self._update_component(
+                x, p, col, col[i] + variances[j], innovation, free or i == _YAW
+            )
         x[_YAW] = wrap_angle(x[_YAW])
         return x, p
 
     @staticmethod
     def _update_component(
-        x: _Mean, p: _Cov, i: int, innovation: float, var: float, steer_heading: bool
+        x: _Mean, p: _Cov, c: tuple[float, ...], s: float, innovation: float, steer_heading: bool
     ) -> tuple[_Mean, _Cov]:
-        """One scalar update of component ``i`` (see :meth:`_correct`); without
-        ``steer_heading`` the gain leaves the heading and the gyro bias alone.
+        """One scalar update (see :meth:`_correct`): ``c = P h`` and ``s = h' P h + var`` for
+        the observation ``h'x``; without ``steer_heading`` the gain leaves the heading and the
+        gyro bias alone.
 
-        With ``c = P e_i``, ``s = c_i + var`` and ``g = c / s``, the Joseph form's entry (a, b)
-        is ``P_ab - k_a c_b - c_a k_b + s k_a k_b``: ``P_ab - c_a g_b`` where the gain ``k``
-        is ``g``, and the same where only one of ``k_a``, ``k_b`` is clipped to zero; where
-        both are (the yaw and bias block, heading unknown) it is ``P_ab``. So it is computed in
-        that closed form, entry by entry on the upper triangle (a loop over the 21 entries
-        costs three times as much in CPython).
+        With ``g = c / s``, the Joseph form's entry (a, b) is
+        ``P_ab - k_a c_b - c_a k_b + s k_a k_b``: ``P_ab - c_a g_b`` where the gain ``k`` is
+        ``g``, and the same where only one of ``k_a``, ``k_b`` is clipped to zero; where both
+        are (the yaw and bias block, heading unknown) it is ``P_ab``. So it is computed in that
+        closed form, entry by entry on the upper triangle (a loop over the 28 entries costs
+        three times as much in CPython).
         """
-        c0, c1, c2, c3, c4, c5 = col = _COLUMN[i](p)
-        s = col[i] + var
-        g0, g1, g2, g3, g4, g5 = c0 / s, c1 / s, c2 / s, c3 / s, c4 / s, c5 / s
-        x0, x1, x2, x3, x4, x5 = x
-        (p00, p01, p02, p03, p04, p05,
-              p11, p12, p13, p14, p15,
-                   p22, p23, p24, p25,
-                        p33, p34, p35,
-                             p44, p45,
-                                  p55) = p  # fmt: skip
+        c0, c1, c2, c3, c4, c5, c6 = c
+        g0, g1, g2, g3, g4, g5, g6 = c0 / s, c1 / s, c2 / s, c3 / s, c4 / s, c5 / s, c6 / s
+        x0, x1, x2, x3, x4, x5, x6 = x
+        (p00, p01, p02, p03, p04, p05, p06,
+              p11, p12, p13, p14, p15, p16,
+                   p22, p23, p24, p25, p26,
+                        p33, p34, p35, p36,
+                             p44, p45, p46,
+                                  p55, p56,
+                                       p66) = p  # fmt: skip
         pn = [
             p00 - c0 * g0,
             p01 - c0 * g1,
@@ -953,21 +1007,28 @@ class Estimator:
             p03 - c0 * g3,
             p04 - c0 * g4,
             p05 - c0 * g5,
+            p06 - c0 * g6,
             p11 - c1 * g1,
             p12 - c1 * g2,
             p13 - c1 * g3,
             p14 - c1 * g4,
             p15 - c1 * g5,
+            p16 - c1 * g6,
             p22 - c2 * g2,
             p23 - c2 * g3,
             p24 - c2 * g4,
             p25 - c2 * g5,
+            p26 - c2 * g6,
             p33 - c3 * g3,
             p34 - c3 * g4,
             p35 - c3 * g5,
+            p36 - c3 * g6,
             p44 - c4 * g4,
             p45 - c4 * g5,
+            p46 - c4 * g6,
             p55 - c5 * g5,
+            p56 - c5 * g6,
+            p66 - c6 * g6,
         ]
         if not steer_heading:
             pn[_PYAW], pn[_PYB], pn[_PBB] = p33, p35, p55
@@ -979,6 +1040,7 @@ class Estimator:
             x3 + g3 * innovation,
             x4 + g4 * innovation,
             x5 + g5 * innovation,
+            x6 + g6 * innovation,
         ], pn
 
     def _advance(self, t: float, rate_input: tuple[float, float, float, float]) -> None:

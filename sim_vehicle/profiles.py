@@ -166,6 +166,14 @@ def _jsonable(data: object) -> Any:
     return json.loads(json.dumps(data))
 
 
+SLIP_FIX_RATE_HZ = 1.0
+"""The slowest fix stream the estimator learns the wheels' slip from (see
+:meth:`Profile.estimator_settings`)."""
+PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S = 1e-3
+"""The slip state's random walk below that rate: a stationary spread of 2 mm/s (7 cm over a
+30 s dead-reckoning leg), the encoders' own error class."""
+
+
 @dataclass(frozen=True)
 class Profile:
     """A named world: the sensor suite (``None``: the runtime gets the exact state), the motor
@@ -264,18 +272,29 @@ class Profile:
 
     def estimator_settings(self) -> EstimatorSettings | None:
         """What the rover's onboard estimator is configured with for this world (``None``: the
-        exact state, no estimator): its gravity, whether a fix is expected and how long a gap
-        between fixes is normal. Perturbations of the sensors' noise are not told to it (a
-        rover does not know its sensors got worse); a gravity perturbation is (it knows where
-        it drives)."""
+        exact state, no estimator): its gravity, whether a fix is expected, how long a gap
+        between fixes is normal, and whether the fixes come often enough to learn the wheels'
+        slip from (a fix stream of ``SLIP_FIX_RATE_HZ`` or more; with sparser fixes the slip
+        is unobservable between them, and a slip state left free would only grow the
+        covariance past the failsafe's bound, so it is pinned near zero and dead reckoning
+        trusts the encoders). Perturbations of the sensors' noise are not told to it (a rover
+        does not know its sensors got worse); a gravity perturbation is (it knows where it
+        drives)."""
         if self.sensors is None:
             return None
         fix = self.sensors.fix
-        gap_s = EstimatorSettings().max_fix_gap_s
+        default = EstimatorSettings()
+        gap_s = default.max_fix_gap_s
+        slip = default.wheel_slip_random_walk_m_s_sqrt_s
         if fix is not None:
             gap_s = max(gap_s, 2.5 / fix.rate_hz)  # two fixes missed in a row is a fault
+        if fix is None or fix.rate_hz < SLIP_FIX_RATE_HZ:
+            slip = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S
         return EstimatorSettings(
-            gravity_m_s2=self.gravity_m_s2, fix_expected=fix is not None, max_fix_gap_s=gap_s
+            gravity_m_s2=self.gravity_m_s2,
+            fix_expected=fix is not None,
+            max_fix_gap_s=gap_s,
+            wheel_slip_random_walk_m_s_sqrt_s=slip,
         )
 
     def to_dict(self) -> dict[str, Any]:

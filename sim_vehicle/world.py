@@ -16,6 +16,7 @@ physics, so a seed gives the same readings of the same truth.
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from typing import Any
 
 import numpy as np
@@ -28,6 +29,18 @@ from sim_vehicle.motors import MotorModel
 from sim_vehicle.sensors import SensorSuite, SensorSuiteSettings, specific_force_body_m_s2
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain
+
+CONFIGURABLE = (
+    "total_mass_kg",
+    "wheel_mass_kg",
+    "com_offset_m",
+    "max_wheel_torque_nm",
+    "motors",
+    "gravity_m_s2",
+    "wheel_friction",
+)
+"""The settings :meth:`CloverWorld.configure` may change between episodes: the world
+quantities of ``sim_vehicle.profiles``' perturbations."""
 
 # Joint order = wheel order of VehicleState: front-left, rear-left, front-right, rear-right.
 _WHEEL_SIGNS = ((1, 1), (-1, 1), (1, -1), (-1, -1))  # (forward, left) sign of each wheel centre
@@ -62,6 +75,12 @@ class CloverWorld:
         self._wheels = list(range(4))
         self._time_s = 0.0
         self._command = (0.0, 0.0)
+        self._readings: list[SensorReading] = []
+        self._set_models(sensors)
+        self.reset()
+
+    def _set_models(self, sensors: SensorSuiteSettings | None) -> None:
+        """The motor model, the centre-of-mass offset and the sensor suite of the settings."""
         s = self.settings
         self._motors = (
             None
@@ -74,8 +93,30 @@ class CloverWorld:
         if self._sensors is not None:
             period = self._sensors.sample_period_s or s.physics_dt_s
             self._sample_steps = max(1, round(period / s.physics_dt_s))
-        self._readings: list[SensorReading] = []
-        self.reset()
+
+    def configure(self, settings: SimSettings, sensors: SensorSuiteSettings | None) -> None:
+        """Between episodes, change what domain randomization draws (``CONFIGURABLE``: the
+        masses, the centre of mass, the motors' torque and model, gravity, the wheels'
+        friction) and the sensor suite; it takes effect at the next :meth:`reset`. Any other
+        setting (the robot's shape, the physics step, the terrain's friction) makes another
+        world and is refused (ValueError naming it). A change of mass or centre of mass
+        rebuilds the rover's body."""
+        old = self.settings
+        fixed = [
+            f.name
+            for f in fields(SimSettings)
+            if f.name not in CONFIGURABLE and getattr(settings, f.name) != getattr(old, f.name)
+        ]
+        if fixed:
+            raise ValueError(f"configure cannot change {', '.join(fixed)}: make a new world")
+        self.settings = settings
+        body = ("total_mass_kg", "wheel_mass_kg", "com_offset_m")
+        if any(getattr(settings, k) != getattr(old, k) for k in body):
+            self._client.removeBody(self._rover)
+            self._rover = self._make_rover()
+        self._client.setGravity(0, 0, -settings.gravity_m_s2)
+        self.set_wheel_friction(settings.wheel_friction)
+        self._set_models(sensors)
 
     # -- construction -------------------------------------------------------------------------
 

@@ -196,7 +196,8 @@ class PeriodicEval(BaseCallback):
         self.out = out
         maps = config.eval_maps or (config.env.map,)
         self.envs = [
-            CloverPpmcEnv(replace(config.env, map=m, wheel_friction_range=())) for m in maps
+            CloverPpmcEnv(replace(config.env, map=m, wheel_friction_range=(), randomize={}))
+            for m in maps
         ]
         self.next_at = config.eval_every_steps
         self.best = (-1.0, -math.inf)

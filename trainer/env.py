@@ -68,6 +68,20 @@ from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
 
 Waypoint = tuple[float, float]
+
+RANDOMIZABLE = (
+    "wheel_friction",
+    "mass_scale",
+    "com_offset_m",
+    "motor_strength",
+    "motor_lag_s",
+    "latency_s",
+    "sensor_noise_scale",
+    "gravity_m_s2",
+    "fix_outage_s",
+)
+"""The perturbation keys ``PpmcSettings.randomize`` draws from per episode
+(``sim_vehicle.profiles``); ``fix_outage_s``'s range is the outage's length."""
 FAILURES = ("roll_over", "excessive_turning", "left_map", "stuck", "missed_goal")
 """The fail criteria's names, as ``info["failure"]`` gives them."""
 
@@ -125,11 +139,15 @@ class PpmcSettings:
     # (the keys of ``ppmc-sim --perturb``).
     sim_profile: str = DEFAULT_PROFILE
     perturb: Mapping[str, PerturbationValue] = field(default_factory=dict)
+    # Domain randomization: perturbation key -> (low, high), one uniform draw per episode and
+    # key, applied over ``perturb`` (``RANDOMIZABLE``; the draws are in reset's info).
+    randomize: Mapping[str, tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         map_params(self.map)  # raises for an unknown map
         get_layout(self.layout)
         object.__setattr__(self, "perturb", dict(self.profile.perturbations))
+        self._check_randomize()
         nominal = SimSettings()
         for name in ("gravity_m_s2", "motors", "com_offset_m"):
             if getattr(self.physics, name) != getattr(nominal, name):
@@ -160,10 +178,62 @@ class PpmcSettings:
                 f"wheel_friction_range must be empty or (low, high) with 0 < low <= high, got {r}"
             )
 
+    def _check_randomize(self) -> None:
+        """Each key one of ``RANDOMIZABLE`` with finite low <= high whose ends the profile
+        accepts as perturbations; ValueError naming the first that is not."""
+        checked: dict[str, tuple[float, float]] = {}
+        for key, bounds in self.randomize.items():
+            if key not in RANDOMIZABLE:
+                raise ValueError(
+                    f"randomize: {key!r} is not randomizable; allowed: {', '.join(RANDOMIZABLE)}"
+                )
+            try:
+                low, high = (float(v) for v in bounds)
+            except (TypeError, ValueError):
+                raise ValueError(f"randomize.{key} must be [low, high], got {bounds!r}") from None
+            if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+                raise ValueError(f"randomize.{key} must be finite with low <= high, got {bounds!r}")
+            if key == "wheel_friction" and self.wheel_friction_range:
+                raise ValueError("randomize.wheel_friction and wheel_friction_range: set one")
+            for end in (low, high):
+                sample: PerturbationValue = end
+                if key == "com_offset_m":
+                    sample = (end, end)
+                elif key == "fix_outage_s":
+                    if end <= 0:
+                        raise ValueError(f"randomize.{key}: outage lengths must be > 0, got {end}")
+                    sample = (0.0, end)
+                try:
+                    self.profile.apply({key: sample})
+                except ValueError as e:
+                    raise ValueError(f"randomize.{key}: {e}") from None
+            checked[key] = (low, high)
+        object.__setattr__(self, "randomize", dict(sorted(checked.items())))
+
     @property
     def profile(self) -> Profile:
         """The named profile with the perturbations applied (ValueError naming a bad one)."""
         return get_profile(self.sim_profile).apply(self.perturb)
+
+    def draw_world(self, rng: np.random.Generator, time_limit_s: float) -> dict[str, Any]:
+        """One episode's draws of ``randomize``, in key order: ``com_offset_m`` draws x and y
+        each from the range; ``fix_outage_s`` draws a length, then a start that ends the
+        outage within ``time_limit_s`` (the first leg's budget); ``latency_s`` is rounded to
+        whole physics steps (the motor model delays by steps)."""
+        draws: dict[str, Any] = {}
+        for key, (low, high) in self.randomize.items():
+            if key == "com_offset_m":
+                draws[key] = (float(rng.uniform(low, high)), float(rng.uniform(low, high)))
+            elif key == "fix_outage_s":
+                length = float(rng.uniform(low, high))
+                start = float(rng.uniform(0.0, max(0.0, time_limit_s - length)))
+                draws[key] = (start, start + length)
+            elif key == "latency_s":
+                dt = self.physics.physics_dt_s
+                draws[key] = round(float(rng.uniform(low, high)) / dt) * dt
+            else:
+                draws[key] = float(rng.uniform(low, high))
+        return draws
 
     @classmethod
     def from_kwargs(cls, **kwargs: Any) -> PpmcSettings:
@@ -179,6 +249,8 @@ class PpmcSettings:
         for key in ("reach_box_m", "wheel_friction_range"):
             if key in kwargs:
                 kwargs[key] = tuple(float(v) for v in kwargs[key])
+        if isinstance(kwargs.get("randomize"), Mapping):
+            kwargs["randomize"] = {k: tuple(v) for k, v in kwargs["randomize"].items()}
         unknown = set(kwargs) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown PPMC setting(s): {', '.join(sorted(unknown))}")
@@ -190,6 +262,7 @@ class PpmcSettings:
         d["wheel_friction_range"] = list(self.wheel_friction_range)
         d["recovery"] = self.recovery.to_dict() if self.recovery else None
         d["perturb"] = {k: list(v) if isinstance(v, tuple) else v for k, v in self.perturb.items()}
+        d["randomize"] = {k: list(v) for k, v in self.randomize.items()}
         return d
 
 
@@ -308,6 +381,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._seen_stall.reset()
         if self._recovery:
             self._recovery.reset()
+        self.randomization: dict[str, Any] = {}
+        if s.randomize:
+            self.randomization = s.draw_world(rng, self.time_limit_s)
+            self._configure(self.profile.apply(self.randomization))
         if s.wheel_friction_range:
             low, high = s.wheel_friction_range
             self.world.set_wheel_friction(float(rng.uniform(low, high)))
@@ -319,7 +396,15 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._seen = self._sense()
         info = self._info()
         info["sensor_seed"] = sensor_seed
+        info["randomization"] = dict(self.randomization)
         return self._obs(), info
+
+    def _configure(self, profile: Profile) -> None:
+        """This episode's world: ``profile``'s physics, motors and sensors, and an onboard
+        estimator configured for it (its gravity: a rover knows where it drives)."""
+        self.world.configure(profile.sim_settings(self.settings.physics), profile.sensors)
+        estimator = profile.estimator_settings()
+        self._onboard = OnboardState(estimator) if estimator is not None else None
 
     def step(
         self, action: npt.NDArray[np.float32]

@@ -20,7 +20,7 @@ import pytest
 
 from protocols.estimator import Estimator, EstimatorSettings, Pose
 from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
-from protocols.state import VehicleState, wrap_angle
+from protocols.state import STALL_SPEED_M_S, VehicleState, wrap_angle
 
 DT_S = 0.01  # IMU and encoders at 100 Hz
 G = 9.81
@@ -213,9 +213,11 @@ def rmse(values: np.ndarray) -> float:
 @pytest.mark.parametrize(
     ("motion", "pos_bound_m", "yaw_bound_deg"),
     [
-        # Measured (seed 0): straight 7.0 mm / 0.08 deg, circle 6.9 mm / 0.08 deg, S-curve
-        # 6.9 mm / 0.08 deg, stop-and-go 6.9 mm / 0.10 deg (the fixes' 1.5 cm averaged down).
-        # Bounds ~2x the measured: RTK-class 5 cm and 1 deg would pass a filter 5x worse.
+        # Measured (seed 0): straight 9.5 mm / 0.08 deg, circle 10.0 mm / 0.08 deg, S-curve
+        # 10.0 mm / 0.08 deg, stop-and-go 9.4 mm / 0.09 deg (the fixes' 1.5 cm averaged down;
+        # the slip state, free to follow them, leaves more of their noise than the encoders
+        # alone: 7 mm). Bounds ~1.5x the measured: RTK-class 5 cm and 1 deg would pass a
+        # filter 5x worse.
         (straight, 0.015, 0.2),
         (circle, 0.015, 0.2),
         (s_curve, 0.015, 0.2),
@@ -257,12 +259,12 @@ def test_velocities_and_rates_follow_the_truth() -> None:
         for k, s in enumerate(states)
         if k >= k0
     ]
-    # Measured: speed 3.8 mm/s (encoder quantization, slip, the 0.5 % radius error), yaw rate
-    # 5.1 mrad/s (the gyro's own per-sample noise, 5 mrad/s), world velocity 3.8 mm/s; bounds
-    # ~1.6-2x.
-    assert rmse(np.array(v_err)) < 0.006
+    # Measured: speed 8.2 mm/s (encoder quantization and slip, the 0.5 % radius error, and the
+    # fixes' noise through the slip state; 3.8 mm/s without it), yaw rate 5.1 mrad/s (the
+    # gyro's own per-sample noise, 5 mrad/s), world velocity 8.2 mm/s; bounds ~1.5-2x.
+    assert rmse(np.array(v_err)) < 0.012
     assert rmse(np.array(w_err)) < 0.01
-    assert rmse(np.array(world)) < 0.006
+    assert rmse(np.array(world)) < 0.012
     last = states[-1]
     assert last.wheel_torques_nm == (1.0, 1.0, 1.0, 1.0)
     assert last.velocity_body_m_s[1:] == (0.0, 0.0)
@@ -395,7 +397,7 @@ def test_a_30_s_outage_drifts_under_2_percent_and_recovers(heading: bool) -> Non
     driven = float(np.sum(truth.v[k_start:k_end]) * DT_S)
     drift = math.hypot(states[k_end].position_m[0] - truth.x[k_end],
                        states[k_end].position_m[1] - truth.y[k_end])  # fmt: skip
-    # Measured: 2.4 cm (with heading) and 5.5 cm (without) over 6.0 m, 0.40 % and 0.91 %.
+    # Measured: 5.3 cm (with heading) and 5.6 cm (without) over 6.0 m, 0.88 % and 0.93 %.
     # Bound: the brief's 2 % (2.2x the worse).
     assert drift < 0.02 * driven, (drift, driven)
     # The covariance grew through the outage, and says so.
@@ -403,7 +405,7 @@ def test_a_30_s_outage_drifts_under_2_percent_and_recovers(heading: bool) -> Non
     assert healths[28.0].reasons == ()  # 8 s without a fix: still usable
     assert "no_fix" in healths[49.99].reasons
     # The first fixes after it pass the grown gate (none rejected, no forced reset), and the
-    # error is back at the RTK level within 2 s. Measured after: 7.4 mm / 6.8 mm.
+    # error is back at the RTK level within 2 s. Measured after: 9.6 mm / 10.0 mm.
     counts = est.health.counts
     assert counts.get("fix_rejected", 0) == 0 and counts.get("fix_reset", 0) == 0
     pos, _ = errors(truth, states, start_s=52.0)
@@ -449,6 +451,114 @@ def test_without_the_gyro_the_wheels_carry_the_yaw_rate() -> None:
     assert float(np.max(pos)) < 0.04, float(np.max(pos))
     assert math.degrees(float(np.max(np.abs(yaw)))) < 4.0
     assert est.health.usable
+
+
+# --------------------------------------------------------------------------------- slip
+
+
+def bog_down(t: float) -> tuple[float, float]:
+    """Driving, then stuck from 10 s to 20 s (the wheels spin, see ``spinning``), then on."""
+    if 10.0 <= t < 20.0:
+        return 0.0, 0.0
+    return ramp(0.2, t if t < 10.0 else t - 20.0), 0.05
+
+
+def spinning(readings: list[SensorReading], rim_speed_m_s: float) -> list[SensorReading]:
+    """The readings with every wheel spinning at ``rim_speed_m_s`` (plus noise) while
+    ``bog_down``'s rover stands still."""
+    rng = np.random.default_rng(11)
+    w = rim_speed_m_s / RADIUS_M
+    out = []
+    for r in readings:
+        if 10.0 <= r.time_s < 20.0:
+            speeds = tuple(float(w + rng.normal(0, 0.05)) for _ in range(4))
+            r = replace(r, encoders=EncoderReading(r.time_s, speeds))  # type: ignore[arg-type]
+        out.append(r)
+    return out
+
+
+def test_wheels_spinning_on_the_spot_are_seen_as_stopped_from_the_fixes() -> None:
+    truth = make_truth(bog_down, 30.0)
+    readings = spinning(make_readings(truth, profile=Profile(heading=False)), 0.084)
+    _, states = run(readings)
+    speeds = [(float(truth.t[k]), s.velocity_body_m_s[0]) for k, s in enumerate(states)]
+    # Measured: the speed falls under the stall clock's 2 cm/s 1.35 s after the rover stopped
+    # (the encoders say 8.4 cm/s throughout) and stays at 0.9 cm/s on average after; the
+    # position follows the fixes (max error 3.9 cm). Without the slip state the speed stays at
+    # the encoders' 8.4 cm/s and the position runs 16 cm ahead. Bounds ~1.5x.
+    found = next(t for t, v in speeds if t >= 10.0 and abs(v) < STALL_SPEED_M_S) - 10.0
+    assert found < 2.0, found
+    still = [abs(v) for t, v in speeds if 12.0 <= t < 20.0]
+    assert float(np.mean(still)) < 0.015, float(np.mean(still))
+    pos, _ = errors(truth, states, start_s=5.0)
+    assert float(np.max(pos)) < 0.06, float(np.max(pos))
+    # Driving again, the slip it learned fades: the speed is back at the truth's.
+    back = [v - truth.v[k] for k, (t, v) in enumerate(speeds) if t >= 25.0]
+    assert rmse(np.array(back)) < 0.015
+
+
+def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:
+    """``_propagate`` and ``_correct`` (the covariance's upper triangle, written out) against
+    ``F P F' + Q`` with ``F`` from finite differences of ``_mean``, and the Joseph-form update
+    with numpy's matrices, for a random state and covariance."""
+    from protocols import estimator as module
+
+    est = Estimator()
+    rng = np.random.default_rng(5)
+    n = module._N
+    a = rng.normal(size=(n, n))
+    cov = a @ a.T * 0.01 + np.eye(n) * 0.001
+    cov[3, :] *= 0.1  # a known heading: position innovations steer it
+    cov[:, 3] *= 0.1
+    packed = [float(cov[i, j]) for i, j in module._UPPER]
+    x = [1.0, -2.0, 0.3, 0.7, 0.18, 0.004, 0.03]
+    step = module._Step(0.0, 0.01, 0.98, 0.2, 1e-4, math.cos(0.1), math.sin(0.1), x, packed)
+
+    def unpack(p: list[float]) -> np.ndarray:
+        m = np.zeros((n, n))
+        for k, (i, j) in enumerate(module._UPPER):
+            m[i, j] = m[j, i] = p[k]
+        return m
+
+    dt = 0.01
+    xn, pn = est._propagate(x, packed, dt, step)
+    np.testing.assert_allclose(xn, est._mean(x, dt, step, True), rtol=0, atol=1e-15)
+    jac = np.zeros((n, n))
+    for j in range(n):
+        h = 1e-7
+        up, down = list(x), list(x)
+        up[j] += h
+        down[j] -= h
+        jac[:, j] = (np.array(est._mean(up, dt, step, True))
+                     - np.array(est._mean(down, dt, step, True))) / (2 * h)  # fmt: skip
+    s = est.settings
+    q = np.diag([
+        s.position_random_walk_m_sqrt_s**2,
+        s.position_random_walk_m_sqrt_s**2,
+        s.height_random_walk_m_sqrt_s**2,
+        step.gain**2 * s.gyro_noise_rad_s_sqrt_hz**2 + step.rate_var,
+        s.speed_random_walk_m_s_sqrt_s**2,
+        s.gyro_bias_random_walk_rad_s_sqrt_s**2,
+        s.wheel_slip_random_walk_m_s_sqrt_s**2,
+    ]) * dt  # fmt: skip
+    np.testing.assert_allclose(unpack(pn), jac @ cov @ jac.T + q, rtol=0, atol=1e-9)
+    # The wheels' measurement observes v + s; a fix observes x and y, one at a time.
+    for meas, rows in (
+        (((module._WHEELS,), (0.15,), (1e-4,)), [[0, 0, 0, 0, 1, 0, 1]]),
+        (((module._X, module._Y), (1.1, -2.05), (2e-4, 2e-4)), [[1, 0, 0, 0, 0, 0, 0],
+                                                                [0, 1, 0, 0, 0, 0, 0]]),
+    ):  # fmt: skip
+        out = est._correct(x, packed, meas, None)
+        assert out is not None
+        mean, p = np.array(x), cov.copy()
+        for h_row, value, var in zip(rows, meas[1], meas[2], strict=True):
+            h = np.array(h_row, dtype=float)
+            gain = p @ h / (h @ p @ h + var)
+            mean = mean + gain * (value - h @ mean)
+            i_kh = np.eye(n) - np.outer(gain, h)
+            p = i_kh @ p @ i_kh.T + var * np.outer(gain, gain)
+        np.testing.assert_allclose(out[0], mean, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(unpack(out[1]), p, rtol=0, atol=1e-12)
 
 
 # --------------------------------------------------------------------------------- bad input

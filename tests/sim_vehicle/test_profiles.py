@@ -179,7 +179,11 @@ def test_ppmc_sitl_configures_the_runtime_for_the_profiles_rover() -> None:
     assert runtime_arguments(get_profile("field"), 0.5) == ["--start-yaw", "0.5"]
     lunar = runtime_arguments(get_profile("lunar"), -1.0)
     assert lunar[:3] == ["--start-yaw", "-1.0", "--estimator"]
-    assert set(lunar[3:]) == {"gravity_m_s2=1.62", "max_fix_gap_s=75.0"}
+    assert set(lunar[3:]) == {
+        "gravity_m_s2=1.62",
+        "max_fix_gap_s=75.0",
+        "wheel_slip_random_walk_m_s_sqrt_s=0.001",  # a fix every 30 s cannot observe slip
+    }
     moved = runtime_arguments(get_profile("field").apply({"gravity_m_s2": 3.7}), 0.0)
     assert "gravity_m_s2=3.7" in moved  # the rover knows its gravity; not its sensors' noise
     noisy = runtime_arguments(get_profile("field").apply({"sensor_noise_scale": 3.0}), 0.0)

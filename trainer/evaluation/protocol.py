@@ -141,6 +141,7 @@ def evaluation_settings(
         physics=SimSettings(),
         start_jitter_m=0.0,
         wheel_friction_range=(),
+        randomize={},
         stuck_time_s=stuck_time_s,
         sim_profile=sim_profile,
         perturb=dict(perturb),
