@@ -391,7 +391,7 @@ def run_sweep(settings: SweepSettings, out: Path, resume: bool, progress: bool) 
     if resume:
         if not tune.Tuner.can_restore(experiment):
             raise ValueError(f"--resume: no sweep to continue in {out}")
-        if json.loads(record.read_text()) != settings.to_dict():
+        if not record.is_file() or json.loads(record.read_text()) != settings.to_dict():
             raise ValueError(f"--resume: {out} holds another sweep (its sweep.json differs)")
     elif experiment.exists():
         raise ValueError(
