@@ -26,11 +26,12 @@ from ground_station.link import (
     result_name,
 )
 from ground_station.missions import (
+    ITEM_LISTS,
     format_table,
     goto_target,
+    list_items,
     local_mission,
     parse_local_points,
-    rally_items,
 )
 from ground_station.settings import DEFAULT_CONNECT, GcsSettings
 from ground_station.ui import Reporter, make_reporter
@@ -65,6 +66,7 @@ examples (one machine, runtime started with its default --gcs udpout:127.0.0.1:1
   ppmc-gcs download mission.waypoints
   ppmc-gcs goto 3,-2 && ppmc-gcs arm         # GUIDED: drive 3 m east, 2 m south of home
   ppmc-gcs rally upload rally.txt && ppmc-gcs mode RTL
+  ppmc-gcs fence upload fence.txt           # inclusion/exclusion zones, a return point
   ppmc-gcs --connect udpin:0.0.0.0:14551 --tlog flight.tlog watch
 
 exit status: 0 done; 1 refused by the vehicle or mission failed; 2 bad arguments or mission
@@ -259,20 +261,34 @@ def build_parser() -> argparse.ArgumentParser:
     goto.add_argument("--latlon", metavar="LAT,LON", help="the target in decimal degrees instead")
     _add_home(goto, argparse.SUPPRESS)
 
-    rally = sub.add_parser(
-        "rally",
-        help="rally points, where RTL goes: upload FILE | download [FILE] | clear",
-        description="The vehicle's rally points (mission type RALLY): RTL drives to the "
-        "nearest one, or home without any. Files are QGC WPL 110 with NAV_RALLY_POINT rows, "
-        "as MAVProxy's `rally save` writes them.",
-    )
-    rally_sub = rally.add_subparsers(dest="rally_command", required=True, metavar="ACTION")
-    rally_up = rally_sub.add_parser("upload", help="replace the rally points with FILE's")
-    rally_up.add_argument("file", type=Path, help="QGC WPL 110 file of NAV_RALLY_POINT rows")
-    rally_down = rally_sub.add_parser("download", help="print the rally points, or save them")
-    rally_down.add_argument("file", nargs="?", type=Path, help="write them here (WPL 110)")
-    _add_home(rally_down, argparse.SUPPRESS)
-    rally_sub.add_parser("clear", help="delete the rally points (RTL then goes home)")
+    lists = {
+        "rally": (
+            "rally points, where RTL goes: upload FILE | download [FILE] | clear",
+            "The vehicle's rally points (mission type RALLY): RTL drives to the nearest one, "
+            "or home without any. Files are QGC WPL 110 with NAV_RALLY_POINT rows, as "
+            "MAVProxy's `rally save` writes them.",
+            "RTL then goes home",
+        ),
+        "fence": (
+            "the geofence's zones: upload FILE | download [FILE] | clear",
+            "The vehicle's uploaded fence (mission type FENCE): inclusion and exclusion "
+            "polygons (NAV_FENCE_POLYGON_VERTEX_*, param1 the vertex count on every vertex), "
+            "circles (NAV_FENCE_CIRCLE_*, param1 the radius) and a return point, enforced with "
+            "its map and radius fence (FENCE_ENABLE, FENCE_ACTION). Files are QGC WPL 110, as "
+            "MAVProxy's `fence save` writes them.",
+            "the map and radius fence stay",
+        ),
+    }
+    for kind, (summary, description, after_clear) in lists.items():
+        label = ITEM_LISTS[kind][2]
+        kind_parser = sub.add_parser(kind, help=summary, description=description)
+        actions = kind_parser.add_subparsers(dest="list_command", required=True, metavar="ACTION")
+        up_list = actions.add_parser("upload", help=f"replace the {label} with FILE's")
+        up_list.add_argument("file", type=Path, help="QGC WPL 110 file")
+        down_list = actions.add_parser("download", help=f"print the {label}, or save them")
+        down_list.add_argument("file", nargs="?", type=Path, help="write them here (WPL 110)")
+        _add_home(down_list, argparse.SUPPRESS)
+        actions.add_parser("clear", help=f"delete the {label} ({after_clear})")
 
     watch = sub.add_parser(
         "watch",
@@ -373,10 +389,10 @@ def _mission_to_upload(args: argparse.Namespace) -> list[MissionItem]:
     return items
 
 
-def _rally_to_upload(path: Path) -> list[MissionItem]:
-    """The rally points of a WPL file, checked before any socket opens."""
+def _list_to_upload(path: Path, kind: str) -> list[MissionItem]:
+    """The rally points or fence items of a WPL file, checked before any socket opens."""
     try:
-        return rally_items(read_wpl(path), str(path))
+        return list_items(read_wpl(path), str(path), kind)
     except OSError as error:
         raise GcsError(f"cannot read {path}: {error.strerror or error}", EXIT_USAGE) from None
     except (ValueError, UnicodeDecodeError) as error:
@@ -515,37 +531,36 @@ def cmd_goto(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) ->
     return 0
 
 
-_RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
-
-
-def cmd_rally(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
+def cmd_list(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
+    """``rally`` and ``fence``: the mission protocol on their mission type."""
+    kind, action = args.command, args.list_command
+    mission_type, _, label = ITEM_LISTS[kind]
     link.connect()
-    action = args.rally_command
     if action == "download":
-        items = _download(link, reporter, mission_type=_RALLY)
+        items = _download(link, reporter, mission_type=mission_type)
         reporter.close()
         if args.file is None:
-            print(format_table(items, args.home) if items else "(no rally points)")
+            print(format_table(items, args.home) if items else f"(no {label})")
             return 0
         try:
             write_wpl(args.file, items)
         except OSError as error:
             raise GcsError(f"cannot write {args.file}: {error.strerror}", EXIT_USAGE) from None
-        print(f"downloaded {len(items)} rally points to {args.file}")
+        print(f"downloaded {len(items)} {label} to {args.file}")
         return 0
-    client = _client(link, _RALLY)
+    client = _client(link, mission_type)
     now = time.monotonic()
     if action == "upload":
         first = client.start_upload(args.items, now)
         result = link.run_transfer(
-            client, first, lambda done, total: reporter.transfer("rally", done, total)
+            client, first, lambda done, total: reporter.transfer(kind, done, total)
         )
     else:
         result = link.run_transfer(client, client.start_clear(now))
     reporter.close()
     if not result.ok:
         raise _transfer_failed(result, link)
-    print(f"uploaded {len(args.items)} rally points" if action == "upload" else "rally cleared")
+    print(f"uploaded {len(args.items)} {label}" if action == "upload" else f"{kind} cleared")
     return 0
 
 
@@ -595,7 +610,8 @@ _COMMANDS = {
     "mode": cmd_mode,
     "start": cmd_start,
     "goto": cmd_goto,
-    "rally": cmd_rally,
+    "rally": cmd_list,
+    "fence": cmd_list,
     "watch": cmd_watch,
 }
 
@@ -632,8 +648,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.target_deg = goto_target(args.point, args.latlon, args.home)
             except ValueError as error:
                 raise GcsError(str(error), EXIT_USAGE) from None
-        elif args.command == "rally" and args.rally_command == "upload":
-            args.items = _rally_to_upload(args.file)
+        elif args.command in ITEM_LISTS and args.list_command == "upload":
+            args.items = _list_to_upload(args.file, args.command)
         reporter = make_reporter(args.plain)
         try:
             with VehicleLink(settings) as link:

@@ -145,17 +145,45 @@ def goto_target(point: str | None, latlon: str | None, home: GeoOrigin) -> tuple
     return lat, lon
 
 
-def rally_items(items: Sequence[MissionItem], source: str) -> list[MissionItem]:
-    """A WPL file's rows as a RALLY list: every row a NAV_RALLY_POINT in a global frame (what
-    MAVProxy's ``rally save`` writes); ValueError naming the first row that is not."""
+ITEM_LISTS: dict[str, tuple[int, frozenset[int], str]] = {
+    "rally": (
+        mavlink2.MAV_MISSION_TYPE_RALLY,
+        frozenset({mavlink2.MAV_CMD_NAV_RALLY_POINT}),
+        "rally points",
+    ),
+    "fence": (
+        mavlink2.MAV_MISSION_TYPE_FENCE,
+        frozenset(
+            {
+                mavlink2.MAV_CMD_NAV_FENCE_RETURN_POINT,
+                mavlink2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                mavlink2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION,
+                mavlink2.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION,
+                mavlink2.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION,
+            }
+        ),
+        "fence items",
+    ),
+}
+"""The lists besides the mission: ``ppmc-gcs rally|fence``'s mission type, the commands a
+file's rows may hold, and what to call them."""
+
+
+def list_items(items: Sequence[MissionItem], source: str, kind: str) -> list[MissionItem]:
+    """A WPL file's rows as a RALLY or FENCE list (``kind``: a key of ITEM_LISTS): every row
+    one of its commands in a global frame, as MAVProxy's ``rally save`` / ``fence save`` write
+    them; ValueError naming the first row that is not. The vehicle judges the rest (a
+    polygon's vertex count, a circle's radius)."""
+    mission_type, commands, label = ITEM_LISTS[kind]
     if not items:
-        raise ValueError(f"{source}: no rally points (use `ppmc-gcs rally clear` to remove them)")
+        raise ValueError(f"{source}: no {label} (use `ppmc-gcs {kind} clear` to remove them)")
     out = []
+    allowed = " or ".join(sorted(command_name(c) for c in commands))
     for index, item in enumerate(items):
-        if item.command != mavlink2.MAV_CMD_NAV_RALLY_POINT or not item.is_global:
+        if item.command not in commands or not item.is_global:
             raise ValueError(
                 f"{source}: row {index} is {command_name(item.command)} in frame {item.frame}, "
-                "not a NAV_RALLY_POINT with latitude/longitude"
+                f"not {allowed} with latitude/longitude"
             )
-        out.append(replace(item, mission_type=mavlink2.MAV_MISSION_TYPE_RALLY))
+        out.append(replace(item, mission_type=mission_type))
     return out

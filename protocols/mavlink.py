@@ -69,10 +69,11 @@ VEHICLE_CAPABILITIES = (
     | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
+    | mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 )
-"""AUTOPILOT_VERSION.capabilities: MISSION_INT | COMMAND_INT | MAVLINK2 | MISSION_RALLY. MAVSDK
-fails every upload to a vehicle without MISSION_INT; QGC fetches rally points on connect only
-when MISSION_RALLY is set. The fence bit stays off: the vehicle stores no FENCE list."""
+"""AUTOPILOT_VERSION.capabilities: MISSION_INT | COMMAND_INT | MAVLINK2 | MISSION_RALLY |
+MISSION_FENCE. MAVSDK fails every upload to a vehicle without MISSION_INT; QGC fetches rally
+points and the fence on connect only when their bits are set."""
 
 
 class MavState(IntEnum):

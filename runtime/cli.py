@@ -29,10 +29,10 @@ One exchange waits at most FS_LINK_TIMEOUT / 2 for a state, so the failsafe fire
 1.5 x FS_LINK_TIMEOUT of the last state. The GCS-heartbeat failsafe gets the wall clock
 separately (``RoverVehicle.handle/poll(wall_s=...)``): ground stations beat in real time.
 
-State. The accepted mission, the rally points, the parameters and the signing timestamp live
-in ``--state-dir``
-(``runtime.persist``: atomic writes), are loaded at start and saved before the MISSION_ACK or
-PARAM_VALUE that reports them goes out, so an acknowledged change survives a SIGKILL.
+State. The accepted mission, the rally points, the fence, the parameters and the signing
+timestamp live in ``--state-dir`` (``runtime.persist``: atomic writes), are loaded at start and
+saved before the MISSION_ACK or PARAM_VALUE that reports them goes out, so an acknowledged
+change survives a SIGKILL.
 Signing: ``runtime.signing``.
 """
 
@@ -80,6 +80,7 @@ from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAV
 
 STATE_SOURCES = ("sensors", "truth")
 _MISSION, _RALLY = mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_RALLY
+_FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
 STEP_TIMES_KEPT = 100_000
 """Driving periods whose onboard step time is kept for the figures printed at exit (2.8 h)."""
 
@@ -289,12 +290,13 @@ class Runtime:
         self._no_source = 0
 
     def _restore(self) -> list[Any]:
-        """Parameters first (the fence they set judges the mission and the rally points),
-        then the mission and the rally points, each validated as an upload."""
+        """Parameters first, then the uploaded fence (both judge the mission and the rally
+        points), then the mission and the rally points, each validated as an upload."""
         notes = []
         for warning in self.vehicle.load_params(self.store.load_params()):
             notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, f"Saved params: {warning}"))
         saved: tuple[tuple[str, Path, list[MissionItem] | None, int], ...] = (
+            ("fence", self.store.fence_path, self.store.load_fence(), _FENCE),
             ("mission", self.store.mission_path, self.store.load_mission(), _MISSION),
             ("rally points", self.store.rally_path, self.store.load_rally(), _RALLY),
         )
@@ -313,9 +315,14 @@ class Runtime:
             )
         return notes
 
-    def _versions(self) -> tuple[int, int, int]:
+    def _versions(self) -> tuple[int, int, int, int]:
         server = self.vehicle.mission_server
-        return (server.mission_id, server.items_id(_RALLY), self.vehicle.params_version)
+        return (
+            server.mission_id,
+            server.items_id(_RALLY),
+            self.vehicle.params_version,
+            server.items_id(_FENCE),
+        )
 
     def _persist(self) -> None:
         """Save what changed, before the messages that acknowledge it are sent. A write that
@@ -329,6 +336,8 @@ class Runtime:
             self.store.save_rally(v.mission_server.items(_RALLY))
         if versions[2] != self._saved[2]:
             self.store.save_params(v.params)
+        if versions[3] != self._saved[3]:
+            self.store.save_fence(v.mission_server.items(_FENCE))
         self._saved = versions
         failure = self.store.take_write_failure()
         if failure is not None:
@@ -691,7 +700,8 @@ def _parser() -> argparse.ArgumentParser:
         "--state-dir",
         type=Path,
         default=None,
-        help="directory for the persisted mission, rally points, parameters and signing state "
+        help="directory for the persisted mission, rally points, fence, parameters and "
+        "signing state "
         f"(default: {default_state_dir()})",
     )
     parser.add_argument(

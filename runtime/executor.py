@@ -45,6 +45,7 @@ from protocols.geo import GeoOrigin
 from protocols.mavlink import mavlink2
 from protocols.mission import BasicMissionValidator, MissionItem, MissionResult
 from protocols.state import VehicleState
+from runtime.fence import Fence, check_fence_items, fence_from_items
 
 
 class MissionState(IntEnum):
@@ -237,6 +238,8 @@ class RoverMissionValidator:
     """Half-width of the square map centred on home; None: no map check."""
     fence_radius_m: float | None = None
     """Largest allowed distance from home; None: no radius check."""
+    fence: Fence | None = None
+    """The uploaded fence's zones (``runtime.fence``); a point that breaks them is DENIED."""
 
     def __call__(self, items: Sequence[MissionItem]) -> MissionResult:
         result = BasicMissionValidator(supported_commands=SUPPORTED_COMMANDS)(items)
@@ -261,6 +264,8 @@ class RoverMissionValidator:
         if not math.isfinite(x_m) or (self.map_half_m is not None and abs(x_m) > self.map_half_m):
             return MissionResult.INVALID_PARAM6_Y
         if self.fence_radius_m is not None and math.hypot(x_m, y_m) > self.fence_radius_m:
+            return MissionResult.DENIED
+        if self.fence is not None and self.fence.breach(x_m, y_m) is not None:
             return MissionResult.DENIED
         return MissionResult.ACCEPTED
 
@@ -287,6 +292,24 @@ class RoverRallyValidator(RoverMissionValidator):
         if self.home is not None:
             return self._check_points(rally_points(items, self.home))
         return MissionResult.ACCEPTED
+
+
+@dataclass(frozen=True)
+class RoverFenceValidator(RoverMissionValidator):
+    """Accepts FENCE lists of the structure ``runtime.fence.check_fence_items`` describes whose
+    return point (if any) is on the map, inside the radius fence and allowed by the new zones
+    (DENIED otherwise): FENCE_ACTION RTL must be able to drive there. ``fence`` is ignored: the
+    list replaces it."""
+
+    def __call__(self, items: Sequence[MissionItem]) -> MissionResult:
+        result = check_fence_items(items)
+        if result != MissionResult.ACCEPTED or self.home is None:
+            return result
+        new = fence_from_items(items, self.home)
+        if new.return_point is None:
+            return MissionResult.ACCEPTED
+        judge = RoverMissionValidator(self.home, self.map_half_m, self.fence_radius_m, new)
+        return judge.check_point(*new.return_point)
 
 
 @dataclass(frozen=True)

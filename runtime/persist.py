@@ -20,6 +20,7 @@ Layout of ``--state-dir``::
 
     mission.json     {"format": "ppmc-mission/1", "items": [{MissionItem fields}, ...]}
     rally.json       {"format": "ppmc-rally/1", "items": [...]}: the rally points, as missions
+    fence.json       {"format": "ppmc-fence/1", "items": [...]}: the uploaded fence, likewise
     params.json      {"format": "ppmc-params/1", "params": {"NAME": value, ...}}
     signing.json     {"format": "ppmc-signing/1", "timestamp": last MAVLink 2 signing timestamp}
     signing.key      the key set by SETUP_SIGNING (mode 0600), when no --signing-key is given
@@ -41,6 +42,7 @@ from protocols.mission import MissionItem
 
 MISSION_FORMAT = "ppmc-mission/1"
 RALLY_FORMAT = "ppmc-rally/1"
+FENCE_FORMAT = "ppmc-fence/1"
 PARAMS_FORMAT = "ppmc-params/1"
 SIGNING_FORMAT = "ppmc-signing/1"
 _ITEM_FIELDS = tuple(f.name for f in dataclasses.fields(MissionItem))
@@ -130,6 +132,7 @@ class StateStore:
         self.directory = directory
         self.mission_path = directory / "mission.json"
         self.rally_path = directory / "rally.json"
+        self.fence_path = directory / "fence.json"
         self.params_path = directory / "params.json"
         self.signing_path = directory / "signing.json"
         self.key_path = directory / "signing.key"
@@ -194,6 +197,13 @@ class StateStore:
     def load_rally(self) -> list[MissionItem] | None:
         """The saved rally points, None if there are none; StateFileError if damaged."""
         return self._load_items(self.rally_path, RALLY_FORMAT)
+
+    def save_fence(self, items: Sequence[MissionItem]) -> bool:
+        return self._save_items(self.fence_path, FENCE_FORMAT, items)
+
+    def load_fence(self) -> list[MissionItem] | None:
+        """The saved fence, None if there is none; StateFileError if damaged."""
+        return self._load_items(self.fence_path, FENCE_FORMAT)
 
     def _save_items(self, path: Path, fmt: str, items: Sequence[MissionItem]) -> bool:
         rows = [dataclasses.asdict(item) for item in items]

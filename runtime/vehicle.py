@@ -43,7 +43,9 @@ Failsafes (parameters, defaults and measured reaction times: ``docs/reliability.
   -> neutral and disarm;
 * stuck (FS_STUCK_TIME 2 s at FS_STUCK_SPEED 0.02 m/s on ``protocols.state.StallClock``, training's
   stuck criterion): driving but not moving -> HOLD;
-* geofence (FENCE_ENABLE on, FENCE_MAP_HALF 20 m, FENCE_RADIUS 25 m) -> HOLD, and missions
+* geofence (FENCE_ENABLE on, FENCE_MAP_HALF 20 m, FENCE_RADIUS 25 m, and the zones of an uploaded
+  FENCE list, ``runtime.fence``) -> FENCE_ACTION: HOLD (2), or RTL (1: to the fence's return
+  point, else the nearest rally point or home), and missions
   that leave it are refused at upload;
 * a non-finite policy input or output (``policy_fault``) -> neutral and HOLD, always on: no
   setting makes a NaN wheel command safe;
@@ -104,6 +106,7 @@ from runtime.executor import (
     MissionExecutor,
     MissionState,
     Reached,
+    RoverFenceValidator,
     RoverMissionValidator,
     RoverRallyValidator,
     Waypoint,
@@ -111,6 +114,7 @@ from runtime.executor import (
     nearest,
     rally_points,
 )
+from runtime.fence import Fence, fence_from_items
 
 DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_SYS_STATUS, 1.0),
@@ -135,6 +139,7 @@ _DRIVING_MODES = frozenset({RoverMode.AUTO, RoverMode.GUIDED, RoverMode.RTL})
 _IMPLEMENTED_MODES = _DRIVING_MODES | {RoverMode.MANUAL, RoverMode.HOLD}
 _TARGET_MODES = frozenset({RoverMode.GUIDED, RoverMode.RTL})
 _RALLY = mavlink2.MAV_MISSION_TYPE_RALLY
+_FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
 SAME_TARGET_M = 0.01
 """A target this close to the one being driven to is the same target: a GCS that streams
 SET_POSITION_TARGET_* at 10 Hz must not restart the route (and its clock) every message."""
@@ -204,6 +209,14 @@ PARAMETERS: tuple[Parameter, ...] = (
     ),
     Parameter("FENCE_MAP_HALF", 20.0, 1.0, 10000.0, "half-width of the square map around home (m)"),
     Parameter("FENCE_RADIUS", 25.0, 1.0, 10000.0, "distance from home that trips the fence (m)"),
+    Parameter(
+        "FENCE_ACTION",
+        FS_ACTION_HOLD,
+        FS_ACTION_RTL,
+        FS_ACTION_HOLD,
+        "geofence breach while armed: 1 RTL (return point, rally, home), 2 HOLD",
+        integer=True,
+    ),
     Parameter("FS_EKF_ACTION", 1.0, 0.0, 1.0, "1: HOLD while the estimate is unusable; 0: off"),
     Parameter(
         "FS_EKF_POS", 0.5, 0.001, 100.0, "horizontal position std that makes it unusable (m)"
@@ -280,12 +293,14 @@ class RoverVehicle:
     def __init__(self, settings: VehicleSettings | None = None) -> None:
         self.settings = s = settings or VehicleSettings()
         self.params: dict[str, float] = {p.name: p.default for p in s.parameters}
+        self.fence = Fence()
+        """The uploaded FENCE list's zones (empty: none), added to the map and radius fence."""
         self.params_version = 0
         """Incremented on every accepted parameter change, so the process knows when to save."""
         self.mission_server = VehicleMissionServer(
             MissionServerSettings(system_id=s.system_id, component_id=s.component_id),
             validator=self._validator(),
-            type_validators={_RALLY: self._rally_validator()},
+            type_validators={_RALLY: self._rally_validator(), _FENCE: self._fence_validator()},
         )
         self._param_specs = {p.name: p for p in s.parameters}
         self._param_index = {p.name: i for i, p in enumerate(s.parameters)}
@@ -424,7 +439,7 @@ class RoverVehicle:
             out.append(statustext(mavlink2.MAV_SEVERITY_NOTICE, "Failsafe cleared: vehicle link"))
         out += self._check_estimate()
         out += self._check_tilt(state)
-        out += self._check_fence(state)
+        out += self._check_fence(state, now)
         out += self._check_stuck(state, now, throttle)
         for event in self.executor.update(state, now):
             if isinstance(event, Reached):
@@ -623,6 +638,13 @@ class RoverVehicle:
     def _mission_events(self, now: float) -> list[Any]:
         out: list[Any] = []
         for event in self.mission_server.pop_events():
+            if event.mission_type == _FENCE:
+                self.fence = fence_from_items(event.items, self.settings.home)
+                self._refresh_validators()
+                zones = len(self.fence.inclusions) + len(self.fence.exclusions)
+                text = f"Fence: {zones} zones" if event.items else "Fence cleared"
+                out.append(statustext(mavlink2.MAV_SEVERITY_INFO, text))
+                continue
             if event.mission_type == _RALLY:
                 self.rally = rally_points(event.items, self.settings.home)
                 text = f"Rally points: {len(self.rally)}" if self.rally else "Rally points cleared"
@@ -851,8 +873,13 @@ class RoverVehicle:
             self.executor.settings = ExecutorSettings((value, value))
             self.target.settings = ExecutorSettings((value, value))
         if name in _FENCE_PARAMS:
-            self.mission_server.validator = self._validator()
-            self.mission_server.type_validators[_RALLY] = self._rally_validator()
+            self._refresh_validators()
+
+    def _refresh_validators(self) -> None:
+        server = self.mission_server
+        server.validator = self._validator()
+        server.type_validators[_RALLY] = self._rally_validator()
+        server.type_validators[_FENCE] = self._fence_validator()
 
     def _validator(self) -> RoverMissionValidator:
         """Missions (and targets) are checked against the fence as it is when they arrive."""
@@ -862,12 +889,18 @@ class RoverVehicle:
             home=self.settings.home,
             map_half_m=p["FENCE_MAP_HALF"] if enabled else None,
             fence_radius_m=p["FENCE_RADIUS"] if enabled else None,
+            fence=self.fence if enabled and not self.fence.empty else None,
         )
 
     def _rally_validator(self) -> RoverRallyValidator:
         """Rally points by the same fence rule: RTL must be able to reach every one."""
         v = self._validator()
-        return RoverRallyValidator(v.home, v.map_half_m, v.fence_radius_m)
+        return RoverRallyValidator(v.home, v.map_half_m, v.fence_radius_m, v.fence)
+
+    def _fence_validator(self) -> RoverFenceValidator:
+        """A FENCE list's return point by the map and radius rule and its own zones."""
+        v = self._validator()
+        return RoverFenceValidator(v.home, v.map_half_m, v.fence_radius_m)
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -999,12 +1032,17 @@ class RoverVehicle:
         self.executor.pause()
         return [*out, self.heartbeat()]
 
-    def _check_fence(self, state: VehicleState) -> list[Any]:
+    def _check_fence(self, state: VehicleState, now: float) -> list[Any]:
+        """The geofence failsafe: the map and radius fence and the uploaded zones, answered by
+        FENCE_ACTION: HOLD, or RTL (to the fence's return point, else as the RTL mode) while
+        armed and not holding; RTL may drive back in from outside, nothing else may drive."""
         p = self.params
         x, y = state.position_m[0], state.position_m[1]
         half, radius = p["FENCE_MAP_HALF"], p["FENCE_RADIUS"]
         outside = p["FENCE_ENABLE"] >= 0.5 and (
-            max(abs(x), abs(y)) > half or math.hypot(x, y) > radius
+            max(abs(x), abs(y)) > half
+            or math.hypot(x, y) > radius
+            or self.fence.breach(x, y) is not None
         )
         if not outside:
             if self._fs.fence:
@@ -1015,11 +1053,23 @@ class RoverVehicle:
                     )
                 ]
             return []
+        rtl = p["FENCE_ACTION"] == FS_ACTION_RTL
         if self._fs.fence:
-            # Already tripped: stay stopped if someone switches back to driving outside the fence.
-            return self._enter_hold() if self.mode in _DRIVING_MODES else []
+            # Already tripped: stay stopped if someone switches back to driving outside the
+            # fence, unless it is the RTL that brings the rover back.
+            driving = self.mode in _DRIVING_MODES and not (rtl and self.mode is RoverMode.RTL)
+            return self._enter_hold() if driving else []
         self._fs.fence = True
         self._fs.fired.append("fence")
+        if rtl and self.armed and self.mode is not RoverMode.HOLD:
+            result, out = self._set_mode(RoverMode.RTL, now)
+            if result == mavlink2.MAV_RESULT_ACCEPTED:
+                if self.fence.return_point is not None:
+                    self.target.load((Waypoint(-2, *self.fence.return_point),))
+                    self._activate(now)
+                    out.append(statustext(mavlink2.MAV_SEVERITY_INFO, "RTL to the return point"))
+                text = "Failsafe: outside the geofence, RTL"
+                return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, text), *out]
         return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Failsafe: outside the geofence, HOLD"),
                 *self._enter_hold()]  # fmt: skip
 

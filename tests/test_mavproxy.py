@@ -246,7 +246,8 @@ def test_mavproxy_signing_setup_is_refused_without_the_option(
 
 
 def test_mavproxy_rally_load_guided_and_mode_rtl(p_controller_onnx: Path, tmp_path: Path) -> None:
-    """`rally load` (mission type RALLY), `guided LAT LON ALT` both ways MAVProxy sends it
+    """`fence load` (mission type FENCE: an inclusion square and an exclusion circle) and
+    `rally load` (mission type RALLY), `guided LAT LON ALT` both ways MAVProxy sends it
     (MAV_CMD_DO_REPOSITION by default, MISSION_ITEM_INT current = 2 with
     `guided_use_reposition` off), `rally save` of what the vehicle stores, and `mode rtl` to
     the nearest rally point, ending in HOLD."""
@@ -257,6 +258,13 @@ def test_mavproxy_rally_load_guided_and_mode_rtl(p_controller_onnx: Path, tmp_pa
         lat, lon, _ = DEFAULT_ORIGIN.from_enu(x, y)
         rows.append(f"{seq}\t0\t3\t5100\t0.0\t0.0\t0.0\t0.0\t{lat:f}\t{lon:f}\t0.0\t0")
     rally.write_text("\n".join(rows) + "\n")
+    fence = tmp_path / "fence.txt"
+    rows = ["QGC WPL 110"]
+    zones = [(5001, 4.0, x, y) for x, y in ((-9.0, -9.0), (9.0, -9.0), (9.0, 9.0), (-9.0, 9.0))]
+    for seq, (command, p1, x, y) in enumerate([*zones, (5004, 1.0, -3.0, -3.0)]):
+        lat, lon, _ = DEFAULT_ORIGIN.from_enu(x, y)
+        rows.append(f"{seq}\t0\t3\t{command}\t{p1:f}\t0.0\t0.0\t0.0\t{lat:f}\t{lon:f}\t0.0\t0")
+    fence.write_text("\n".join(rows) + "\n")
     saved = tmp_path / "saved-rally.txt"
     vehicle_port, out_port = free_udp_port(), free_udp_port()
     listener = Listener(out_port)
@@ -277,6 +285,8 @@ def test_mavproxy_rally_load_guided_and_mode_rtl(p_controller_onnx: Path, tmp_pa
         try:
             usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS
             listener.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), 60, "", context)
+            command(f"fence load {fence}")
+            listener.wait("STATUSTEXT", lambda m: m.text == "Fence: 2 zones", 30, "", context)
             command(f"rally load {rally}")
             listener.wait("STATUSTEXT", lambda m: m.text == "Rally points: 2", 30, "", context)
             command(f"rally save {saved}")

@@ -121,6 +121,17 @@ def _mavlink_corpus(signed: bool) -> list[bytes]:
         ),
         m.MAVLink_mission_request_list_message(1, 1, 2),
         m.MAVLink_mission_clear_all_message(1, 1, 2),
+        # FENCE: a circle and a return point, FENCE_ACTION
+        m.MAVLink_mission_count_message(1, 1, 2, 1),
+        m.MAVLink_mission_item_int_message(
+            1, 1, 0, 3, 5003, 0, 0, 5.0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 1
+        ),
+        m.MAVLink_mission_item_int_message(
+            1, 1, 1, 3, 5000, 0, 0, 0, 0, 0, 0, round(lat * 1e7), round(lon * 1e7), 0, 1
+        ),
+        m.MAVLink_mission_request_list_message(1, 1, 1),
+        m.MAVLink_mission_clear_all_message(1, 1, 1),
+        m.MAVLink_param_set_message(1, 1, b"FENCE_ACTION", 1, 9),
         m.MAVLink_setup_signing_message(1, 1, KEY, 0),
         m.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0),
     ]
@@ -198,7 +209,8 @@ class FuzzReport:
 def _snapshot(v: RoverVehicle) -> tuple[Any, ...]:
     return (v.mode, v.armed, v.mission_server.mission, dict(v.params), v.executor.state,
             v.mission_server.state, v.state, v.target.state, v.target.waypoints, v.rally,
-            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_RALLY))  # fmt: skip
+            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_RALLY), v.fence,
+            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_FENCE))  # fmt: skip
 
 
 def _judge_setup(

@@ -163,7 +163,7 @@ def test_bad_goto_and_rally_arguments_send_nothing(
     ("content", "fragment"),
     [
         ("QGC WPL 110\n", "no rally points"),
-        (f"QGC WPL 110\n{GOOD_ROW}\n", "row 0 is NAV_WAYPOINT in frame 3, not a NAV_RALLY_POINT"),
+        (f"QGC WPL 110\n{GOOD_ROW}\n", "row 0 is NAV_WAYPOINT in frame 3, not NAV_RALLY_POINT"),
         (f"QGC WPL 110\n{LOCAL_RALLY_ROW}\n", "NAV_RALLY_POINT in frame 1"),
     ],
 )
@@ -175,3 +175,14 @@ def test_bad_rally_files_send_nothing(
     code = main(["--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "30",
                  "rally", "upload", str(path)])  # fmt: skip
     assert code == EXIT_USAGE and fragment in capsys.readouterr().err
+
+
+def test_a_fence_file_of_other_rows_sends_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "fence.txt"
+    path.write_text(f"QGC WPL 110\n{RALLY_ROW}\n")
+    code = main(["--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--timeout", "30",
+                 "fence", "upload", str(path)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == EXIT_USAGE and "row 0 is NAV_RALLY_POINT in frame 3, not NAV_FENCE_" in err

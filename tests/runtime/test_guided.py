@@ -420,12 +420,12 @@ def test_fence_failsafe_holds_guided_and_rtl() -> None:
     assert v.mode is HOLD  # still outside: driving modes stay refused
 
 
-def test_autopilot_version_announces_rally() -> None:
+def test_autopilot_version_announces_rally_and_fence() -> None:
     v = RoverVehicle()
     out = v.handle(cmd(mavlink2.MAV_CMD_REQUEST_MESSAGE, 148), 0.0)
     (version,) = of(out, "AUTOPILOT_VERSION")
     assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
-    assert not version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    assert version.capabilities & mavlink2.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
 
 
 def test_a_mission_in_auto_is_not_disturbed_by_guided_messages() -> None:

@@ -54,6 +54,11 @@ def test_rally_points_persist_apart_from_the_mission(tmp_path: Path) -> None:
     store.rally_path.write_text(json.dumps({"format": "ppmc-mission/1", "items": []}))
     with pytest.raises(StateFileError, match=r"rally\.json is not a ppmc-rally/1 file"):
         store.load_rally()
+    fence = [MissionItem(seq=0, frame=3, command=5003, param1=5.0, x=352_900_000,
+                         y=-1_207_000_000, mission_type=1)]  # fmt: skip
+    assert store.load_fence() is None
+    store.save_fence(fence)
+    assert store.load_fence() == fence and store.load_mission() == items(2)
 
 
 def test_atomic_write_sets_the_mode_before_any_byte_is_written(tmp_path: Path) -> None:

@@ -181,3 +181,54 @@ def test_do_jump_repeats_a_loop_the_right_number_of_times(p_controller_onnx: Pat
     reached = [m.seq for m in gcs.seen if m.get_type() == "MISSION_ITEM_REACHED"]
     assert reached == [0, 1, 0, 1, 0, 1, 3]
     assert results["runtime"][0] == 0 and results["sim"][0] == 0
+
+
+def upload_fence(gcs: Gcs, rows: list[tuple[int, float, float, float]]) -> int:
+    """(command, param1, east_m, north_m) rows as a FENCE list; returns the MISSION_ACK type."""
+    fence = mavlink2.MAV_MISSION_TYPE_FENCE
+    gcs.mav.mission_count_send(1, 1, len(rows), fence)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        for msg in gcs.pump():
+            if msg.get_type() == "MISSION_REQUEST_INT" and msg.mission_type == fence:
+                command, p1, x, y = rows[msg.seq]
+                lat, lon = to_e7(x, y)
+                gcs.mav.mission_item_int_send(
+                    1, 1, msg.seq, 3, command, 0, 0, p1, 0, 0, 0, lat, lon, 0, fence
+                )
+            elif msg.get_type() == "MISSION_ACK" and msg.mission_type == fence:
+                return int(msg.type)
+    raise AssertionError("fence upload did not finish")
+
+
+def test_a_fence_refuses_an_outside_waypoint_and_a_breach_in_guided_is_answered_by_rtl(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """An inclusion square of 3 m with a return point; a waypoint outside it is refused; a
+    GUIDED target set before the fence lies outside it, and FENCE_ACTION RTL brings the rover
+    back to the return point when it crosses the edge."""
+    log = tmp_path / "path.csv"
+    vertex, ret = mavlink2.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION, (-0.5, 0.5)
+    square = [(vertex, 4.0, x, y) for x, y in ((-1.5, -1.5), (1.5, -1.5), (1.5, 1.5), (-1.5, 1.5))]
+    with stack(p_controller_onnx, ("--map", "2", "--log", str(log))) as (gcs, results):
+        ready(gcs)
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, RoverMode.GUIDED) == 0
+        assert reposition(gcs, *to_e7(3.0, 0.0)) == mavlink2.MAV_RESULT_ACCEPTED
+        rows = [*square, (mavlink2.MAV_CMD_NAV_FENCE_RETURN_POINT, 0.0, *ret)]
+        assert upload_fence(gcs, rows) == mavlink2.MAV_MISSION_ACCEPTED
+        assert gcs.upload([(1.0, 0.0), (2.5, 0.0)]) == mavlink2.MAV_MISSION_DENIED
+        assert reposition(gcs, *to_e7(2.0, 1.0)) == mavlink2.MAV_RESULT_DENIED
+        gcs.mav.param_set_send(1, 1, b"FENCE_ACTION", 1.0, mavlink2.MAV_PARAM_TYPE_REAL32)
+        gcs.wait("PARAM_VALUE", lambda m: m.param_id == "FENCE_ACTION" and m.param_value == 1)
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
+        gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RoverMode.RTL, timeout_s=60)
+        gcs.wait("HEARTBEAT", lambda m: m.custom_mode == RoverMode.HOLD, timeout_s=60)
+        back = position(gcs)
+    seen = texts(gcs)
+    why = f"{seen}\n{results['runtime'][2][-3000:]}"
+    assert "Failsafe: outside the geofence, RTL" in seen, why
+    assert "RTL to the return point" in seen and "RTL: arrived, HOLD" in seen, why
+    assert in_box(back, as_flown(*ret), BOX_M + 0.05)
+    truth = _truth(log)
+    assert 1.5 < max(x for x, _ in truth) < 2.5  # it crossed the edge, and turned back
+    assert results["runtime"][0] == 0 and results["sim"][0] == 0
