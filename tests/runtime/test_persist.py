@@ -285,3 +285,38 @@ def test_the_runtime_starts_without_persistence_when_the_state_dir_cannot_be_mad
         code, _, err = stop(proc)
         gcs.close()
     assert code == 0 and err.count(f"cannot write {state}: Not a directory") == 1, err
+
+
+@pytest.mark.slow
+def test_the_runtime_restores_the_fence_before_the_rally_points_it_judges(
+    p_controller_onnx: Path, tmp_path: Path
+) -> None:
+    """Saved fence and rally points come back at start (the fence first: it judges the rally
+    points), and a saved rally point the saved fence forbids stops the start (exit 2)."""
+    state = tmp_path / "state"
+    store = StateStore(state)
+    store.prepare()
+    lat, lon = to_e7(0.0, 0.0)
+    circle = MissionItem(seq=0, frame=3, command=5003, param1=5.0, x=lat, y=lon, mission_type=1)
+    inside, outside = to_e7(2.0, 2.0), to_e7(8.0, 0.0)
+    store.save_fence([circle])
+    store.save_rally([MissionItem(seq=0, frame=3, command=5100, x=inside[0], y=inside[1],
+                                  mission_type=2)])  # fmt: skip
+    gcs = Gcs()
+    proc = start_runtime(p_controller_onnx, free_udp_port(), gcs.port, "--state-dir", str(state))
+    try:
+        gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
+        for mission_type in (1, 2):
+            gcs.mav.mission_request_list_send(1, 1, mission_type)
+            count = gcs.wait("MISSION_COUNT", lambda m, t=mission_type: m.mission_type == t)
+            assert count.count == 1
+    finally:
+        code, _, err = stop(proc)
+        gcs.close()
+    assert code == 0 and "Restored fence: 1 items" in err and "Restored rally points" in err, err
+    store.save_rally([MissionItem(seq=0, frame=3, command=5100, x=outside[0], y=outside[1],
+                                  mission_type=2)])  # fmt: skip
+    again = start_runtime(p_controller_onnx, free_udp_port(), free_udp_port(), "--state-dir",
+                          str(state))  # fmt: skip
+    _, err = again.communicate(timeout=60)
+    assert again.returncode == 2 and "rally.json: saved rally points refused (DENIED)" in err, err
