@@ -295,11 +295,20 @@ class CloverWorld:
         cid = self._id
         pos, quat = p.getBasePositionAndOrientation(self._rover, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(self._rover, physicsClientId=cid)
-        rot = np.array(p.getMatrixFromQuaternion(quat, physicsClientId=cid)).reshape(3, 3)
+        m = p.getMatrixFromQuaternion(quat, physicsClientId=cid)  # row-major
+        rot = np.array(m).reshape(3, 3)
         if self._com is not None:  # Bullet reports the centre of mass: back to the chassis
-            arm = rot @ np.array([-self._com[0], -self._com[1], 0.0])
-            pos = tuple(np.asarray(pos) + arm)
-            lin = tuple(np.asarray(lin) + np.cross(np.asarray(ang), arm))
+            # arm = R (-cx, -cy, 0); v = v_com + w x arm (plain floats: numpy's cross of two
+            # 3-vectors costs ~20x the arithmetic, and this runs at every sensor sample)
+            cx, cy = self._com
+            ax, ay, az = (-m[3 * i] * cx - m[3 * i + 1] * cy for i in range(3))
+            wx, wy, wz = ang
+            pos = (pos[0] + ax, pos[1] + ay, pos[2] + az)
+            lin = (
+                lin[0] + wy * az - wz * ay,
+                lin[1] + wz * ax - wx * az,
+                lin[2] + wx * ay - wy * ax,
+            )
         v_body = rot.T @ np.asarray(lin)
         w_body = rot.T @ np.asarray(ang)
         roll, pitch, yaw = p.getEulerFromQuaternion(quat, physicsClientId=cid)

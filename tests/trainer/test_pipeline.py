@@ -480,31 +480,41 @@ def _write(path: Path, content: object) -> Path:
     return path
 
 
-def test_time_to_360_screens_each_checkpoint_until_its_first_failure(
-    tiny_run: Path, tmp_path: Path
+@pytest.mark.parametrize(
+    ("script_name", "extra", "failures"),
+    [("time_to_360", [], 1), ("time_to_target", ["--max-failures", "1"], 2)],
+    ids=["360", "target"],
+)
+def test_time_to_target_screens_each_checkpoint_until_its_failures_decide(
+    tiny_run: Path, tmp_path: Path, script_name: str, extra: list[str], failures: int
 ) -> None:
-    """benchmarks/time_to_360.py on a case no policy finishes in time (25 m at up to 0.2 m/s in
-    100 s): every checkpoint from 1024 steps on fails, each after exactly one trial, with the
-    wall time ppmc-train recorded for it; run again, it runs no trial more."""
+    """benchmarks/time_to_360.py (paper, no failure allowed) and time_to_target.py (field, here
+    one failure allowed) on a case no policy finishes in time (25 m at up to 0.2 m/s in 100 s):
+    every checkpoint from 1024 steps on fails, each after exactly one failure more than allowed,
+    with the wall time ppmc-train recorded for it; run again, it runs no trial more."""
     cases = _write(tmp_path / "far.json", {"far": [[18.0, 18.0]]})
     out = tmp_path / "ttt"
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "time_to_360.py"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / f"{script_name}.py"
     args = [sys.executable, str(script), str(tiny_run), "--maps", "flat", "--trials", "3"]
-    args += ["--cases", str(cases), "--out", str(out), "--all", "--from-steps", "1024"]
+    args += ["--cases", str(cases), "--out", str(out), "--all", "--from-steps", "1024", *extra]
     done = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
-    doc = json.loads((out / "time_to_360.json").read_text())
+    doc = json.loads((out / f"{script_name}.json").read_text())
     # The tiny run has 1024 steps, or 2048 once the resume test has run on: go by its record.
     lines = (tiny_run / "checkpoints.jsonl").read_text().splitlines()
     recorded = {r["steps"]: r["wall_s"] for r in map(json.loads, lines) if r["steps"] >= 1024}
     assert [(r["steps"], r["wall_s"]) for r in doc["rows"]] == sorted(recorded.items())
-    assert f"no checkpoint of {len(recorded)} passed every trial" in done.stdout
+    assert f"no checkpoint of {len(recorded)} met the protocol target" in done.stdout
     assert doc["first"] is None
     for row in doc["rows"]:
-        assert row["passed"] == 0 and row["trials"] == 3
+        assert row["passed"] == 0 and row["trials"] == 3 and row["run"] == failures
+        assert row["spl"] is None and not row["met"]
         assert row["first_failure"]["failure"] == "timeout"
         journal = (out / str(row["steps"]) / "trials.jsonl").read_text().splitlines()
-        assert len(journal) == 2  # the header and the one failed trial
+        assert len(journal) == 1 + failures  # the header and the failed trials
+        assert json.loads(journal[0])["spec"]["sim_profile"] == (
+            "paper" if script_name == "time_to_360" else "field"
+        )
     journals = sorted(out.glob("*/trials.jsonl"))
     before = [p.read_text() for p in journals]
     again = subprocess.run(args, capture_output=True, text=True, timeout=600)

@@ -21,22 +21,8 @@ from typing import Any
 from sim_vehicle.profiles import DEFAULT_PROFILE, add_world_arguments, parse_perturbations
 from trainer.evaluation.protocol import STUCK_TIME_S, EvalSpec, load_cases
 from trainer.evaluation.report import write_outputs
-from trainer.evaluation.suite import cell_specs, load_suite, run_suite, write_suite
+from trainer.evaluation.suite import cell_specs, load_suite, run_suite, suite_path, write_suite
 from trainer.evaluation.trials import evaluate, load_policy
-
-SUITES = Path(__file__).resolve().parents[2] / "configs" / "suites"
-
-
-def _suite_path(name: str) -> Path:
-    """A suite file as given, or ``configs/suites/NAME.yaml``."""
-    path = Path(name)
-    if path.is_file():
-        return path
-    shipped = SUITES / f"{name}.yaml"
-    if shipped.is_file():
-        return shipped
-    known = ", ".join(sorted(p.stem for p in SUITES.glob("*.yaml")))
-    raise ValueError(f"suite {name!r} is neither a file nor one of configs/suites ({known})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.perturb or args.sim_profile != DEFAULT_PROFILE:
                 raise ValueError("--suite sets the world of each cell: leave out --sim-profile "
                                  "and --perturb")  # fmt: skip
-            suite = _suite_path(args.suite)
+            suite = suite_path(args.suite)
             cells, suite_maps = load_suite(suite)
             maps = maps or suite_maps
         spec = EvalSpec(

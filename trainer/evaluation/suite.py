@@ -36,6 +36,19 @@ from trainer.evaluation.protocol import EvalSpec, TrialResult, summarize
 from trainer.evaluation.trials import evaluate
 
 _CELL_KEYS = frozenset({"profile", "perturb"})
+SUITES = Path(__file__).resolve().parents[2] / "configs" / "suites"
+
+
+def suite_path(name: str) -> Path:
+    """A suite file as given, or ``configs/suites/NAME.yaml``."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    shipped = SUITES / f"{name}.yaml"
+    if shipped.is_file():
+        return shipped
+    known = ", ".join(sorted(p.stem for p in SUITES.glob("*.yaml")))
+    raise ValueError(f"suite {name!r} is neither a file nor one of configs/suites ({known})")
 
 
 def load_suite(path: Path) -> tuple[dict[str, dict[str, Any]], tuple[str, ...] | None]:

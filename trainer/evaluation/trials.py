@@ -121,18 +121,19 @@ def evaluate(
     progress: bool = True,
     journal: Path | None = None,
     resume: bool = False,
-    stop_at_failure: bool = False,
+    max_failures: int | None = None,
     desc: str = "trials",
     ray: bool = False,
 ) -> list[TrialResult]:
     """Run the spec's trials on ``workers`` processes; with ``journal``, append every trial to
-    it as it ends, and with ``resume`` keep the trials it already holds. ``stop_at_failure``
-    ends the evaluation at the first failed trial (or runs none if a kept one failed): to
-    screen checkpoints against a 100 % target, where one failure decides, in minutes rather
-    than the hour a full evaluation takes. Trials start in the spec's order (case, map, seed),
-    so put the cells most likely to fail first. ``ray``: each trial a Ray task on the cluster
-    this process is connected to (``trainer.cluster.ray_session``), ``workers`` then at most
-    that many at once (0: as many as the cluster has CPUs)."""
+    it as it ends, and with ``resume`` keep the trials it already holds. ``max_failures`` ends
+    the evaluation once more trials than that have failed (or runs none if the kept ones
+    already did): to screen checkpoints against a target such as 360/360 (0) or 358/360 (2),
+    which that many failures decide, in minutes rather than the hour a full evaluation takes.
+    Trials start in the spec's order (case, map, seed), so put the cells most likely to fail
+    first. ``ray``: each trial a Ray task on the cluster this process is connected to
+    (``trainer.cluster.ray_session``), ``workers`` then at most that many at once (0: as many
+    as the cluster has CPUs)."""
     tasks = [
         (case, wps, m, spec.seed + i)
         for case, wps in spec.cases
@@ -145,7 +146,8 @@ def evaluate(
     with open_journal(journal, spec, resume) as (log, results):
         held = {(r.case, r.map, r.seed) for r in results}
         todo = [t for t in tasks if (t[0], t[2], t[3]) not in held]
-        if stop_at_failure and not all(r.success for r in results):
+        failures = sum(not r.success for r in results)
+        if max_failures is not None and failures > max_failures:
             todo = []
         kept = len(tasks) - len(todo)  # initial=: the rate and ETA count only this run's trials
         bar = tqdm(total=len(tasks), initial=kept, desc=desc, unit="trial", disable=not progress)
@@ -163,7 +165,8 @@ def evaluate(
                 done = sum(r.success for r in results)
                 bar.set_postfix_str(f"{done}/{len(results)} successful")
                 bar.update()
-                if stop_at_failure and not result.success:
+                failures += not result.success
+                if max_failures is not None and failures > max_failures:
                     break  # leaving the runner's block ends the trials still running
         bar.close()
     order = {(c, m): i for i, (c, m) in enumerate((c, m) for c, _ in spec.cases for m in spec.maps)}
