@@ -25,7 +25,9 @@ the rover's sensors, and the observation, the stall recovery and the reaching of
 onboard estimate made from those readings (``protocols.onboard``, as the runtime makes it); on
 ``paper`` they use the exact state. Rewards and the fail criteria use the truth. ``info`` carries
 both as ``truth`` and ``estimate`` (``VehicleState``), and ``reset`` gives ``sensor_seed`` (from
-``options["sensor_seed"]``, else drawn from the episode's seed).
+``options["sensor_seed"]``, else drawn from the episode's seed). Domain randomization
+(``randomize``: a ``[low, high]`` range per perturbation key, ``RANDOMIZABLE``) draws the world
+anew at each reset from the episode's seed; reset's ``info["randomization"]`` holds the draws.
 
 ``terminated`` on success (the final waypoint reached) and on the fail criteria: roll-over (the
 chassis tilted beyond ``max_tilt_rad``: ``protocols.state.tilt_rad``, the runtime's roll-over
@@ -306,6 +308,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._missed: str | None = None
         self._seen_stall = StallClock() if self._onboard is not None else self._stall
         self._recovery = StallRecovery(s.recovery) if s.recovery else None
+        self.randomization: dict[str, Any] = {}  # this episode's draws of ``randomize``
 
     # -- episode bookkeeping -------------------------------------------------------------------
 
@@ -381,7 +384,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self._seen_stall.reset()
         if self._recovery:
             self._recovery.reset()
-        self.randomization: dict[str, Any] = {}
+        self.randomization = {}
         if s.randomize:
             self.randomization = s.draw_world(rng, self.time_limit_s)
             self._configure(self.profile.apply(self.randomization))
