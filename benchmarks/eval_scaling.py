@@ -76,7 +76,7 @@ def main() -> None:
     extra: dict[int, dict[str, Any]] = {}
     for workers in (1, 2):
         started = time.perf_counter()
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        ray.init("local", num_cpus=workers, include_dashboard=False, log_to_driver=False)
         extra[workers] = {"start_s": time.perf_counter() - started, "empty": _empty_task_s()}
         for _ in range(args.repeats):
             for backend in ("pool", "ray"):

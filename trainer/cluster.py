@@ -22,6 +22,7 @@ import hashlib
 import logging
 import os
 import re
+import shutil
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -89,8 +90,9 @@ def ray_session(settings: RaySettings) -> Iterator[None]:
     # Workers' output (pybullet's banner, per-trial warnings) stays in each node's Ray logs;
     # what fails comes back with ray.get.
     common: dict[str, Any] = {"logging_level": logging.WARNING, "log_to_driver": False}
-    if settings.address is None:
-        ray.init(num_cpus=settings.num_cpus or os.cpu_count(), include_dashboard=False, **common)
+    if settings.address is None:  # "local": a new Ray even where a cluster runs on this machine
+        cpus = settings.num_cpus or os.cpu_count()
+        ray.init(address="local", num_cpus=cpus, include_dashboard=False, **common)
     else:
         ray.init(address=settings.address, **common)
     try:
@@ -135,8 +137,7 @@ def materialize(bundle: ModelBundle, cache: Path | None = None) -> str:
         try:
             staging.rename(folder)
         except OSError:  # another worker of this node wrote it first
-            for name in files:
-                (staging / name).unlink()
+            shutil.rmtree(staging, ignore_errors=True)
     return str(folder / inside)
 
 

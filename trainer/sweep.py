@@ -310,17 +310,20 @@ class ReportEvaluations(BaseCallback):
     ``ppmc-sweep`` reports to Ray Tune with it, so early stopping (ASHA) compares trials on the
     held-out evaluation while they train. It runs before the run's own callbacks, so it looks at
     the log at the end of each rollout and of training, after the evaluation of that step was
-    written. A resumed run reports only the evaluations it adds.
+    written. Evaluations from ``final_steps`` on wait for :meth:`report_final`, called once the
+    run has saved its final model: Tune may end a trial at any report (ASHA does at the last),
+    and that one must find the run folder complete. A resumed run reports only the evaluations
+    it adds.
     """
 
-    def __init__(self, out: Path, report: Callable[[dict[str, Any]], None]) -> None:
+    def __init__(
+        self, out: Path, report: Callable[[dict[str, Any]], None], final_steps: int
+    ) -> None:
         super().__init__()
         self.log = out / "evaluations.jsonl"
         self.progress = out / "sweep_progress.jsonl"
         self.report = report
-        self.seen = 0
-
-    def _on_training_start(self) -> None:
+        self.final_steps = final_steps
         self.seen = len(self.log.read_text().splitlines()) if self.log.is_file() else 0
 
     def _on_step(self) -> bool:
@@ -332,13 +335,20 @@ class ReportEvaluations(BaseCallback):
     def _on_training_end(self) -> None:
         self._report_new()
 
-    def _report_new(self) -> None:
+    def report_final(self) -> None:
+        """Report the evaluations held back until the end of training."""
+        self._report_new(final=True)
+
+    def _report_new(self, final: bool = False) -> None:
         if not self.log.is_file():
             return
         lines = self.log.read_text().splitlines()
-        successes = list(self.model.ep_success_buffer or ())
+        model = getattr(self, "model", None)  # None: a resumed run that had no steps left
+        successes = list(model.ep_success_buffer or ()) if model is not None else []
         for line in lines[self.seen :]:
             evaluation = json.loads(line)
+            if evaluation["steps"] >= self.final_steps and not final:
+                return
             metrics = {
                 "steps": int(evaluation["steps"]),
                 "train_success_rate": sum(successes) / len(successes) if successes else 0.0,
@@ -367,8 +377,9 @@ def _trial(params: dict[str, Any], sweep: dict[str, Any], out: str) -> None:
     config_path.write_text(yaml.safe_dump(settings.trial_config(params), sort_keys=False))
     (run / "sweep_params.json").write_text(json.dumps(params))
     config = TrainConfig.load(config_path)
-    report = ReportEvaluations(run, tune.report)
+    report = ReportEvaluations(run, tune.report, config.total_timesteps)
     train(config, run, resume=bool(checkpoints(run)), progress=False, callbacks=[report])
+    report.report_final()
 
 
 def _from_dict(d: Mapping[str, Any]) -> SweepSettings:
@@ -381,8 +392,9 @@ def _from_dict(d: Mapping[str, Any]) -> SweepSettings:
 
 
 def run_sweep(settings: SweepSettings, out: Path, resume: bool, progress: bool) -> dict[str, str]:
-    """The sweep's trials through Tune on the connected Ray, into ``out``; returns the errors
-    of the trials that failed, by trial id."""
+    """The sweep's trials through Tune on the connected Ray, into ``out``; returns each trial's
+    Tune status (``TERMINATED``, or ``PENDING``, ``RUNNING``, ``PAUSED`` after an interruption)
+    or, for one that failed, its error, by trial id."""
     from ray import tune
 
     out = out.resolve()
@@ -420,11 +432,11 @@ def run_sweep(settings: SweepSettings, out: Path, resume: bool, progress: bool) 
             ),
         )
     grid = tuner.fit()
-    errors = {}
+    states = {t.trial_id: t.status for t in tune.ExperimentAnalysis(str(experiment)).trials}
     for result in (grid[i] for i in range(len(grid))):
         if result.error is not None and result.path:
-            errors[Path(result.path).name] = str(result.error).strip().splitlines()[-1]
-    return errors
+            states[Path(result.path).name] = str(result.error).strip().splitlines()[-1]
+    return states
 
 
 def _tune_config(settings: SweepSettings) -> Any:
@@ -474,11 +486,11 @@ def _total_steps(settings: SweepSettings) -> int:
 
 
 def summarize(
-    settings: SweepSettings, out: Path, errors: Mapping[str, str] | None = None
+    settings: SweepSettings, out: Path, states: Mapping[str, str] | None = None
 ) -> list[dict[str, Any]]:
     """``summary.json``, ``summary.md`` and ``best_trials.png`` from the trials' run folders
-    (``errors``: the failed trials' errors, by trial id); returns the trials, best first."""
-    errors = errors or {}
+    (``states``: :func:`run_sweep`'s); returns the trials, best first."""
+    states = states or {}
     rows = []
     for run in sorted((out / "trials").glob("*/")):
         progress = run / "sweep_progress.jsonl"
@@ -499,7 +511,7 @@ def summarize(
             {
                 "trial": run.name,
                 "params": json.loads((run / "sweep_params.json").read_text()),
-                "status": _status(errors.get(run.name), finished, last.get("steps", 0), total),
+                "status": _status(states.get(run.name), finished, last.get("steps", 0), total),
                 "steps": last.get("steps", 0),
                 "best": best,
                 "last": last,
@@ -516,12 +528,15 @@ def summarize(
     return rows
 
 
-def _status(error: str | None, finished: bool, steps: int, total: int) -> str:
-    if error is not None:
-        return f"error: {error}"
+def _status(state: str | None, finished: bool, steps: int, total: int) -> str:
+    """done; stopped early (by ASHA); unfinished (an interrupted sweep: --resume); error: ..."""
     if finished and steps >= total:
         return "done"
-    return "stopped early" if finished else "unfinished"
+    if state == "TERMINATED":
+        return "stopped early"
+    if state in (None, "PENDING", "RUNNING", "PAUSED"):
+        return "unfinished"
+    return f"error: {state}"
 
 
 def summary_table(settings: SweepSettings, rows: list[dict[str, Any]]) -> str:
@@ -601,19 +616,23 @@ def main(argv: list[str] | None = None) -> int:
         session = RaySettings(args.ray)
         settings = load_sweep(args.config)
         with ray_session(session):
-            errors = run_sweep(settings, args.out, args.resume, not args.no_progress)
+            states = run_sweep(settings, args.out, args.resume, not args.no_progress)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    rows = summarize(settings, args.out.resolve(), errors)
+    rows = summarize(settings, args.out.resolve(), states)
     print((args.out / "summary.md").read_text())
     if rows:
         print(f"best trial: {args.out / 'trials' / rows[0]['trial']}")
     print(f"summary: {args.out / 'summary.json'}, plot: {args.out / 'best_trials.png'}")
-    if errors:
-        print(f"error: {len(errors)} trial(s) failed (see summary.md)", file=sys.stderr)
-        return 1
-    return 0
+    failed = sum(r["status"].startswith("error") for r in rows)
+    unfinished = sum(r["status"] == "unfinished" for r in rows)
+    if failed:
+        print(f"error: {failed} trial(s) failed (see summary.md)", file=sys.stderr)
+    if unfinished:
+        print(f"interrupted with {unfinished} trial(s) unfinished: --resume continues the sweep",
+              file=sys.stderr)  # fmt: skip
+    return 1 if failed or unfinished else 0
 
 
 if __name__ == "__main__":

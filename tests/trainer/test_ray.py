@@ -122,6 +122,25 @@ def test_a_bad_address_is_refused_before_anything_runs(tmp_path: Path) -> None:
     assert not (tmp_path / "o").exists()
 
 
+def test_the_runtime_packages_never_import_ray() -> None:
+    """Every module of protocols, runtime and ground_station imported: Ray is not among what
+    they pull in (the onboard computer installs none of it)."""
+    code = (
+        "import importlib, json, pkgutil, sys\n"
+        "for name in ('protocols', 'runtime', 'ground_station'):\n"
+        "    package = importlib.import_module(name)\n"
+        "    for info in pkgutil.walk_packages(package.__path__, name + '.'):\n"
+        "        importlib.import_module(info.name)\n"
+        "print(json.dumps(sorted({m.split('.')[0] for m in sys.modules})))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True
+    )
+    top_level = set(json.loads(done.stdout.strip().splitlines()[-1]))
+    assert "runtime" in top_level and "ground_station" in top_level
+    assert "ray" not in top_level and "optuna" not in top_level
+
+
 @pytest.fixture(scope="module")
 def cluster() -> Iterator[str]:
     """Two Ray nodes of one CPU each on this machine; the address the CLIs join."""
@@ -258,3 +277,42 @@ def test_a_two_trial_sweep_on_the_cluster_trains_what_ppmc_train_trains(
     assert resumed.returncode == 0, resumed.stderr
     assert (run / "checkpoints.jsonl").read_text() == before
     assert json.loads((out / "summary.json").read_text())["trials"] == trials
+
+
+@pytest.mark.slow
+def test_an_interrupted_sweep_resumes_from_its_checkpoints(tmp_path: Path) -> None:
+    """On the Ray it starts itself (no --ray): Ctrl-C once both trials have a checkpoint, then
+    --resume trains each on from it, every evaluation reported once."""
+    import signal
+    import time
+
+    out = tmp_path / "sweep"
+    sweep = [str(BIN / "ppmc-sweep"), "--config", str(TINY_SWEEP), "--out", str(out)]
+    first = subprocess.Popen(
+        [*sweep, "--no-progress"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 300
+    while len(list(out.glob("trials/*/checkpoints/model_512_steps.zip"))) < 2:
+        if first.poll() is not None or time.monotonic() > deadline:
+            first.kill()
+            raise AssertionError(f"no checkpoints: {first.communicate()[1]}")
+        time.sleep(0.2)
+    first.send_signal(signal.SIGINT)
+    _, stderr = first.communicate(timeout=120)
+    assert first.returncode == 1 and "--resume continues the sweep" in stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert [t["status"] for t in summary["trials"]] == ["unfinished", "unfinished"]
+    resumed = _run("ppmc-sweep", *sweep[1:], "--no-progress", "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    for trial in json.loads((out / "summary.json").read_text())["trials"]:
+        assert trial["status"] == "done"
+        assert [r["steps"] for r in trial["reports"]] == [512, 1024]
+        run = out / "trials" / trial["trial"]
+        steps = [
+            json.loads(x)["steps"] for x in (run / "checkpoints.jsonl").read_text().splitlines()
+        ]
+        assert steps == [512, 1024]  # the 512-step checkpoint was not trained again
