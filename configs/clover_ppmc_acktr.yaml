@@ -1,0 +1,12 @@
+# The paper's learner on the robust policy's recipe: clover_ppmc.yaml with ACKTR and Table I's
+# settings (as acktr.yaml), to put beside PPO's results in the model card. Not yet trained.
+# `ppmc-train --config configs/clover_ppmc_acktr.yaml --out runs/clover_ppmc_acktr`
+base: clover_ppmc.yaml
+algo: acktr
+hyperparams: !replace     # Table I of the paper (trainer.acktr.ACKTR's defaults, spelled out)
+  learning_rate: 0.25     # decays linearly to 0 (linear_decay)
+  n_steps: 40
+  gamma: 0.99
+  ent_coef: 0.01
+  vf_coef: 0.5
+  kl_clip: 0.001
