@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 
 from trainer.sweep import load_sweep
 
@@ -281,38 +282,45 @@ def test_a_two_trial_sweep_on_the_cluster_trains_what_ppmc_train_trains(
 
 @pytest.mark.slow
 def test_an_interrupted_sweep_resumes_from_its_checkpoints(tmp_path: Path) -> None:
-    """On the Ray it starts itself (no --ray): Ctrl-C once both trials have a checkpoint, then
-    --resume trains each on from it, every evaluation reported once."""
+    """On the Ray it starts itself (no --ray): the shipped tiny sweep made 2048 steps long,
+    Ctrl-C once both trials have reported their first evaluation (after their first
+    checkpoint), then --resume trains the unfinished ones on from their last checkpoint, every
+    evaluation reported once. (Tune lets running trials go on for a few seconds while it
+    stops, so a trial may finish in that time; the outcome is the same.)"""
     import signal
     import time
 
+    raw = yaml.safe_load(TINY_SWEEP.read_text())
+    raw["base"] = str(SHIPPED_BASE)
+    raw["overrides"]["total_timesteps"] = 2048
+    config = tmp_path / "longer.yaml"
+    config.write_text(yaml.safe_dump(raw))
     out = tmp_path / "sweep"
-    sweep = [str(BIN / "ppmc-sweep"), "--config", str(TINY_SWEEP), "--out", str(out)]
+    sweep = ["ppmc-sweep", "--config", str(config), "--out", str(out), "--no-progress"]
     first = subprocess.Popen(
-        [*sweep, "--no-progress"],
+        [str(BIN / sweep[0]), *sweep[1:]],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     deadline = time.monotonic() + 300
-    while len(list(out.glob("trials/*/checkpoints/model_512_steps.zip"))) < 2:
+    while len(list(out.glob("trials/*/sweep_progress.jsonl"))) < 2:  # both reported at 512
         if first.poll() is not None or time.monotonic() > deadline:
             first.kill()
-            raise AssertionError(f"no checkpoints: {first.communicate()[1]}")
+            raise AssertionError(f"no reports: {first.communicate()[1]}")
         time.sleep(0.2)
     first.send_signal(signal.SIGINT)
     _, stderr = first.communicate(timeout=120)
-    assert first.returncode == 1 and "--resume continues the sweep" in stderr
-    summary = json.loads((out / "summary.json").read_text())
-    assert [t["status"] for t in summary["trials"]] == ["unfinished", "unfinished"]
-    resumed = _run("ppmc-sweep", *sweep[1:], "--no-progress", "--resume")
+    statuses = [t["status"] for t in json.loads((out / "summary.json").read_text())["trials"]]
+    assert set(statuses) <= {"unfinished", "done"} and len(statuses) == 2, statuses
+    if "unfinished" in statuses:
+        assert first.returncode == 1 and "--resume continues the sweep" in stderr
+    resumed = _run(*sweep, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     for trial in json.loads((out / "summary.json").read_text())["trials"]:
         assert trial["status"] == "done"
-        assert [r["steps"] for r in trial["reports"]] == [512, 1024]
+        assert [r["steps"] for r in trial["reports"]] == [512, 1024, 1536, 2048]
         run = out / "trials" / trial["trial"]
-        steps = [
-            json.loads(x)["steps"] for x in (run / "checkpoints.jsonl").read_text().splitlines()
-        ]
-        assert steps == [512, 1024]  # the 512-step checkpoint was not trained again
+        lines = (run / "checkpoints.jsonl").read_text().splitlines()
+        assert [json.loads(x)["steps"] for x in lines] == [512, 1024, 1536, 2048]  # none twice
