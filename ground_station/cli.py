@@ -25,6 +25,7 @@ from ground_station.link import (
     VehicleLink,
     result_name,
 )
+from ground_station.logs import LogClientSettings, LogDownload, LogEntry, LogList
 from ground_station.missions import (
     ITEM_LISTS,
     format_table,
@@ -68,6 +69,7 @@ examples (one machine, runtime started with its default --gcs udpout:127.0.0.1:1
   ppmc-gcs rally upload rally.txt && ppmc-gcs mode RTL
   ppmc-gcs fence upload fence.txt           # inclusion/exclusion zones, a return point
   ppmc-gcs --connect udpin:0.0.0.0:14551 --tlog flight.tlog watch
+  ppmc-gcs logs list && ppmc-gcs logs get 3 run3.tlog   # the onboard log of the 3rd arming
 
 exit status: 0 done; 1 refused by the vehicle or mission failed; 2 bad arguments or mission
 file (nothing sent); 3 no vehicle heard, no answer after all retries, or watch timed out.
@@ -289,6 +291,22 @@ def build_parser() -> argparse.ArgumentParser:
         down_list.add_argument("file", nargs="?", type=Path, help="write them here (WPL 110)")
         _add_home(down_list, argparse.SUPPRESS)
         actions.add_parser("clear", help=f"delete the {label} ({after_clear})")
+
+    logs = sub.add_parser(
+        "logs",
+        help="the vehicle's onboard logs: list | get N [FILE] | erase",
+        description="The onboard logs (one MAVLink telemetry log per arming) over LOG_REQUEST_LIST "
+        "/ LOG_REQUEST_DATA / LOG_ERASE. `get` writes a .tlog that mavlogdump.py and "
+        "MAVExplorer read, and says how many messages it holds.",
+    )
+    log_actions = logs.add_subparsers(dest="logs_command", required=True, metavar="ACTION")
+    log_actions.add_parser("list", help="id, size and start time of every log")
+    get = log_actions.add_parser("get", help="download log N")
+    get.add_argument("log_id", type=int, metavar="N", help="the log's id (see `logs list`)")
+    get.add_argument(
+        "file", nargs="?", type=Path, default=None, help="write it here (default: log_N.tlog)"
+    )
+    log_actions.add_parser("erase", help="delete every log (refused while armed)")
 
     watch = sub.add_parser(
         "watch",
@@ -601,6 +619,108 @@ def cmd_watch(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -
     return 0 if watcher.result.ok else EXIT_FAILED
 
 
+def _log_settings(link: VehicleLink) -> LogClientSettings:
+    v = link.vehicle
+    assert v is not None
+    s = link.settings
+    return LogClientSettings(v.system_id, v.component_id, s.reply_timeout_s, s.retries)
+
+
+def _pump(link: VehicleLink, client: LogList | LogDownload, first: list[Any]) -> list[Any]:
+    """Run a log client until it is done; returns the vehicle's STATUSTEXTs meanwhile."""
+    texts: list[Any] = []
+    link.send(first)
+    while not client.done:
+        msg = link.recv(0.05)
+        if msg is not None and link.from_vehicle(msg):
+            if msg.get_type() == "STATUSTEXT":
+                texts.append(msg)
+            link.send(client.handle(msg, time.monotonic()))
+        link.send(client.poll(time.monotonic()))
+    return texts
+
+
+def _list_logs(link: VehicleLink) -> dict[int, LogEntry]:
+    listing = LogList(_log_settings(link))
+    _pump(link, listing, listing.start(time.monotonic()))
+    if listing.failed:
+        raise GcsError("no LOG_ENTRY answer from the vehicle", EXIT_TIMEOUT)
+    return listing.entries
+
+
+def cmd_logs(link: VehicleLink, args: argparse.Namespace, reporter: Reporter) -> int:
+    link.connect()
+    entries = _list_logs(link)
+    if args.logs_command == "list":
+        if not entries:
+            print("(no logs)")
+        for e in sorted(entries.values(), key=lambda e: e.log_id):
+            start = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(e.time_utc_s))
+            print(f"{e.log_id:5d}  {e.size_bytes:10d} bytes  {start} UTC")
+        return 0
+    if args.logs_command == "erase":
+        for _ in range(link.settings.retries + 1):
+            link.send([mavlink2.MAVLink_log_erase_message(*_target(link))])
+            remaining = _list_logs(link)
+            if not remaining or (link.last_heartbeat is not None and _armed(link)):
+                break
+        if remaining:
+            why = "the vehicle is armed" if _armed(link) else "logs remain"
+            raise GcsError(f"erase refused: {why} ({len(remaining)} logs)", EXIT_FAILED)
+        print(f"erased {len(entries)} logs")
+        return 0
+    entry = entries.get(args.log_id)
+    if entry is None:
+        have = ", ".join(str(i) for i in sorted(entries)) or "none"
+        raise GcsError(f"no log {args.log_id} on the vehicle (it has: {have})", EXIT_FAILED)
+    path = args.file or Path(f"log_{args.log_id}.tlog")
+    download = LogDownload(_log_settings(link), entry.log_id, entry.size_bytes)
+    started = time.monotonic()
+    _pump(link, download, download.start(started))
+    link.send([download.end()])
+    if download.failed:
+        raise GcsError(
+            f"log {args.log_id}: {download.received} of {entry.size_bytes} bytes before the "
+            "vehicle stopped answering",
+            EXIT_TIMEOUT,
+        )
+    try:
+        path.write_bytes(download.data())
+    except OSError as error:
+        raise GcsError(f"cannot write {path}: {error.strerror}", EXIT_USAGE) from None
+    elapsed = time.monotonic() - started
+    print(
+        f"log {args.log_id}: {entry.size_bytes} bytes in {elapsed:.1f} s "
+        f"({download.requests} requests) to {path}, {_count_messages(path)} messages"
+    )
+    return 0
+
+
+def _target(link: VehicleLink) -> tuple[int, int]:
+    v = link.vehicle
+    assert v is not None
+    return v.system_id, v.component_id
+
+
+def _armed(link: VehicleLink) -> bool:
+    hb = link.last_heartbeat
+    return hb is not None and bool(hb.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def _count_messages(path: Path) -> int:
+    """How many MAVLink messages pymavlink reads from a downloaded .tlog."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlogfile(str(path))  # by content, whatever the name ends in
+    count = 0
+    try:
+        while log.recv_match(blocking=False) is not None:
+            count += 1
+    finally:
+        log.close()
+    return count
+
+
 _COMMANDS = {
     "upload": cmd_upload,
     "download": cmd_download,
@@ -613,6 +733,7 @@ _COMMANDS = {
     "rally": cmd_list,
     "fence": cmd_list,
     "watch": cmd_watch,
+    "logs": cmd_logs,
 }
 
 

@@ -23,6 +23,7 @@ from typing import Any
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import development as mavlink_dev
 
 __all__ = [
     "UNSIGNED_ALLOWED",
@@ -35,11 +36,14 @@ __all__ = [
     "SigningKeyError",
     "addressed_to",
     "allow_unsigned",
+    "available_modes",
     "command_ack",
+    "current_mode",
     "decode_do_set_mode",
     "frame_header",
     "heartbeat",
     "mavlink2",
+    "mavlink_dev",
     "mission_result_name",
     "parse_datagram",
     "parse_signing_key",
@@ -102,6 +106,42 @@ class RoverMode(IntEnum):
     AUTO = 10
     RTL = 11
     GUIDED = 15
+
+
+MODE_STANDARD = {
+    RoverMode.MANUAL: mavlink_dev.MAV_STANDARD_MODE_NON_STANDARD,
+    RoverMode.HOLD: mavlink_dev.MAV_STANDARD_MODE_POSITION_HOLD,
+    RoverMode.AUTO: mavlink_dev.MAV_STANDARD_MODE_MISSION,
+    RoverMode.RTL: mavlink_dev.MAV_STANDARD_MODE_SAFE_RECOVERY,
+    RoverMode.GUIDED: mavlink_dev.MAV_STANDARD_MODE_NON_STANDARD,
+}
+"""The MAV_STANDARD_MODE each implemented Rover mode is (development dialect), in the order
+AVAILABLE_MODES lists them: HOLD is a rover's position hold (it stops), AUTO flies the
+mission, RTL is the safe recovery; MANUAL and GUIDED have no standard counterpart."""
+
+
+def available_modes(index: int = 0) -> list[Any]:
+    """AVAILABLE_MODES (development dialect) for MAV_CMD_REQUEST_MESSAGE: every implemented
+    mode for ``index`` 0, the one mode at a 1-based ``index`` (ValueError beyond the count)."""
+    modes = list(MODE_STANDARD)
+    if not 0 <= index <= len(modes):
+        raise ValueError(f"mode index must be in [0, {len(modes)}], got {index}")
+    chosen = range(1, len(modes) + 1) if index == 0 else (index,)
+    out = []
+    for i in chosen:
+        mode = modes[i - 1]
+        name = mode.name.encode("ascii")
+        standard = MODE_STANDARD[mode]
+        out.append(
+            mavlink_dev.MAVLink_available_modes_message(len(modes), i, standard, int(mode), 0, name)
+        )
+    return out
+
+
+def current_mode(mode: RoverMode) -> Any:
+    """CURRENT_MODE (development dialect): the mode, standard and custom, as it is."""
+    standard = MODE_STANDARD.get(mode, mavlink_dev.MAV_STANDARD_MODE_NON_STANDARD)
+    return mavlink_dev.MAVLink_current_mode_message(standard, int(mode), int(mode))
 
 
 def _reset_parser(mav: Any) -> None:

@@ -67,8 +67,10 @@ from protocols.mavlink import (  # sets MAVLINK20 first
 from protocols.mission import MissionItem, MissionResult
 from protocols.onboard import OnboardState
 from protocols.recovery import StallRecovery
+from protocols.sitl_json import LEFT_CHANNEL_INDEX, RIGHT_CHANNEL_INDEX, command_to_pwm
 from protocols.state import StallClock, VehicleState
 from runtime.budget import ReplyBudget
+from runtime.logs import LogServer, LogStore, LogStoreSettings
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
 from runtime.signing import LinkSigning
@@ -81,6 +83,10 @@ from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAV
 STATE_SOURCES = ("sensors", "truth")
 _MISSION, _RALLY = mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_RALLY
 _FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
+_LOG_REQUESTS = frozenset({"LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE"})
+_NOT_LOGGED = frozenset({"LOG_DATA"})
+"""Sent but not written to the open log: a download of that log would otherwise grow it as
+fast as it is read."""
 STEP_TIMES_KEPT = 100_000
 """Driving periods whose onboard step time is kept for the figures printed at exit (2.8 h)."""
 
@@ -134,6 +140,10 @@ class RuntimeSettings:
     start_yaw_rad: float | None = None
     """The surveyed heading the rover starts at (ENU); None: unknown, found by the estimator."""
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    log_dir: Path | None = None
+    """Where the onboard logs live (``runtime.logs``); None: ``STATE_DIR/logs``."""
+    log_max_bytes: int = LogStoreSettings.max_total_bytes
+    log_max_count: int = LogStoreSettings.max_logs
 
     def __post_init__(self) -> None:
         if self.state_source not in STATE_SOURCES:
@@ -247,6 +257,7 @@ class Runtime:
         gcs: Any,
         store: StateStore,
         signing: LinkSigning,
+        logs: LogStore | None = None,
     ):
         self.settings = settings
         self.policy = policy
@@ -254,7 +265,7 @@ class Runtime:
         self.gcs = gcs
         self.store = store
         self.signing = signing
-        self.vehicle = RoverVehicle(VehicleSettings(home=settings.home))
+        self.vehicle = RoverVehicle(VehicleSettings(home=settings.home), unix_clock_s=time.time)
         self.period_s = policy.contract.control_period_s
         # Paced frames follow a fixed schedule (start + n x period), so oversleeping one frame
         # does not delay all later ones; after a stall longer than a period it restarts.
@@ -282,12 +293,23 @@ class Runtime:
         self._frame_time_s: float | None = None
         self.step_times_us: deque[float] = deque(maxlen=STEP_TIMES_KEPT)
         """The newest driving periods' onboard step times: the state from the readings, the
-        GCS messages, the vehicle's checks and telemetry, the observation, the policy and the
-        recovery (everything but the wait for the vehicle link and the pacing)."""
+        GCS messages, the vehicle's checks and telemetry, the observation, the policy, the
+        recovery and the onboard log (everything but the wait for the vehicle link and the
+        pacing)."""
         self.dropped_parts = 0
         self._report_dropped = _DoublingReport()
         self._report_no_source = _DoublingReport()
         self._no_source = 0
+        self.logs = logs
+        """The onboard logs (None: none kept); one per arming (``runtime.logs``)."""
+        self.log_server = LogServer(logs) if logs is not None else None
+        self._log_armed = False
+        """A log was started for the present arming (it may have stopped: full or failed)."""
+        self._log_packer = mavlink2.MAVLink(
+            None, srcSystem=self.vehicle.settings.system_id, srcComponent=mavlink2.MAV_COMP_ID_LOG
+        )
+        self._log_reported: set[str] = set()
+        self.vehicle.logging = None if logs is None else logs.enabled
 
     def _restore(self) -> list[Any]:
         """Parameters first, then the uploaded fence (both judge the mission and the rally
@@ -354,12 +376,63 @@ class Runtime:
     def _send(self, messages: list[Any]) -> None:
         self._persist()
         for msg in messages:
-            if msg.get_type() == "STATUSTEXT":
+            kind = msg.get_type()
+            if kind == "STATUSTEXT":
                 text = msg.text
                 if isinstance(text, bytes):
                     text = text.decode("ascii", "replace")
                 print(f"ppmc-runtime: {text.rstrip(chr(0))}", file=sys.stderr, flush=True)
             self.gcs.mav.send(msg)
+            if kind not in _NOT_LOGGED:
+                self._log(msg.get_msgbuf())
+
+    # --- onboard logs (runtime.logs) --------------------------------------------------------
+
+    def _log(self, packet: bytes) -> None:
+        """One packet into the open log; the first while armed starts this arming's log."""
+        logs = self.logs
+        if logs is None:
+            return
+        if self.vehicle.armed and not self._log_armed:
+            self._log_armed = True
+            logs.start()
+        if logs.open_id is not None:
+            logs.write(time.time(), bytes(packet))
+
+    def _log_period(self, now: float) -> None:
+        """Once per control period: the state acted on and the wheel command into the open
+        log; the log closed once disarmed; a full or failing store reported once; the next
+        burst of a log download sent."""
+        logs = self.logs
+        if logs is None or self.log_server is None:
+            return
+        if self.vehicle.armed and self.vehicle.state is not None:
+            records = self.vehicle.log_snapshot(now)
+            max_rad_s = self.mapping.max_wheel_speed_rad_s
+            pwm = [0] * 16
+            pwm[LEFT_CHANNEL_INDEX] = command_to_pwm(self.command[0] / max_rad_s)
+            pwm[RIGHT_CHANNEL_INDEX] = command_to_pwm(self.command[1] / max_rad_s)
+            t_us = round(now * 1e6) & 0xFFFFFFFF
+            records.append(mavlink2.MAVLink_servo_output_raw_message(t_us, 0, *pwm))
+            for record in records:
+                self._log(record.pack(self._log_packer))
+        if not self.vehicle.armed and self._log_armed:
+            self._log_armed = False
+            logs.close()
+        else:
+            logs.flush()
+        self.vehicle.logging = logs.enabled
+        notes = []
+        if logs.write_failure is not None and "failure" not in self._log_reported:
+            self._log_reported.add("failure")
+            print(f"ppmc-runtime: logs: {logs.write_failure}; logging is off until a restart",
+                  file=sys.stderr, flush=True)  # fmt: skip
+            notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, "Logging off: write failed"))
+        if logs.full and "full" not in self._log_reported:
+            self._log_reported.add("full")
+            notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, "Log full: not growing"))
+        _, data = self.log_server.pump()
+        self._send(notes + data)
 
     def _gcs_messages(self, wall: float) -> list[Any]:
         """What the ground-station link brought since the last period. A UDP link's datagrams
@@ -409,8 +482,16 @@ class Runtime:
                 continue  # this sender's replies are over budget (runtime.budget)
             if kind == "SETUP_SIGNING":
                 replies = self._setup_signing(msg)
+            elif kind in _LOG_REQUESTS and self.log_server is not None:
+                replies = (
+                    self.log_server.handle(msg, self.vehicle.armed)
+                    if self.vehicle.addressed(msg)
+                    else []
+                )
             else:
                 replies = self.vehicle.handle(msg, now, wall)
+            if kind != "SETUP_SIGNING":  # the key is never logged
+                self._log(msg.get_msgbuf())
             self.budget.spend(sender, len(replies))
             out += replies
         self._report_rejected.update(
@@ -457,6 +538,7 @@ class Runtime:
             out += self.vehicle.poll(now, wall)
             self._send(out)
             self.command = (0.0, 0.0)
+            self._log_period(now)
             return
         now = self.clock.on_state(state.time_s, wall)
         out = self._handle_gcs(now, wall)
@@ -495,6 +577,7 @@ class Runtime:
                     command = self._recover(state, action, command, guidance.goal_xy_m)
                     wheel_radius_m = self.settings.estimator.wheel_radius_m
                     self.command = capped(command, guidance.speed_cap_m_s, wheel_radius_m)
+        self._log_period(now)
         if guidance is not None:  # the onboard step's own cost, without the link's wait
             self.step_times_us.append((time.perf_counter() - compute_start_s) * 1e6)
         if self.settings.realtime or guidance is None:
@@ -598,6 +681,8 @@ class Runtime:
                 counts = self.onboard.health.counts
                 summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
                 print(f"ppmc-runtime: estimator: {summary or 'nothing counted'}", file=sys.stderr)
+            if self.logs is not None:
+                self.logs.close()
             self.link.close()
             self.gcs.close()
 
@@ -622,6 +707,12 @@ def _enlarge_receive_buffer(gcs: Any) -> None:
             "(net.core.rmem_max); a flood may crowd out the operator's datagrams",
             file=sys.stderr,
         )
+
+
+def _log_bytes(mib: float) -> int:
+    if not (math.isfinite(mib) and mib > 0):
+        raise ValueError(f"--log-max-mb must be a positive number, got {mib!r}")
+    return round(mib * 2**20)
 
 
 def _parse_host_port(text: str) -> tuple[str, int]:
@@ -705,6 +796,26 @@ def _parser() -> argparse.ArgumentParser:
         f"(default: {default_state_dir()})",
     )
     parser.add_argument(
+        "--log-dir",
+        type=Path,
+        default=None,
+        help="directory for the onboard logs, one MAVLink telemetry log per arming (what was "
+        "sent and received, the state acted on, the wheel commands), served by "
+        "LOG_REQUEST_LIST / LOG_REQUEST_DATA (ppmc-gcs logs) (default: STATE_DIR/logs)",
+    )
+    parser.add_argument(
+        "--log-max-mb",
+        type=float,
+        default=LogStoreSettings.max_total_bytes / 2**20,
+        help="the logs together stay under this many MiB; the oldest go first",
+    )
+    parser.add_argument(
+        "--log-max-count",
+        type=int,
+        default=LogStoreSettings.max_logs,
+        help="at most this many logs are kept; the oldest go first",
+    )
+    parser.add_argument(
         "--signing-key",
         type=Path,
         default=None,
@@ -742,9 +853,19 @@ def main(argv: list[str] | None = None) -> int:
             state_source=args.state_source,
             start_yaw_rad=args.start_yaw,
             estimator=parse_estimator_settings(args.estimator),
+            log_dir=args.log_dir,
+            log_max_bytes=_log_bytes(args.log_max_mb),
+            log_max_count=args.log_max_count,
         )
         store = StateStore(settings.state_dir or default_state_dir())
         store.prepare()
+        logs = LogStore(
+            LogStoreSettings(
+                settings.log_dir or store.directory / "logs",
+                settings.log_max_bytes,
+                settings.log_max_count,
+            )
+        )
         key = None
         if settings.signing_key_file is not None:
             key = read_signing_key(settings.signing_key_file)
@@ -775,7 +896,7 @@ def main(argv: list[str] | None = None) -> int:
         signing = LinkSigning(
             gcs, store, key, settings.signing_key_file, settings.accept_signing_setup
         )
-        runtime = Runtime(settings, policy, link, gcs, store, signing)
+        runtime = Runtime(settings, policy, link, gcs, store, signing, logs)
     except (ValueError, OSError) as error:
         print(f"ppmc-runtime: {error}", file=sys.stderr)
         return 2
@@ -790,7 +911,8 @@ def main(argv: list[str] | None = None) -> int:
         f"v{contract.layout_version}), vehicle {host}:{port} at {frame_rate} Hz, "
         f"gcs {settings.gcs_url}, {'realtime' if settings.realtime else 'lockstep'}, "
         f"state from {settings.state_source}, "
-        f"state {store.directory}, signing {'on' if signing.enabled else 'off'}",
+        f"state {store.directory}, logs {logs.directory}, "
+        f"signing {'on' if signing.enabled else 'off'}",
         flush=True,
     )
     with contextlib.suppress(_Stop):

@@ -76,6 +76,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from protocols.estimator import EstimatorHealth
+from protocols.ftp import ftp_reply
 from protocols.geo import DEFAULT_ORIGIN, GeoOrigin, deg_to_e7, enu_to_ned, enu_yaw_to_ned_heading
 from protocols.mavlink import (
     ARM_FORCE_MAGIC,
@@ -85,10 +86,13 @@ from protocols.mavlink import (
     VEHICLE_SYSTEM_ID,
     MavState,
     RoverMode,
+    available_modes,
     command_ack,
+    current_mode,
     decode_do_set_mode,
     heartbeat,
     mavlink2,
+    mavlink_dev,
     statustext,
 )
 from protocols.mission import (
@@ -100,6 +104,7 @@ from protocols.mission import (
 )
 from protocols.sensors import PositionFix
 from protocols.state import StallClock, VehicleState, tilt_rad
+from runtime.battery import Battery, BatterySettings
 from runtime.executor import (
     Completed,
     ExecutorSettings,
@@ -126,6 +131,9 @@ DEFAULT_STREAM_INTERVALS_S: tuple[tuple[int, float], ...] = (
     (mavlink2.MAVLINK_MSG_ID_VFR_HUD, 1.0),
     (mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 0.5),
     (mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME, 1.0),
+    (mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1.0),
 )
 RTK_FIXED_STD_M = 0.05
 """A fix this accurate is reported as an RTK fixed solution in GPS_RAW_INT."""
@@ -221,6 +229,22 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "FS_EKF_POS", 0.5, 0.001, 100.0, "horizontal position std that makes it unusable (m)"
     ),
+    Parameter("BATT_CAPACITY", 5000.0, 100.0, 1e6, "battery pack capacity (mAh)"),
+    Parameter(
+        "BATT_LOW_MAH",
+        500.0,
+        0.0,
+        1e6,
+        "remaining charge that trips the battery failsafe (mAh); 0: off",
+    ),
+    Parameter(
+        "BATT_FS_LOW_ACT",
+        FS_ACTION_HOLD,
+        0.0,
+        FS_ACTION_HOLD,
+        "low battery while armed: 0 warn only, 1 RTL, 2 HOLD",
+        integer=True,
+    ),
 )
 
 _FENCE_PARAMS = frozenset({"FENCE_ENABLE", "FENCE_MAP_HALF", "FENCE_RADIUS"})
@@ -237,6 +261,8 @@ class VehicleSettings:
     heartbeat_interval_s: float = 1.0
     stream_intervals_s: tuple[tuple[int, float], ...] = DEFAULT_STREAM_INTERVALS_S
     parameters: tuple[Parameter, ...] = PARAMETERS
+    battery: BatterySettings = field(default_factory=BatterySettings)
+    """The pack model's cells and loads; its capacity is the BATT_CAPACITY parameter."""
 
     def __post_init__(self) -> None:
         for name in ("system_id", "component_id"):
@@ -248,8 +274,10 @@ class VehicleSettings:
         for msg_id, interval in self.stream_intervals_s:
             if not (math.isfinite(interval) and interval > 0):
                 raise ValueError(f"stream interval of message {msg_id} must be > 0, got {interval}")
-        if "WP_BOX_M" not in {p.name for p in self.parameters}:
-            raise ValueError("parameters must include WP_BOX_M")
+        names = {p.name for p in self.parameters}
+        for required in ("WP_BOX_M", "BATT_CAPACITY", "BATT_LOW_MAH", "BATT_FS_LOW_ACT"):
+            if required not in names:
+                raise ValueError(f"parameters must include {required}")
 
 
 @dataclass(frozen=True)
@@ -276,6 +304,8 @@ class _Failsafes:
     tilt: bool = False
     fence: bool = False
     estimate: bool = False
+    battery: bool = False
+    """Latched: a pack does not recharge while the runtime runs."""
     last_gcs_heartbeat_s: float | None = None
     """Wall-clock time of the last GCS heartbeat (see the module docstring on clocks)."""
     last_state_s: float = 0.0
@@ -290,9 +320,20 @@ class _Failsafes:
 class RoverVehicle:
     """See the module docstring. ``handle`` / ``update`` / ``poll`` return messages to send."""
 
-    def __init__(self, settings: VehicleSettings | None = None) -> None:
+    def __init__(
+        self,
+        settings: VehicleSettings | None = None,
+        unix_clock_s: Callable[[], float] | None = None,
+    ) -> None:
+        """``unix_clock_s``: the wall clock SYSTEM_TIME reports (the process passes
+        ``time.time``); None: unknown, reported as 0."""
         self.settings = s = settings or VehicleSettings()
         self.params: dict[str, float] = {p.name: p.default for p in s.parameters}
+        self.unix_clock_s = unix_clock_s
+        self.logging: bool | None = None
+        """Whether onboard logs are written (None: no log store; False: writing failed), for
+        SYS_STATUS; the process that keeps the logs sets it."""
+        self.battery = Battery(self.params["BATT_CAPACITY"], s.battery)
         self.fence = Fence()
         """The uploaded FENCE list's zones (empty: none), added to the map and radius fence."""
         self.params_version = 0
@@ -329,6 +370,10 @@ class RoverVehicle:
             mavlink2.MAVLINK_MSG_ID_HOME_POSITION,
             mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
             mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+            mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS,
+            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME,
+            mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,
+            mavlink_dev.MAVLINK_MSG_ID_CURRENT_MODE,  # off unless asked for: a newer dialect
         )
         self._default_intervals: dict[int, float | None] = {m: defaults.get(m) for m in streamable}
         self._streams = {m: _Stream(i) for m, i in self._default_intervals.items()}
@@ -349,7 +394,8 @@ class RoverVehicle:
     def system_status(self) -> MavState:
         if self._fs.tilt:
             return MavState.EMERGENCY
-        if self._fs.gcs or self._fs.link or self._fs.fence or self._fs.estimate:
+        fs = self._fs
+        if fs.gcs or fs.link or fs.fence or fs.estimate or fs.battery:
             return MavState.CRITICAL
         return MavState.ACTIVE if self.armed else MavState.STANDBY
 
@@ -396,7 +442,7 @@ class RoverVehicle:
         out += self._mission_events(now)
         if out or (kind.startswith("MISSION_") and kind != "MISSION_SET_CURRENT"):
             return out
-        if not self._addressed(msg):
+        if not self.addressed(msg):
             return []
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             return self._command(msg, now)
@@ -414,6 +460,9 @@ class RoverVehicle:
             return self._position_target_global(msg, now)
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
             return self._position_target_local(msg, now)
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            reply = ftp_reply(msg)  # no files here: a NAK at once (protocols.ftp)
+            return [] if reply is None else [reply]
         return []
 
     def update(
@@ -441,6 +490,8 @@ class RoverVehicle:
         out += self._check_tilt(state)
         out += self._check_fence(state, now)
         out += self._check_stuck(state, now, throttle)
+        self.battery.update(state, now)
+        out += self._check_battery(now)
         for event in self.executor.update(state, now):
             if isinstance(event, Reached):
                 out.append(mavlink2.MAVLink_mission_item_reached_message(event.seq))
@@ -755,7 +806,7 @@ class RoverVehicle:
         """MAVProxy's ``guided`` (with ``guided_use_reposition`` off): a NAV_WAYPOINT item with
         current = 2, answered with a MISSION_ACK as ArduPilot does: ERROR outside GUIDED, the
         mission validator's codes for a bad item or a forbidden target."""
-        if not self._addressed(msg):
+        if not self.addressed(msg):
             return []
         result = self._guided_item_result(msg, now)
         ack = mavlink2.MAVLink_mission_ack_message(
@@ -874,6 +925,8 @@ class RoverVehicle:
             self.target.settings = ExecutorSettings((value, value))
         if name in _FENCE_PARAMS:
             self._refresh_validators()
+        if name == "BATT_CAPACITY":
+            self.battery.capacity_mah = value
 
     def _refresh_validators(self) -> None:
         server = self.mission_server
@@ -904,7 +957,8 @@ class RoverVehicle:
 
     # --- commands ---------------------------------------------------------------------------
 
-    def _addressed(self, msg: Any) -> bool:
+    def addressed(self, msg: Any) -> bool:
+        """Whether ``msg`` is for this vehicle (target ids ours or 0, or none at all)."""
         target_system = getattr(msg, "target_system", 0)
         target_component = getattr(msg, "target_component", 0)
         return target_system in (0, self.settings.system_id) and target_component in (
@@ -943,17 +997,35 @@ class RoverVehicle:
         return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED)]
 
     def _cmd_request_message(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
-        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
-        reply: Any = None
+        """One message now: AUTOPILOT_VERSION, HEARTBEAT, AVAILABLE_MODES (param2: 0 all,
+        else the 1-based index), CURRENT_MODE, or any telemetry stream. A message id that is
+        not finite, not whole or outside MAVLink's 24 bits, or a mode index beyond the count,
+        is DENIED; a message this vehicle does not have (PROTOCOL_VERSION among them: not in
+        pymavlink's dialects) or cannot fill yet (no state) FAILED, at once either way."""
+        if not (math.isfinite(p[0]) and p[0].is_integer() and 0 <= p[0] <= 0xFFFFFF):
+            return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
+        msg_id = int(p[0])
+        replies: list[Any] = []
         if msg_id == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            reply = self._autopilot_version()
+            replies = [self._autopilot_version()]
         elif msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            reply = self.heartbeat()
+            replies = [self.heartbeat()]
+        elif msg_id == mavlink_dev.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            index = p[1]
+            if not (math.isfinite(index) and index.is_integer()):
+                return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
+            try:
+                replies = available_modes(int(index))
+            except ValueError:
+                return [command_ack(msg, mavlink2.MAV_RESULT_DENIED)]
+        elif msg_id == mavlink_dev.MAVLINK_MSG_ID_CURRENT_MODE:
+            replies = [current_mode(self.mode)]
         elif msg_id in self._streams:
             reply = self._telemetry(msg_id, now)
-        if reply is None:
+            replies = [] if reply is None else [reply]
+        if not replies:
             return [command_ack(msg, mavlink2.MAV_RESULT_FAILED)]
-        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), reply]
+        return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), *replies]
 
     def _cmd_capabilities(self, msg: Any, p: tuple[float, ...], now: float) -> list[Any]:
         return [command_ack(msg, mavlink2.MAV_RESULT_ACCEPTED), self._autopilot_version()]
@@ -989,8 +1061,15 @@ class RoverVehicle:
     def _estimate_unusable(self) -> list[str]:
         """Why the estimate is unusable (empty: usable, or no estimator, or the failsafe off):
         the estimator's reasons, with FS_EKF_POS as the position limit."""
+        if self.params["FS_EKF_ACTION"] < 0.5:
+            return []
+        return self._estimate_reasons()
+
+    def _estimate_reasons(self) -> list[str]:
+        """The estimator's reasons against the estimate, with FS_EKF_POS as the position limit
+        (empty without an estimator)."""
         h = self.health
-        if h is None or self.params["FS_EKF_ACTION"] < 0.5:
+        if h is None:
             return []
         reasons = [r for r in h.reasons if r != "position_std"]
         if h.position_std_m > self.params["FS_EKF_POS"]:
@@ -1092,6 +1171,26 @@ class RoverVehicle:
             *self._enter_hold(),
         ]
 
+    def _check_battery(self, now: float) -> list[Any]:
+        """The low-battery failsafe, once per pack (latched): the remaining charge of the
+        battery model at or below BATT_LOW_MAH -> BATT_FS_LOW_ACT: 0 a warning only, 1 RTL
+        while armed and not holding (HOLD when RTL is refused), 2 HOLD."""
+        low = self.params["BATT_LOW_MAH"]
+        remaining = self.battery.remaining_mah
+        if self._fs.battery or low <= 0 or remaining > low:
+            return []
+        self._fs.battery = True
+        self._fs.fired.append("battery")
+        action = self.params["BATT_FS_LOW_ACT"]
+        text = f"Failsafe: battery low, {remaining:.0f} mAh"
+        if action == 0:
+            return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, text)]
+        if action == FS_ACTION_RTL and self.armed and self.mode is not RoverMode.HOLD:
+            result, out = self._set_mode(RoverMode.RTL, now)
+            if result == mavlink2.MAV_RESULT_ACCEPTED:
+                return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, f"{text}, RTL"), *out]
+        return [statustext(mavlink2.MAV_SEVERITY_CRITICAL, f"{text}, HOLD"), *self._enter_hold()]
+
     # --- telemetry --------------------------------------------------------------------------
 
     def _mission_current(self) -> Any:
@@ -1122,9 +1221,18 @@ class RoverVehicle:
         if msg_id == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
             return self._home_position(now)
         if msg_id == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            return mavlink2.MAVLink_sys_status_message(
-                0, 0, 0, 0, 12000, -1, -1, 0, 0, 0, 0, 0, 0, 0, 0, 0
+            return self._sys_status()
+        if msg_id == mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS:
+            return self._battery_status()
+        if msg_id == mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME:
+            unix_us = 0 if self.unix_clock_s is None else round(self.unix_clock_s() * 1e6)
+            return mavlink2.MAVLink_system_time_message(unix_us, round(now * 1000) & 0xFFFFFFFF)
+        if msg_id == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mavlink2.MAVLink_extended_sys_state_message(
+                mavlink2.MAV_VTOL_STATE_UNDEFINED, mavlink2.MAV_LANDED_STATE_ON_GROUND
             )
+        if msg_id == mavlink_dev.MAVLINK_MSG_ID_CURRENT_MODE:
+            return current_mode(self.mode)
         if msg_id == mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT:
             return self._gps_raw_int(now)
         if msg_id == mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
@@ -1217,6 +1325,99 @@ class RoverVehicle:
             min(h.position_std_m / self.params["FS_EKF_POS"], cap), 0.0,
             min(math.degrees(h.heading_std_rad) / 10.0, cap), 0.0, 0.0,
             min(h.position_std_m, cap), 0.0,
+        )  # fmt: skip
+
+    def log_snapshot(self, now: float) -> list[Any]:
+        """The state the vehicle acts on, for the onboard log once per control period:
+        LOCAL_POSITION_NED and ATTITUDE (the estimate, or the exact state), ESTIMATOR_STATUS
+        with an estimator. Empty before the first state."""
+        out = []
+        for msg_id in (
+            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+            mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+        ):
+            msg = self._telemetry(msg_id, now)
+            if msg is not None:
+                out.append(msg)
+        return out
+
+    def sensor_bits(self) -> tuple[int, int, int]:
+        """SYS_STATUS's (present, enabled, healthy) bits, from what the vehicle knows:
+
+        * gyro and accelerometer: present with an estimator; healthy while it has IMU samples;
+        * GPS: present with an estimator; healthy while the newest fix is fresh (as
+          GPS_RAW_INT reports it);
+        * AHRS (the estimator): healthy while the estimate is usable (its reasons, with
+          FS_EKF_POS, whether or not FS_EKF_ACTION acts on them); with ``--state-source
+          truth`` the exact state stands in (EXTERNAL_GROUND_TRUTH), healthy while it comes;
+        * motor outputs: enabled while armed; unhealthy on a vehicle-link loss or roll-over;
+        * geofence: enabled with FENCE_ENABLE; unhealthy while outside;
+        * battery: unhealthy once the low-battery failsafe tripped;
+        * logging: present when the process keeps onboard logs (``logging``), unhealthy once
+          writing failed;
+        * pre-arm check: healthy when arming would be allowed.
+        """
+        present = enabled = healthy = 0
+
+        def put(bit: int, is_present: bool, is_enabled: bool, is_healthy: bool) -> None:
+            nonlocal present, enabled, healthy
+            if is_present:
+                present |= bit
+                enabled |= bit if is_enabled else 0
+                healthy |= bit if is_healthy else 0
+
+        h, fs = self.health, self._fs
+        imu = h is not None and not {"not_started", "no_imu"} & set(h.reasons)
+        put(mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO, h is not None, True, imu)
+        put(mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL, h is not None, True, imu)
+        fix = self.fix
+        fresh = (
+            fix is not None
+            and self.state is not None
+            and math.isfinite(fix.std_m)
+            and (self.state.time_s - fix.time_s <= FIX_STALE_S)
+        )
+        put(mavlink2.MAV_SYS_STATUS_SENSOR_GPS, h is not None, True, fresh)
+        if h is not None:
+            put(mavlink2.MAV_SYS_STATUS_AHRS, True, True, not self._estimate_reasons())
+        else:
+            truth = self.state is not None and not fs.link
+            put(mavlink2.MAV_SYS_STATUS_SENSOR_EXTERNAL_GROUND_TRUTH, True, True, truth)
+            put(mavlink2.MAV_SYS_STATUS_AHRS, True, True, truth)
+        put(mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS, True, self.armed,
+            not (fs.link or fs.tilt))  # fmt: skip
+        put(mavlink2.MAV_SYS_STATUS_GEOFENCE, True, self.params["FENCE_ENABLE"] >= 0.5,
+            not fs.fence)  # fmt: skip
+        put(mavlink2.MAV_SYS_STATUS_SENSOR_BATTERY, True, True, not fs.battery)
+        if self.logging is not None:
+            put(mavlink2.MAV_SYS_STATUS_LOGGING, True, True, self.logging)
+        put(mavlink2.MAV_SYS_STATUS_PREARM_CHECK, True, True, self._prearm_refusal() is None)
+        return present, enabled, healthy
+
+    def _sys_status(self) -> Any:
+        present, enabled, healthy = self.sensor_bits()
+        b = self.battery
+        return mavlink2.MAVLink_sys_status_message(
+            present, enabled, healthy, 0, min(65534, round(b.voltage_v * 1000)),
+            min(32767, round(b.current_a * 100)), b.remaining_pct, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+
+    def _battery_status(self) -> Any:
+        """BATTERY_STATUS of the battery model: the pack's voltage as its first cell entry
+        (MAVLink's rule for a pack without cell readings), the others unused (UINT16_MAX)."""
+        b = self.battery
+        voltages = [min(65534, round(b.voltage_v * 1000))] + [65535] * 9
+        charge = (
+            mavlink2.MAV_BATTERY_CHARGE_STATE_LOW
+            if self._fs.battery
+            else mavlink2.MAV_BATTERY_CHARGE_STATE_OK
+        )
+        return mavlink2.MAVLink_battery_status_message(
+            0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, 32767,
+            voltages, min(32767, round(b.current_a * 100)), round(b.consumed_mah),
+            round(b.energy_j / 100), b.remaining_pct, b.time_remaining_s(), charge,
+            [0, 0, 0, 0], 0, 0,
         )  # fmt: skip
 
 

@@ -34,6 +34,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from protocols.ftp import ftp_request
 from protocols.geo import DEFAULT_ORIGIN
 from protocols.mavlink import allow_unsigned, mavlink2, parse_datagram, signing_timestamp
 from protocols.sitl_json import ServoPacket, SitlProtocolError, StateReply
@@ -132,6 +133,23 @@ def _mavlink_corpus(signed: bool) -> list[bytes]:
         m.MAVLink_mission_request_list_message(1, 1, 1),
         m.MAVLink_mission_clear_all_message(1, 1, 1),
         m.MAVLink_param_set_message(1, 1, b"FENCE_ACTION", 1, 9),
+        # What ground stations ask on connect: modes, protocol version, MAVLink FTP; battery
+        m.MAVLink_command_long_message(1, 1, 512, 0, 435, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 512, 0, 435, 3, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 512, 0, 436, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 512, 0, 147, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_command_long_message(1, 1, 519, 0, 1, 0, 0, 0, 0, 0, 0),
+        m.MAVLink_file_transfer_protocol_message(
+            0, 1, 1, ftp_request(1, 0, m.MAV_FTP_OPCODE_OPENFILERO, b"@PARAM/param.pck")
+        ),
+        m.MAVLink_file_transfer_protocol_message(
+            0, 1, 1, ftp_request(2, 0, m.MAV_FTP_OPCODE_TERMINATESESSION)
+        ),
+        m.MAVLink_file_transfer_protocol_message(
+            0, 1, 1, ftp_request(3, 0, m.MAV_FTP_OPCODE_BURSTREADFILE, offset=239)
+        ),
+        m.MAVLink_param_set_message(1, 1, b"BATT_LOW_MAH", 4999, 9),
+        m.MAVLink_param_set_message(1, 1, b"BATT_FS_LOW_ACT", 1, 9),
         m.MAVLink_setup_signing_message(1, 1, KEY, 0),
         m.MAVLink_radio_status_message(200, 190, 100, 10, 20, 0, 0),
     ]
@@ -210,7 +228,8 @@ def _snapshot(v: RoverVehicle) -> tuple[Any, ...]:
     return (v.mode, v.armed, v.mission_server.mission, dict(v.params), v.executor.state,
             v.mission_server.state, v.state, v.target.state, v.target.waypoints, v.rally,
             v.mission_server.items(mavlink2.MAV_MISSION_TYPE_RALLY), v.fence,
-            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_FENCE))  # fmt: skip
+            v.mission_server.items(mavlink2.MAV_MISSION_TYPE_FENCE), v.battery.capacity_mah,
+            v.battery.consumed_mah)  # fmt: skip
 
 
 def _judge_setup(

@@ -53,7 +53,7 @@ TARGET = st.sampled_from([0, 1, 2, 255])
 MESSAGES = st.one_of(
     st.builds(
         mavlink2.MAVLink_command_long_message, TARGET, TARGET,
-        st.sampled_from([176, 192, 224, 300, 400, 410, 511, 512, 520, 0, 65535]), u8,
+        st.sampled_from([176, 192, 224, 300, 400, 410, 511, 512, 519, 520, 0, 65535]), u8,
         f32, f32, f32, f32, f32, f32, f32,
     ),
     st.builds(
@@ -85,13 +85,16 @@ MESSAGES = st.one_of(
     st.builds(
         mavlink2.MAVLink_param_set_message, TARGET, TARGET,
         st.sampled_from(
-            [b"WP_BOX_M", b"FS_LINK_TIMEOUT", b"FENCE_RADIUS", b"FS_ACTION", b"X" * 16, b""]
+            [b"WP_BOX_M", b"FS_LINK_TIMEOUT", b"FENCE_RADIUS", b"FS_ACTION", b"X" * 16, b"",
+             b"BATT_CAPACITY", b"BATT_LOW_MAH", b"BATT_FS_LOW_ACT"]
         ),
         f32, u8,
     ),
     st.builds(mavlink2.MAVLink_param_request_read_message, TARGET, TARGET, st.just(b""),
               st.integers(-1, 100)),
     st.builds(mavlink2.MAVLink_heartbeat_message, u8, u8, u8, st.integers(0, 2**32 - 1), u8, u8),
+    st.builds(mavlink2.MAVLink_file_transfer_protocol_message, u8, TARGET, TARGET,
+              st.lists(u8, min_size=251, max_size=251)),
 )  # fmt: skip
 
 
