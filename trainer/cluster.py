@@ -23,6 +23,7 @@ import logging
 import os
 import re
 import shutil
+import socket
 import tempfile
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
@@ -94,11 +95,33 @@ def ray_session(settings: RaySettings) -> Iterator[None]:
         cpus = settings.num_cpus or os.cpu_count()
         ray.init(address="local", num_cpus=cpus, include_dashboard=False, **common)
     else:
-        ray.init(address=settings.address, **common)
+        _check_reachable(settings.address)
+        try:
+            ray.init(address=settings.address, **common)
+        except ConnectionError as error:  # auto: no cluster on this machine
+            first = str(error).splitlines()[0]
+            raise ValueError(
+                f"cannot join the Ray cluster at {settings.address}: {first}"
+            ) from None
     try:
         yield
     finally:
         ray.shutdown()
+
+
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse, in one line, a HOST:PORT that nothing answers at: Ray itself would retry for
+    minutes before it gives up."""
+    if address == "auto":
+        return
+    host, port = address.removeprefix("ray://").rsplit(":", 1)
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise ValueError(
+            f"cannot join the Ray cluster at {address}: nothing answers there ({error}); "
+            "is `ray start --head` running on that machine?"
+        ) from None
 
 
 def model_bundle(model: str) -> ModelBundle:

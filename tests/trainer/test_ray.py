@@ -5,6 +5,7 @@ this machine (``ray.cluster_utils.Cluster``), through the real CLIs, against the
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -120,6 +121,19 @@ def test_without_ray_the_command_says_what_to_install(tmp_path: Path, command: l
 def test_a_bad_address_is_refused_before_anything_runs(tmp_path: Path) -> None:
     done = _run("ppmc-eval", "scripted", "--out", str(tmp_path / "o"), "--ray", "no port")
     assert done.returncode == 2 and "--ray address must be auto or HOST:PORT" in done.stderr
+    with socket.socket() as free:  # a port nothing listens at once closed
+        free.bind(("127.0.0.1", 0))
+        port = free.getsockname()[1]
+    for command in (("ppmc-eval", "scripted"), ("ppmc-sweep", "--config", str(TINY_SWEEP))):
+        done = _run(*command, "--out", str(tmp_path / "o"), "--ray", f"127.0.0.1:{port}")
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        assert (
+            done.stderr.strip()
+            .splitlines()[-1]
+            .startswith(
+                f"error: cannot join the Ray cluster at 127.0.0.1:{port}: nothing answers there"
+            )
+        )
     assert not (tmp_path / "o").exists()
 
 
@@ -324,3 +338,28 @@ def test_an_interrupted_sweep_resumes_from_its_checkpoints(tmp_path: Path) -> No
         run = out / "trials" / trial["trial"]
         lines = (run / "checkpoints.jsonl").read_text().splitlines()
         assert [json.loads(x)["steps"] for x in lines] == [512, 1024, 1536, 2048]  # none twice
+
+
+def test_optuna_and_asha_are_what_a_sweep_file_asks_for(tmp_path: Path) -> None:
+    from ray.tune.schedulers import ASHAScheduler
+    from ray.tune.search.optuna import OptunaSearch
+
+    from trainer.sweep import _tune_config
+
+    raw = yaml.safe_load(TINY_SWEEP.read_text())
+    raw |= {
+        "base": str(SHIPPED_BASE),
+        "search": {"hyperparams.learning_rate": {"loguniform": [1.0e-4, 1.0e-3]}},
+        "algorithm": "optuna",
+        "samples": 3,
+        "metric": "eval_mean_time_s",
+        "mode": "min",
+        "asha": {"grace_period_steps": 512, "reduction_factor": 3},
+    }
+    path = tmp_path / "optuna.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    config = _tune_config(load_sweep(path))
+    assert isinstance(config.search_alg, OptunaSearch) and config.num_samples == 3
+    assert isinstance(config.scheduler, ASHAScheduler)
+    assert (config.metric, config.mode) == ("eval_mean_time_s", "min")
+    assert config.scheduler._max_t == 1024 and config.scheduler._reduction_factor == 3
