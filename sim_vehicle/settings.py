@@ -100,7 +100,13 @@ class SimSettings:
     def from_dict(cls, data: dict[str, Any]) -> SimSettings:
         """From plain values (a config's ``physics:``): ``motors`` a mapping, pairs lists."""
         kwargs = dict(data)
+        unknown = sorted(set(kwargs) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"unknown physics setting(s): {', '.join(unknown)}")
         if isinstance(kwargs.get("motors"), dict):
+            unknown = sorted(set(kwargs["motors"]) - {f.name for f in fields(MotorSettings)})
+            if unknown:
+                raise ValueError(f"unknown motors setting(s): {', '.join(unknown)}")
             kwargs["motors"] = MotorSettings(**kwargs["motors"])
         if isinstance(kwargs.get("com_offset_m"), list | tuple):
             kwargs["com_offset_m"] = tuple(float(v) for v in kwargs["com_offset_m"])

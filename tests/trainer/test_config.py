@@ -155,6 +155,14 @@ def test_an_unknown_map_is_refused_when_loading(tmp_path: Path, key: str) -> Non
 def test_unknown_keys_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown key"):
         _load(tmp_path, train_map=["1"])
+    # Nested ones too, by name, as a ValueError (ppmc-train's one-line error), not a TypeError.
+    for env, message in (
+        ({"reward": {"fial": 1.0}}, "unknown reward weight"),
+        ({"physics": {"fial": 1.0}}, "unknown physics setting"),
+        ({"recovery": {"fial": 1.0}}, "unknown recovery setting"),
+    ):
+        with pytest.raises(ValueError, match=f"{message}.*fial"):
+            _load(tmp_path, env=env)
 
 
 @pytest.mark.parametrize(
