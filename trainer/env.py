@@ -241,9 +241,9 @@ class PpmcSettings:
     def from_kwargs(cls, **kwargs: Any) -> PpmcSettings:
         """Build from plain values (YAML configs, gym.make kwargs): nested dicts become records."""
         if isinstance(kwargs.get("reward"), dict):
-            unknown = sorted(set(kwargs["reward"]) - {f.name for f in fields(RewardWeights)})
-            if unknown:
-                raise ValueError(f"unknown reward weight(s): {', '.join(unknown)}")
+            weights = sorted(set(kwargs["reward"]) - {f.name for f in fields(RewardWeights)})
+            if weights:
+                raise ValueError(f"unknown reward weight(s): {', '.join(weights)}")
             kwargs["reward"] = RewardWeights(**kwargs["reward"])
         if isinstance(kwargs.get("physics"), dict):
             kwargs["physics"] = SimSettings.from_dict(kwargs["physics"])
