@@ -2,13 +2,15 @@
 
 Usage::
 
-    ppmc-runtime --model policy.onnx [--gcs udpout:127.0.0.1:14550] [--vehicle 127.0.0.1:9002]
+    ppmc-runtime --model policy.onnx [--gcs udpout:127.0.0.1:14550 ...] [--vehicle 127.0.0.1:9002]
                  [--home LAT,LON[,ALT]] [--realtime] [--state-dir DIR] [--signing-key FILE]
                  [--state-source sensors|truth] [--start-yaw RAD] [--estimator KEY=VALUE ...]
 
 ``--gcs`` is a pymavlink connection string: ``udpout:HOST:PORT`` sends to a ground station
 listening there (MAVProxy ``--master=udpin:0.0.0.0:14550``, QGC's default) and takes its
-replies on the same socket; ``udpin:HOST:PORT`` waits for a GCS to send first.
+replies on the same socket; ``udpin:HOST:PORT`` waits for a GCS to send first. Repeat it for
+several ground stations: each link gets the telemetry and may command, and a request is
+answered to the one who sent it (``runtime.links``).
 
 The loop, once per control period (the model's ``control_period_s``, 0.1 s):
 send the wheel commands of the last decision as one servo frame (frame rate 1/period, so the
@@ -46,6 +48,7 @@ import socket
 import sys
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -70,6 +73,7 @@ from protocols.recovery import StallRecovery
 from protocols.sitl_json import LEFT_CHANNEL_INDEX, RIGHT_CHANNEL_INDEX, command_to_pwm
 from protocols.state import StallClock, VehicleState
 from runtime.budget import ReplyBudget
+from runtime.links import GcsLinks, Origin, to_everyone
 from runtime.logs import LogServer, LogStore, LogStoreSettings
 from runtime.persist import StateFileError, StateStore, default_state_dir
 from runtime.policy import Policy, PolicyError
@@ -81,6 +85,7 @@ from pymavlink import mavutil  # isort: skip  (after protocols.mavlink chose MAV
 
 
 STATE_SOURCES = ("sensors", "truth")
+DEFAULT_GCS_URL = "udpout:127.0.0.1:14550"
 _MISSION, _RALLY = mavlink2.MAV_MISSION_TYPE_MISSION, mavlink2.MAV_MISSION_TYPE_RALLY
 _FENCE = mavlink2.MAV_MISSION_TYPE_FENCE
 _LOG_REQUESTS = frozenset({"LOG_REQUEST_LIST", "LOG_REQUEST_DATA", "LOG_REQUEST_END", "LOG_ERASE"})
@@ -119,7 +124,8 @@ def parse_estimator_settings(items: list[str]) -> EstimatorSettings:
 @dataclass(frozen=True)
 class RuntimeSettings:
     model_path: Path
-    gcs_url: str = "udpout:127.0.0.1:14550"
+    gcs_urls: tuple[str, ...] = (DEFAULT_GCS_URL,)
+    """The ground-station links (``--gcs``, repeatable), pymavlink connection strings."""
     vehicle_host: str = "127.0.0.1"
     vehicle_port: int = 9002
     home: GeoOrigin = DEFAULT_ORIGIN
@@ -154,10 +160,15 @@ class RuntimeSettings:
             raise ValueError(f"--start-yaw must be finite, got {self.start_yaw_rad!r}")
         if not 1 <= self.vehicle_port <= 65535:
             raise ValueError(f"vehicle port must be in [1, 65535], got {self.vehicle_port}")
-        if not self.gcs_url.startswith(("udpout:", "udpin:", "udp:", "tcp:", "tcpin:")):
-            raise ValueError(
-                f"--gcs must be a pymavlink URL like udpout:HOST:PORT, got {self.gcs_url!r}"
-            )
+        if not self.gcs_urls:
+            raise ValueError("at least one --gcs link is needed")
+        for url in self.gcs_urls:
+            if not url.startswith(("udpout:", "udpin:", "udp:", "tcp:", "tcpin:")):
+                raise ValueError(
+                    f"--gcs must be a pymavlink URL like udpout:HOST:PORT, got {url!r}"
+                )
+        if len(set(self.gcs_urls)) != len(self.gcs_urls):
+            raise ValueError(f"--gcs given the same link twice: {', '.join(self.gcs_urls)}")
 
 
 class RuntimeClock:
@@ -254,7 +265,7 @@ class Runtime:
         settings: RuntimeSettings,
         policy: Policy,
         link: VehicleLink,
-        gcs: Any,
+        gcs: Any | Sequence[Any],
         store: StateStore,
         signing: LinkSigning,
         logs: LogStore | None = None,
@@ -262,7 +273,8 @@ class Runtime:
         self.settings = settings
         self.policy = policy
         self.link = link
-        self.gcs = gcs
+        self.links = GcsLinks(list(gcs) if isinstance(gcs, list | tuple) else [gcs])
+        """The ground-station links (``runtime.links``): telemetry to all, replies to the asker."""
         self.store = store
         self.signing = signing
         self.vehicle = RoverVehicle(VehicleSettings(home=settings.home), unix_clock_s=time.time)
@@ -283,7 +295,6 @@ class Runtime:
         self._startup_notes = self._restore()
         self._saved = self._versions()
         self.budget = ReplyBudget()
-        self._gcs_datagrams = isinstance(gcs, mavutil.mavudp)
         self._report_rejected = _DoublingReport()
         self._report_refused = _DoublingReport()
         self.onboard: OnboardState | None = None
@@ -309,6 +320,8 @@ class Runtime:
             None, srcSystem=self.vehicle.settings.system_id, srcComponent=mavlink2.MAV_COMP_ID_LOG
         )
         self._log_reported: set[str] = set()
+        self._log_origin: Origin | None = None
+        """Where the log download under way goes: to whoever asked for it."""
         self.vehicle.logging = None if logs is None else logs.enabled
 
     def _restore(self) -> list[Any]:
@@ -369,11 +382,15 @@ class Runtime:
                 file=sys.stderr,
                 flush=True,
             )
-            self.gcs.mav.send(
+            self.links.send_all(
                 statustext(mavlink2.MAV_SEVERITY_WARNING, f"Persistence off: {failure.reason}")
             )
 
-    def _send(self, messages: list[Any]) -> None:
+    def _send(
+        self, messages: list[Any], origin: Origin | None = None, request_kind: str = ""
+    ) -> None:
+        """Send to every link, or, with ``origin``, the replies to a ``request_kind`` message
+        to the one who sent it (those every station must see to all: ``runtime.links``)."""
         self._persist()
         for msg in messages:
             kind = msg.get_type()
@@ -382,7 +399,10 @@ class Runtime:
                 if isinstance(text, bytes):
                     text = text.decode("ascii", "replace")
                 print(f"ppmc-runtime: {text.rstrip(chr(0))}", file=sys.stderr, flush=True)
-            self.gcs.mav.send(msg)
+            if origin is None or to_everyone(request_kind, msg):
+                self.links.send_all(msg)
+            else:
+                self.links.send_to(origin, msg)
             if kind not in _NOT_LOGGED:
                 self._log(msg.get_msgbuf())
 
@@ -431,51 +451,59 @@ class Runtime:
         if logs.full and "full" not in self._log_reported:
             self._log_reported.add("full")
             notes.append(statustext(mavlink2.MAV_SEVERITY_WARNING, "Log full: not growing"))
-        _, data = self.log_server.pump()
-        self._send(notes + data)
+        self._send(notes)
+        _, data = self.log_server.pump()  # to whoever asked (_log_origin), not by system id
+        if data:
+            self._send(data, self._log_origin, "LOG_REQUEST_DATA")
 
-    def _gcs_messages(self, wall: float) -> list[Any]:
+    def _gcs_messages(self, wall: float) -> list[tuple[Any, Origin]]:
         """What the ground-station link brought since the last period. A UDP link's datagrams
         are parsed one at a time (``protocols.mavlink.parse_datagram``), and one from a sender
         over its reply budget is dropped on its header before it is parsed (its heartbeats
         excepted), so a flood costs a read and a header check per datagram and the socket is
         drained each period instead of overflowing with the operator's datagrams in it. A
-        stream link (TCP, serial) keeps pymavlink's stream parser."""
-        out: list[Any] = []
-        for _ in range(MAX_GCS_DATAGRAMS_PER_PERIOD):
-            messages = self._receive_gcs(wall)
-            if messages is None:
-                break
-            for msg in messages:
-                if msg.get_type() == "BAD_DATA":
-                    self.signing.count_rejected(msg)
-                else:
-                    out.append(msg)
+        stream link (TCP, serial) keeps pymavlink's stream parser. Each message comes with
+        where it came from (the link, and the sender's address on a UDP link)."""
+        out: list[tuple[Any, Origin]] = []
+        for index in range(len(self.links)):
+            for _ in range(MAX_GCS_DATAGRAMS_PER_PERIOD):
+                received = self._receive_gcs(index, wall)
+                if received is None:
+                    break
+                messages, origin = received
+                for msg in messages:
+                    if msg.get_type() == "BAD_DATA":
+                        self.signing.count_rejected(msg)
+                    else:
+                        out.append((msg, origin))
         return out
 
-    def _receive_gcs(self, wall: float) -> list[Any] | None:
+    def _receive_gcs(self, index: int, wall: float) -> tuple[list[Any], Origin] | None:
         """One datagram's messages, or one stream message; None when nothing is waiting."""
-        if not self._gcs_datagrams:
-            msg = self.gcs.recv_msg()
-            return None if msg is None else [msg]
-        data = self.gcs.recv()
-        if not data:
+        conn = self.links.conns[index]
+        if not self.links.is_datagram(index):
+            msg = conn.recv_msg()
+            return None if msg is None else ([msg], Origin(index))
+        received = self.links.receive(index)
+        if received is None:
             return None
+        data, address = received
+        origin = Origin(index, address)
         header = frame_header(data)
         if not (
             header is None
             or header[2] == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
             or self.budget.allow(header[:2], wall)
         ):
-            return []
-        messages = parse_datagram(self.gcs.mav, data)
+            return [], origin
+        messages = parse_datagram(conn.mav, data)
         for msg in messages:
-            self.gcs.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
-        return messages
+            conn.post_message(msg)  # pymavlink's bookkeeping, as its own recv_msg does
+        return messages, origin
 
-    def _handle_gcs(self, now: float, wall: float) -> list[Any]:
-        out: list[Any] = []
-        for msg in self._gcs_messages(wall):
+    def _handle_gcs(self, now: float, wall: float) -> None:
+        """Every ground-station message of the period, each answered to its sender."""
+        for msg, origin in self._gcs_messages(wall):
             kind = msg.get_type()
             sender = (msg.get_srcSystem(), msg.get_srcComponent())
             if kind != "HEARTBEAT" and not self.budget.allow(sender, wall):
@@ -492,8 +520,10 @@ class Runtime:
                 replies = self.vehicle.handle(msg, now, wall)
             if kind != "SETUP_SIGNING":  # the key is never logged
                 self._log(msg.get_msgbuf())
+            if kind == "LOG_REQUEST_DATA":
+                self._log_origin = origin
             self.budget.spend(sender, len(replies))
-            out += replies
+            self._send(replies, origin, kind)
         self._report_rejected.update(
             self.signing.rejected, "signing: {} unsigned or badly signed messages rejected"
         )
@@ -501,7 +531,6 @@ class Runtime:
             self.budget.refused, "{} requests not answered: their sender was over its budget"
         )
         self.signing.tick(wall)
-        return out
 
     def _setup_signing(self, msg: Any) -> list[Any]:
         """Apply or refuse a SETUP_SIGNING (``runtime.signing``); refusals come back as a
@@ -534,18 +563,17 @@ class Runtime:
         state = self._state_of(frame) if frame is not None else None
         if state is None:
             now = self.clock.on_silence(wall)
-            out = self._handle_gcs(now, wall)
-            out += self.vehicle.poll(now, wall)
-            self._send(out)
+            self._handle_gcs(now, wall)
+            self._send(self.vehicle.poll(now, wall))
             self.command = (0.0, 0.0)
             self._log_period(now)
             return
         now = self.clock.on_state(state.time_s, wall)
-        out = self._handle_gcs(now, wall)
+        self._handle_gcs(now, wall)
         throttle = max(abs(c) for c in self.command) / self.mapping.max_wheel_speed_rad_s
         onboard = self.onboard
         health, fix = (onboard.health, onboard.last_fix) if onboard is not None else (None, None)
-        out += self.vehicle.update(state, now, throttle, health, fix)
+        out = self.vehicle.update(state, now, throttle, health, fix)
         out += self.vehicle.poll(now, wall)
         self._send(out)
         guidance = self.vehicle.guidance(now)
@@ -684,7 +712,7 @@ class Runtime:
             if self.logs is not None:
                 self.logs.close()
             self.link.close()
-            self.gcs.close()
+            self.links.close()
 
 
 GCS_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
@@ -722,6 +750,18 @@ def _parse_host_port(text: str) -> tuple[str, int]:
     return host, int(port)
 
 
+class _Repeated(argparse.Action):
+    """A repeatable option whose first use replaces its default (argparse's ``append`` would
+    add to it, so the default link would always be there too)."""
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+        option_string: str | None = None,
+    ) -> None:  # fmt: skip
+        current = getattr(namespace, self.dest)
+        setattr(namespace, self.dest, [*([] if current is self.default else current), values])
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ppmc-runtime",
@@ -741,9 +781,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--gcs",
-        default="udpout:127.0.0.1:14550",
+        action=_Repeated,
+        default=[DEFAULT_GCS_URL],
+        metavar="URL",
         help="ground-station link as a pymavlink URL: udpout:HOST:PORT sends to a GCS "
-        "listening there, udpin:HOST:PORT waits for one",
+        "listening there, udpin:HOST:PORT waits for one (or several). Repeat for several "
+        "links: each gets the telemetry and may command; replies go to the asker",
     )
     parser.add_argument(
         "--vehicle",
@@ -842,7 +885,7 @@ def main(argv: list[str] | None = None) -> int:
         host, port = _parse_host_port(args.vehicle)
         settings = RuntimeSettings(
             model_path=args.model,
-            gcs_url=args.gcs,
+            gcs_urls=tuple(args.gcs),
             vehicle_host=host,
             vehicle_port=port,
             home=parse_home(args.home),
@@ -886,13 +929,16 @@ def main(argv: list[str] | None = None) -> int:
                 max_wheel_speed_rad_s=contract.action.max_wheel_speed_rad_s,
             )
         )
-        gcs = mavutil.mavlink_connection(
-            settings.gcs_url,
-            source_system=VEHICLE_SYSTEM_ID,
-            source_component=VEHICLE_COMPONENT_ID,
-            dialect="common",
-        )
-        _enlarge_receive_buffer(gcs)
+        gcs = []
+        for url in settings.gcs_urls:
+            conn = mavutil.mavlink_connection(
+                url,
+                source_system=VEHICLE_SYSTEM_ID,
+                source_component=VEHICLE_COMPONENT_ID,
+                dialect="common",
+            )
+            _enlarge_receive_buffer(conn)
+            gcs.append(conn)
         signing = LinkSigning(
             gcs, store, key, settings.signing_key_file, settings.accept_signing_setup
         )
@@ -909,7 +955,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"ppmc-runtime: model {settings.model_path.name} ({contract.layout_name} "
         f"v{contract.layout_version}), vehicle {host}:{port} at {frame_rate} Hz, "
-        f"gcs {settings.gcs_url}, {'realtime' if settings.realtime else 'lockstep'}, "
+        f"gcs {' '.join(settings.gcs_urls)}, {'realtime' if settings.realtime else 'lockstep'}, "
         f"state from {settings.state_source}, "
         f"state {store.directory}, logs {logs.directory}, "
         f"signing {'on' if signing.enabled else 'off'}",

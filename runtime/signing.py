@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -121,17 +122,19 @@ class SetupRefusals:
 
 
 class LinkSigning:
-    """Signing state of one pymavlink connection; ``handle_setup`` applies SETUP_SIGNING."""
+    """Signing state of the vehicle's pymavlink connections (one key for every ground-station
+    link, each link its own MAVLink link id); ``handle_setup`` applies SETUP_SIGNING."""
 
     def __init__(
         self,
-        conn: Any,
+        conn: Any | Sequence[Any],
         store: StateStore,
         key: bytes | None,
         key_file: Path | None,
         accept_setup: bool = False,
     ) -> None:
-        self.conn = conn
+        self.conns: list[Any] = list(conn) if isinstance(conn, list | tuple) else [conn]
+        self.conn = self.conns[0]
         self.store = store
         self.key_file = key_file if key_file is not None else store.key_path
         self.accept_setup = accept_setup
@@ -150,13 +153,14 @@ class LinkSigning:
     def _enable(self, key: bytes, initial: int) -> None:
         start = max(signing_timestamp(time.time()), self._floor + RESTART_MARGIN, initial)
         self.key = key
-        self.conn.setup_signing(
-            key,
-            sign_outgoing=True,
-            allow_unsigned_callback=allow_unsigned_or_setup,
-            initial_timestamp=start,
-            link_id=0,
-        )
+        for link_id, link in enumerate(self.conns):
+            link.setup_signing(
+                key,
+                sign_outgoing=True,
+                allow_unsigned_callback=allow_unsigned_or_setup,
+                initial_timestamp=start,
+                link_id=link_id,
+            )
 
     def count_rejected(self, msg: Any) -> bool:
         """True (and counted) if a BAD_DATA is a packet the signing check refused."""
@@ -183,7 +187,8 @@ class LinkSigning:
                 self.store.remove_key()
             else:
                 atomic_write(self.key_file, (bytes(32).hex() + "\n").encode(), 0o600)
-            self.conn.disable_signing()
+            for link in self.conns:
+                link.disable_signing()
             self.key = None
             return decision, decision.reason
         atomic_write(self.key_file, (decision.key.hex() + "\n").encode(), 0o600)
@@ -195,4 +200,5 @@ class LinkSigning:
         if not self.enabled or (not force and wall_s - self._saved_at_s < SAVE_INTERVAL_S):
             return
         self._saved_at_s = wall_s
-        self.store.save_signing_timestamp(int(self.conn.mav.signing.timestamp))
+        newest = max(int(link.mav.signing.timestamp) for link in self.conns)
+        self.store.save_signing_timestamp(newest)
