@@ -3,11 +3,12 @@
 An operator's laptop, a second screen in the field and a companion computer all want the
 vehicle at once (``ppmc-runtime --gcs URL --gcs URL ...``, each a pymavlink connection
 string). Every link gets the heartbeat, the telemetry and the vehicle's events; a request is
-answered on the link it came from and, on a ``udpin`` link that several ground stations send
-to, to the address it came from, so one station's parameter list or mission download does not
-land on every other screen. Routing by where a request came from, not by its system id, is
-what keeps two ground stations apart that both call themselves 255 (ppmc-gcs, MAVProxy and
-QGC do by default).
+answered on the link it came from and, on a UDP link, to the address it came from (a
+``udpin`` link that several ground stations send to; or a stranger writing to a ``udpout``
+link's port, whose answers then do not land on the operator's screen), so one station's
+parameter list or mission download does not land on every other screen. Routing by where a
+request came from, not by its system id, is what keeps two ground stations apart that both
+call themselves 255 (ppmc-gcs, MAVProxy and QGC do by default).
 
 What the vehicle says in answer that every station must know goes to all (``to_everyone``):
 the heartbeat (the mode and arming changed), STATUSTEXT, the mission's progress, and the
@@ -84,9 +85,9 @@ class GcsLinks:
             conn.mav.send(msg)
 
     def send_to(self, origin: Origin, msg: Any) -> None:
-        """To the one who asked: its link, and on a udpin link its address only."""
+        """To the one who asked: its link, and on a UDP link its address only."""
         conn = self.conns[origin.link]
-        if origin.address is None or not getattr(conn, "udp_server", False):
+        if origin.address is None or not isinstance(conn, mavutil.mavudp):
             conn.mav.send(msg)
             return
         mav = conn.mav

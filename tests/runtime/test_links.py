@@ -75,6 +75,9 @@ def test_replies_go_to_the_asker_and_telemetry_to_all() -> None:
         assert received(b) == ["COMMAND_ACK"] and received(c) == [] and received(listener) == []
         links.send_to(Origin(1, None), ack)
         assert received(listener) == ["COMMAND_ACK"] and received(b) == received(c) == []
+        # A stranger writing to the udpout link's port gets its own answer, not the listener.
+        links.send_to(Origin(1, c.getsockname()), ack)
+        assert received(c) == ["COMMAND_ACK"] and received(listener) == []
         seq = udpin.mav.seq
         links.send_to(Origin(0, c.getsockname()), ack)
         assert udpin.mav.seq == (seq + 1) % 256  # numbered as MAVLink.send numbers

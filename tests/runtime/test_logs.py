@@ -5,10 +5,13 @@ download client reassembling a log through loss, duplication and reordering."""
 from __future__ import annotations
 
 import random
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ground_station.logs import LogClientSettings, LogDownload, LogList
 from protocols.mavlink import mavlink2
@@ -219,3 +222,35 @@ def test_the_ground_stations_download_survives_a_lossy_link(tmp_path: Path, seed
         outbox = client.poll(now)
     assert not client.failed and client.data() == raw
     assert client.requests > 1  # the gaps were asked for again
+
+
+u8, u16, u32 = st.integers(0, 255), st.integers(0, 0xFFFF), st.integers(0, 2**32 - 1)
+LOG_REQUESTS = st.one_of(
+    st.builds(mavlink2.MAVLink_log_request_list_message, u8, u8, u16, u16),
+    st.builds(mavlink2.MAVLink_log_request_data_message, u8, u8, u16, u32, u32),
+    st.builds(mavlink2.MAVLink_log_request_end_message, u8, u8),
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(LOG_REQUESTS, min_size=1, max_size=6))
+def test_arbitrary_log_requests_answer_within_bounds_and_change_no_log(msgs: list[Any]) -> None:
+    """Any LOG_REQUEST_LIST / _DATA / _END: every LOG_DATA is of a stored log, inside it, at
+    most 90 bytes, and the logs on disk are as they were (only LOG_ERASE deletes)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        s = store(Path(tmp), packets_per_period=5)
+        one_log(s, 30)
+        one_log(s, 3)
+        before = {e.log_id: e.path.read_bytes() for e in s.entries()}
+        server = LogServer(s)
+        for msg in msgs:
+            out = server.handle(wire(msg), False)
+            for _ in range(3):
+                out += server.pump()[1]
+            for m in out:
+                if m.get_type() == "LOG_DATA" and m.count:
+                    data = before[m.id][m.ofs : m.ofs + m.count]
+                    assert bytes(m.data[: m.count]) == data and m.count <= LOG_DATA_BYTES
+                elif m.get_type() == "LOG_ENTRY":
+                    assert m.num_logs == 2 and (m.id == 0 or m.size == len(before[m.id]))
+        assert {e.log_id: e.path.read_bytes() for e in s.entries()} == before
