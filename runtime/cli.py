@@ -35,7 +35,7 @@ State. The accepted mission, the rally points, the fence, the parameters and the
 timestamp live in ``--state-dir`` (``runtime.persist``: atomic writes), are loaded at start and
 saved before the MISSION_ACK or PARAM_VALUE that reports them goes out, so an acknowledged
 change survives a SIGKILL.
-Signing: ``runtime.signing``.
+Signing: ``runtime.signing``. Onboard logs, one per arming in ``--log-dir``: ``runtime.logs``.
 """
 
 from __future__ import annotations
