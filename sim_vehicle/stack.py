@@ -117,14 +117,15 @@ def as_commanded(action: npt.ArrayLike) -> npt.NDArray[np.float64]:
 
 
 class Gcs:
-    """A minimal ground station on a udpin socket; ``seen`` keeps every message received."""
+    """A minimal ground station, by default on a udpin socket of a free port; ``seen`` keeps
+    every message received."""
 
-    def __init__(self) -> None:
+    def __init__(self, url: str = "udpin:127.0.0.1:0", dialect: str = "common") -> None:
         self.conn: Any = mavutil.mavlink_connection(
-            "udpin:127.0.0.1:0",
+            url,
             source_system=GCS_SYSTEM_ID,
             source_component=GCS_COMPONENT_ID,
-            dialect="common",
+            dialect=dialect,
         )
         self.port: int = self.conn.port.getsockname()[1]
         self.seen: list[Any] = []
@@ -137,7 +138,8 @@ class Gcs:
     def pump(self, timeout_s: float = 0.05) -> list[Any]:
         """Receive for up to ``timeout_s``; sends our own 1 Hz heartbeat while at it."""
         now = time.monotonic()
-        if now - self._last_heartbeat >= 1.0 and self.conn.clients:  # udpin: who was heard
+        # udpin: only once someone was heard (there is no address to send to before)
+        if now - self._last_heartbeat >= 1.0 and (self.conn.clients or not self.conn.udp_server):
             self._last_heartbeat = now
             self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         msg = self.conn.recv_match(blocking=True, timeout=timeout_s)

@@ -22,56 +22,16 @@ import pytest
 
 from protocols.ftp import ftp_header, ftp_request
 from protocols.mavlink import mavlink2
+from sim_vehicle.stack import Gcs as Station
 from sim_vehicle.stack import free_udp_port
 from tests.ground_station.helpers import SimulatedRover
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil
 
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
 CONNECT_TARGET_S = 1.0
 """The whole connect sequence answered within this (QGC's first timeouts are 1-3 s)."""
-
-
-class Station:
-    """A pymavlink ground station (system 255) that keeps everything it hears."""
-
-    def __init__(self, url: str, dialect: str = "common") -> None:
-        self.conn: Any = mavutil.mavlink_connection(
-            url, source_system=255, source_component=190, dialect=dialect
-        )
-        self.seen: list[Any] = []
-        self._beat = 0.0
-
-    @property
-    def mav(self) -> Any:
-        return self.conn.mav
-
-    def pump(self, timeout_s: float = 0.05) -> list[Any]:
-        now = time.monotonic()
-        if now - self._beat >= 1.0:
-            self._beat = now
-            self.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        got = []
-        msg = self.conn.recv_match(blocking=True, timeout=timeout_s)
-        while msg is not None:
-            if msg.get_type() != "BAD_DATA":
-                got.append(msg)
-            msg = self.conn.recv_match(blocking=False)
-        self.seen += got
-        return got
-
-    def wait(self, kind: str, cond: Callable[[Any], bool] = lambda m: True, t: float = 20) -> Any:
-        deadline = time.monotonic() + t
-        while time.monotonic() < deadline:
-            for msg in self.pump():
-                if msg.get_type() == kind and cond(msg):
-                    return msg
-        raise AssertionError(f"no {kind} within {t} s")
-
-    def close(self) -> None:
-        self.conn.close()
 
 
 def pump_all(stations: list[Station], seconds: float) -> None:
@@ -96,9 +56,9 @@ def test_three_ground_stations_on_two_links_and_the_connect_sequence(
         c = Station(f"udpout:127.0.0.1:{port_bc}")
         stations = [a, b, c]
         try:
-            a.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, t=60)
+            a.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=60)
             for s in (b, c):  # udpin: the runtime hears of B and C from their heartbeats
-                s.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, t=30)
+                s.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1, timeout_s=30)
             a.mav.param_set_send(1, 1, b"FS_LINK_TIMEOUT", 5.0, 9)
             a.wait("PARAM_VALUE", lambda m: m.param_id == "FS_LINK_TIMEOUT")
 
