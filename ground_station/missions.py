@@ -29,19 +29,7 @@ def parse_local_points(text: str) -> list[tuple[float, float]]:
     chunks = [c for c in text.replace(";", " ").split() if c]
     if not chunks:
         raise ValueError('--local needs at least one EAST,NORTH point, e.g. "12,7 -12,7"')
-    points: list[tuple[float, float]] = []
-    for index, chunk in enumerate(chunks, start=1):
-        parts = chunk.split(",")
-        if len(parts) != 2:
-            raise ValueError(f"--local point {index} {chunk!r}: expected EAST,NORTH in metres")
-        try:
-            east, north = float(parts[0]), float(parts[1])
-        except ValueError:
-            raise ValueError(f"--local point {index} {chunk!r}: not a number") from None
-        if not (math.isfinite(east) and math.isfinite(north)):
-            raise ValueError(f"--local point {index} {chunk!r}: coordinates must be finite")
-        points.append((east, north))
-    return points
+    return [parse_point(chunk, f"--local point {i}") for i, chunk in enumerate(chunks, start=1)]
 
 
 def local_mission(
