@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import subprocess
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -97,57 +99,87 @@ class MavProxyConsole:
             self.proc.wait(timeout=10)
 
 
-def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> None:
-    points = [(1.5, 0.0), (3.0, 0.0)]
-    mission = tmp_path / "short.waypoints"
-    write_wpl(mission, local_mission(points, DEFAULT_ORIGIN))
+@dataclass
+class Session:
+    """A SimulatedRover, MAVProxy connected to it, and a listener on MAVProxy's --out."""
+
+    rover: SimulatedRover
+    listener: Listener
+    console: MavProxyConsole
+    mp_log: Path
+
+    def command(self, text: str) -> None:
+        self.console.command(text)
+
+    def context(self) -> str:
+        """MAVProxy's and the rover's output, for a failed wait's message."""
+        return f"\n--- MAVProxy ---\n{self.mp_log.read_text()[-3000:]}\n{self.rover.logs()}"
+
+
+@contextmanager
+def mavproxy_session(
+    model: Path,
+    tmp_path: Path,
+    runtime_args: tuple[str, ...] = (),
+    listener_key: bytes | None = None,
+) -> Iterator[Session]:
+    """The session; on leaving it MAVProxy and the listener are closed and the rover must
+    still be alive (``rover.logs()`` stays readable after). ``listener_key``: the listener
+    passes only packets validly signed with it."""
     vehicle_port, out_port = free_udp_port(), free_udp_port()
     listener = Listener(out_port)
+    if listener_key is not None:
+        listener.conn.setup_signing(listener_key, sign_outgoing=False)
     mp_log = tmp_path / "mavproxy.out"
     with (
-        SimulatedRover(p_controller_onnx, vehicle_port, tmp_path) as rover,
+        SimulatedRover(model, vehicle_port, tmp_path, runtime_args=runtime_args) as rover,
         open(mp_log, "w") as log,
     ):
         console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
-        command = console.command
-
-        def context() -> str:
-            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
-
         try:
-            listener.wait("HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", context)
-            command(f"wp load {mission}")
-            listener.wait(
-                "MISSION_CURRENT",
-                lambda m: m.total == 2,
-                30,
-                "with total 2 after wp load",
-                context,
-            )
-            command("arm throttle")
-            listener.wait(
-                "HEARTBEAT",
-                lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
-                30,
-                "showing the vehicle armed",
-                context,
-            )
-            command("mode auto")
-            listener.wait(
-                "MISSION_CURRENT",
-                lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE,
-                120,
-                "with mission_state COMPLETE",
-                context,
-            )
+            yield Session(rover, listener, console, mp_log)
         finally:
             console.close()
             listener.close()
         rover.check_alive()
 
-    modes = {m.custom_mode for m in listener.seen if m.get_type() == "HEARTBEAT"}
+
+def test_mavproxy_flies_a_mission(p_controller_onnx: Path, tmp_path: Path) -> None:
+    points = [(1.5, 0.0), (3.0, 0.0)]
+    mission = tmp_path / "short.waypoints"
+    write_wpl(mission, local_mission(points, DEFAULT_ORIGIN))
+    with mavproxy_session(p_controller_onnx, tmp_path) as session:
+        session.listener.wait(
+            "HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", session.context
+        )
+        session.command(f"wp load {mission}")
+        session.listener.wait(
+            "MISSION_CURRENT",
+            lambda m: m.total == 2,
+            30,
+            "with total 2 after wp load",
+            session.context,
+        )
+        session.command("arm throttle")
+        session.listener.wait(
+            "HEARTBEAT",
+            lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            30,
+            "showing the vehicle armed",
+            session.context,
+        )
+        session.command("mode auto")
+        session.listener.wait(
+            "MISSION_CURRENT",
+            lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE,
+            120,
+            "with mission_state COMPLETE",
+            session.context,
+        )
+
+    modes = {m.custom_mode for m in session.listener.seen if m.get_type() == "HEARTBEAT"}
     assert RoverMode.AUTO in modes, "MAVProxy's `mode auto` must arrive as Rover mode 10"
-    reached = [m.seq for m in listener.seen if m.get_type() == "MISSION_ITEM_REACHED"]
+    reached = [m.seq for m in session.listener.seen if m.get_type() == "MISSION_ITEM_REACHED"]
     assert sorted(set(reached)) == [0, 1], reached  # row 0 of the file is a waypoint, not home
     assert (tmp_path / "mav.tlog").stat().st_size > 0
 
@@ -160,44 +192,24 @@ def test_mavproxy_signing_setup_turns_signing_on(p_controller_onnx: Path, tmp_pa
 
     key = hashlib.sha256(b"rover-pass").digest()
     state = tmp_path / "state"
-    vehicle_port, out_port = free_udp_port(), free_udp_port()
-    listener = Listener(out_port)
-    listener.conn.setup_signing(key, sign_outgoing=False)  # passes only validly signed packets
-    mp_log = tmp_path / "mavproxy.out"
-    with (
-        SimulatedRover(
-            p_controller_onnx,
-            vehicle_port,
-            tmp_path,
-            runtime_args=("--state-dir", str(state), "--accept-signing-setup"),
-        ) as rover,
-        open(mp_log, "w") as log,
-    ):
-        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
-        command = console.command
-
-        def context() -> str:
-            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
-
-        try:
-            time.sleep(3)  # let MAVProxy see the vehicle (its heartbeats are unsigned so far)
-            command("signing setup rover-pass")
-            listener.wait("HEARTBEAT", lambda m: m.get_signed(), 30, "signed", context)
-            command("arm throttle")
-            listener.wait(
-                "HEARTBEAT",
-                lambda m: (
-                    m.get_signed() and bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-                ),
-                30,
-                "signed and armed (MAVProxy's signed command accepted)",
-                context,
-            )
-        finally:
-            console.close()
-            listener.close()
-        rover.check_alive()
-        logs = rover.logs()
+    with mavproxy_session(
+        p_controller_onnx,
+        tmp_path,
+        runtime_args=("--state-dir", str(state), "--accept-signing-setup"),
+        listener_key=key,
+    ) as session:
+        time.sleep(3)  # let MAVProxy see the vehicle (its heartbeats are unsigned so far)
+        session.command("signing setup rover-pass")
+        session.listener.wait("HEARTBEAT", lambda m: m.get_signed(), 30, "signed", session.context)
+        session.command("arm throttle")
+        session.listener.wait(
+            "HEARTBEAT",
+            lambda m: m.get_signed() and bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            30,
+            "signed and armed (MAVProxy's signed command accepted)",
+            session.context,
+        )
+    logs = session.rover.logs()
     saved = state / "signing.key"
     assert saved.read_text().strip() == key.hex()
     assert saved.stat().st_mode & 0o777 == 0o600
@@ -213,35 +225,23 @@ def test_mavproxy_signing_setup_is_refused_without_the_option(
     command on, then drops the vehicle's unsigned messages: the checks read the runtime's own
     log and the listener's view up to the command.)"""
     state = tmp_path / "state"
-    vehicle_port, out_port = free_udp_port(), free_udp_port()
-    listener = Listener(out_port)
-    mp_log = tmp_path / "mavproxy.out"
-    with (
-        SimulatedRover(
-            p_controller_onnx, vehicle_port, tmp_path, runtime_args=("--state-dir", str(state))
-        ) as rover,
-        open(mp_log, "w") as log,
-    ):
-        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
-
-        def context() -> str:
-            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
-
-        try:
-            listener.wait("HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", context)
-            console.command("signing setup rover-pass")
-            deadline = time.monotonic() + 30
-            while "Key setup refused" not in rover.logs() and time.monotonic() < deadline:
-                time.sleep(0.2)
-            assert "Key setup refused: no --accept-signing-setup" in rover.logs(), context()
-        finally:
-            console.close()
-            listener.close()
-        rover.check_alive()
-    logs = rover.logs()
+    with mavproxy_session(
+        p_controller_onnx, tmp_path, runtime_args=("--state-dir", str(state))
+    ) as session:
+        session.listener.wait(
+            "HEARTBEAT", lambda m: True, 60, "forwarded by MAVProxy", session.context
+        )
+        session.command("signing setup rover-pass")
+        deadline = time.monotonic() + 30
+        while "Key setup refused" not in session.rover.logs() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert "Key setup refused: no --accept-signing-setup" in session.rover.logs(), (
+            session.context()
+        )
+    logs = session.rover.logs()
     assert not (state / "signing.key").exists()
     assert "Signing key set" not in logs
-    assert not any(m.get_header().incompat_flags & 1 for m in listener.seen)  # none signed
+    assert not any(m.get_header().incompat_flags & 1 for m in session.listener.seen)  # none signed
     assert "1 SETUP_SIGNING refused in all" in logs, logs
 
 
@@ -266,61 +266,65 @@ def test_mavproxy_rally_load_guided_and_mode_rtl(p_controller_onnx: Path, tmp_pa
         rows.append(f"{seq}\t0\t3\t{command}\t{p1:f}\t0.0\t0.0\t0.0\t{lat:f}\t{lon:f}\t0.0\t0")
     fence.write_text("\n".join(rows) + "\n")
     saved = tmp_path / "saved-rally.txt"
-    vehicle_port, out_port = free_udp_port(), free_udp_port()
-    listener = Listener(out_port)
-    mp_log = tmp_path / "mavproxy.out"
-    with (
-        SimulatedRover(p_controller_onnx, vehicle_port, tmp_path) as rover,
-        open(mp_log, "w") as log,
-    ):
-        console = MavProxyConsole(vehicle_port, out_port, tmp_path, log)
-        command = console.command
-
-        def context() -> str:
-            return f"\n--- MAVProxy ---\n{mp_log.read_text()[-3000:]}\n{rover.logs()}"
+    with mavproxy_session(p_controller_onnx, tmp_path) as session:
 
         def at(target: tuple[float, float]) -> Callable[[Any], bool]:
             return lambda m: abs(m.y - target[0]) <= 0.6 and abs(m.x - target[1]) <= 0.6
 
-        try:
-            usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS
-            listener.wait("ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), 60, "", context)
-            command(f"fence load {fence}")
-            listener.wait("STATUSTEXT", lambda m: m.text == "Fence: 2 zones", 30, "", context)
-            command(f"rally load {rally}")
-            listener.wait("STATUSTEXT", lambda m: m.text == "Rally points: 2", 30, "", context)
-            command(f"rally save {saved}")
-            command("arm throttle")
-            listener.wait(
-                "HEARTBEAT",
-                lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
-                30,
-                "showing the vehicle armed",
-                context,
+        usable = mavlink2.ESTIMATOR_POS_HORIZ_ABS
+        session.listener.wait(
+            "ESTIMATOR_STATUS", lambda m: bool(m.flags & usable), 60, "", session.context
+        )
+        session.command(f"fence load {fence}")
+        session.listener.wait(
+            "STATUSTEXT", lambda m: m.text == "Fence: 2 zones", 30, "", session.context
+        )
+        session.command(f"rally load {rally}")
+        session.listener.wait(
+            "STATUSTEXT", lambda m: m.text == "Rally points: 2", 30, "", session.context
+        )
+        session.command(f"rally save {saved}")
+        session.command("arm throttle")
+        session.listener.wait(
+            "HEARTBEAT",
+            lambda m: bool(m.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            30,
+            "showing the vehicle armed",
+            session.context,
+        )
+        session.command("mode guided")
+        session.listener.wait(
+            "HEARTBEAT", lambda m: m.custom_mode == 15, 30, "in GUIDED", session.context
+        )
+        for target in targets:
+            lat, lon, _ = DEFAULT_ORIGIN.from_enu(*target)
+            session.command(f"guided {lat:.7f} {lon:.7f} 0")
+            arrived = session.listener.wait(
+                "STATUSTEXT",
+                lambda m: m.text == "Guided: arrived, holding",
+                60,
+                "",
+                session.context,
             )
-            command("mode guided")
-            listener.wait("HEARTBEAT", lambda m: m.custom_mode == 15, 30, "in GUIDED", context)
-            for target in targets:
-                lat, lon, _ = DEFAULT_ORIGIN.from_enu(*target)
-                command(f"guided {lat:.7f} {lon:.7f} 0")
-                arrived = listener.wait(
-                    "STATUSTEXT", lambda m: m.text == "Guided: arrived, holding", 60, "", context
-                )
-                listener.wait("LOCAL_POSITION_NED", at(target), 5, f"at {target}", context)
-                command("set guided_use_reposition 0")  # the second as MISSION_ITEM_INT
-                listener.seen.remove(arrived)  # each leg must bring its own
-            command("mode rtl")
-            listener.wait("HEARTBEAT", lambda m: m.custom_mode == 4, 60, "in HOLD", context)
-            listener.wait("LOCAL_POSITION_NED", at(rally_xy[0]), 10, "at the rally point", context)
-        finally:
-            console.close()
-            listener.close()
-        rover.check_alive()
-        logs = rover.logs()
-    texts = [m.text for m in listener.seen if m.get_type() == "STATUSTEXT"]
+            session.listener.wait(
+                "LOCAL_POSITION_NED", at(target), 5, f"at {target}", session.context
+            )
+            session.command("set guided_use_reposition 0")  # the second as MISSION_ITEM_INT
+            session.listener.seen.remove(arrived)  # each leg must bring its own
+        session.command("mode rtl")
+        session.listener.wait(
+            "HEARTBEAT", lambda m: m.custom_mode == 4, 60, "in HOLD", session.context
+        )
+        session.listener.wait(
+            "LOCAL_POSITION_NED", at(rally_xy[0]), 10, "at the rally point", session.context
+        )
+    logs = session.rover.logs()
+    texts = [m.text for m in session.listener.seen if m.get_type() == "STATUSTEXT"]
     assert "Guided: arrived, holding" not in texts, texts  # once per leg, no more
     assert "RTL to rally point #0" in texts and "RTL: arrived, HOLD" in texts, texts
-    acks = [m for m in listener.seen if m.get_type() == "MISSION_ACK" and m.mission_type == 0]
+    acks = [
+        m for m in session.listener.seen if m.get_type() == "MISSION_ACK" and m.mission_type == 0
+    ]
     assert [a.type for a in acks] == [mavlink2.MAV_MISSION_ACCEPTED], logs  # the current=2 item
     stored = read_wpl(saved)
     assert [i.command for i in stored] == [mavlink2.MAV_CMD_NAV_RALLY_POINT] * 2
