@@ -932,8 +932,7 @@ class Estimator:
         if len(idx) == 1:  # the usual case: wheels, height or heading
             i = idx[0]
             if i == _WHEELS:
-                cv, cs = _COLUMN[_V](p), _COLUMN[_S](p)
-                col = tuple(a + b for a, b in zip(cv, cs, strict=True))
+                col = tuple(map(operator.add, _COLUMN[_V](p), _COLUMN[_S](p)))  # P h
                 innovation = values[0] - x[_V] - x[_S]
                 s = col[_V] + col[_S] + variances[0]
             else:
