@@ -58,8 +58,8 @@ arithmetic: the state is a list of seven floats and the covariance, symmetric, a
 upper-triangle entries (row by row, ``_IJ``); the propagation ``F P F' + Q`` is written out for
 the Jacobian's nine entries off the identity, and an update is one scalar observation at a time
 in closed form (``_update_component``). ``benchmarks/estimator_cost.py`` measures it: on a
-2-core x86 machine about 30 us per reading and 0.4 ms per control period (medians, a fix's
-replay included), a third of what numpy arrays cost.
+2-core x86 machine about 26 us per reading and 0.4 ms per control period at the 99th
+percentile (a fix's replay included), a third of what numpy arrays cost.
 
 **Robustness.** Every refusal is counted by reason in :attr:`Estimator.health` (the names are
 below). NaN fields are dropped and the rest of the reading used; a reading whose arrival time,
