@@ -2,8 +2,8 @@
 # onboard estimate made from simulated sensors; the motors lag), with the world drawn per
 # episode over the robustness suite's quantities (configs/suites/robustness.yaml).
 # `ppmc-train --config configs/clover_ppmc.yaml --out runs/clover_ppmc`
-# Trained once (seed 16, 1 400 000 steps, 39 min on 2 cores): 64/72 on the held-out maps on
-# field, behind the shipped policy's 70/72, so not shipped (docs/experiments/robust-policy.md).
+# Trained once, not shipped: behind the shipped policy on the held-out maps
+# (docs/experiments/robust-policy.md).
 base: from_scratch.yaml
 env:
   sim_profile: field

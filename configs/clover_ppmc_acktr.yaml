@@ -1,6 +1,6 @@
 # The paper's learner on the robust policy's recipe: clover_ppmc.yaml with ACKTR and Table I's
-# settings (as acktr.yaml), to put beside PPO's results in the model card. Trained once (seed
-# 16, 1 400 000 steps): 47/72 on the held-out maps on field (docs/experiments/robust-policy.md).
+# settings (as acktr.yaml), to put beside PPO's results in the model card. Trained once, not
+# shipped (docs/experiments/robust-policy.md).
 # `ppmc-train --config configs/clover_ppmc_acktr.yaml --out runs/clover_ppmc_acktr`
 base: clover_ppmc.yaml
 algo: acktr
