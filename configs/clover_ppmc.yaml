@@ -1,20 +1,19 @@
-# The robust policy's recipe: from_scratch.yaml on the `field` profile (the policy observes the
-# onboard estimate made from simulated sensors; the motors lag), with the world drawn per
-# episode over the robustness suite's quantities (configs/suites/robustness.yaml).
+# The robust policy's recipe: experiments/robust_first_try.yaml (from_scratch.yaml on the `field`
+# profile, the world drawn per episode over the robustness suite's quantities) with what its run
+# pointed to (docs/experiments/robust-policy.md): the action noise kept to the end, low friction
+# only on ground it can climb, a longer run, and held-out maps alone in the periodic evaluation.
 # `ppmc-train --config configs/clover_ppmc.yaml --out runs/clover_ppmc`
-# Trained once, not shipped: behind the shipped policy on the held-out maps
-# (docs/experiments/robust-policy.md).
-base: from_scratch.yaml
-env:
-  sim_profile: field
-  wheel_friction_range: []          # drawn below instead, over a wider range
-  randomize:                        # per episode, uniform; each range covers its suite cell
-    wheel_friction: [0.3, 1.25]     # loose regolith (the suite's 0.3) to rubber on rock (1.25)
-    mass_scale: [0.9, 1.3]          # payloads: the suite's +25 %, and a lighter build
-    com_offset_m: [-0.05, 0.05]     # x and y each: the suite's 5 cm, a payload off centre
-    motor_strength: [0.75, 1.0]     # worn or cold motors: the suite's 0.8
-    motor_lag_s: [0.03, 0.12]       # field's 50 ms to the suite's 0.1 s and beyond
-    latency_s: [0.05, 0.25]         # field's one control period (0.1 s) to the suite's 0.2 s
-    sensor_noise_scale: [0.5, 3.5]  # better and worse sensors: the suite's x3
-    gravity_m_s2: [1.62, 9.81]      # the Moon (the suite's lunar gravity) to Earth
-    fix_outage_s: [1.0, 25.0]       # one outage per episode: the suite's 20 s, and blips
+base: experiments/robust_first_try.yaml
+total_timesteps: 2000000
+low_noise_from_steps: 0     # the cut to std 0.1 doubled the training stalls in the first run
+eval_maps: ["random:189", "random:353"]   # held-out maps; the first run's included Map 1
+# A wheel at friction mu climbs a slope of at most mu. On the six rough maps 12-20 % of the
+# ground is steeper than 0.3 and at most 1.5 % steeper than 0.5 (the gradient of
+# load_terrain(MAP).heights_m), so friction below 0.5 is drawn on Map 1 only (none above 0.3).
+map_randomize:
+  random:1988: {wheel_friction: [0.5, 1.25]}
+  random:8061: {wheel_friction: [0.5, 1.25]}
+  random:16878: {wheel_friction: [0.5, 1.25]}
+  random:4024: {wheel_friction: [0.5, 1.25]}
+  random:13399: {wheel_friction: [0.5, 1.25]}
+  random:11892: {wheel_friction: [0.5, 1.25]}

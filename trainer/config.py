@@ -85,6 +85,10 @@ class TrainConfig:
     """Maps the training envs run on, env i on ``train_maps[i % len]`` (domain randomization over
     terrain); empty: every env on ``env.map``. One map per env because building a heightfield
     costs about a second, too much for every episode."""
+    map_randomize: dict[str, dict[str, tuple[float, float]]] = field(default_factory=dict)
+    """Per train map, ``env.randomize`` ranges that replace the env's for that map's envs (the
+    other keys stay the env's): e.g. low friction only on ground it can climb, since a wheel
+    at friction mu climbs a slope of at most mu."""
     eval_maps: tuple[str, ...] = ()
     """Maps of the periodic evaluation (model selection); empty: ``env.map``. Keep the test
     maps out of it, or the best model is chosen on the test set."""
@@ -116,6 +120,13 @@ class TrainConfig:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
         for name in (*self.train_maps, *self.eval_maps):
             map_params(name)  # raises for an unknown map
+        for name in self.map_randomize:
+            if name not in self.train_maps:
+                raise ValueError(f"map_randomize: {name!r} is not one of train_maps")
+            try:
+                self.env_settings(self.train_maps.index(name))
+            except ValueError as exc:
+                raise ValueError(f"map_randomize.{name}: {exc}") from None
         for name in ("init_action_std", "low_noise_std"):
             std = getattr(self, name)
             if std is not None and not (
@@ -158,6 +169,12 @@ class TrainConfig:
         for key in ("net_arch", "eval_cases", "train_maps", "eval_maps"):
             if key in raw:
                 raw[key] = tuple(int(v) if key == "net_arch" else str(v) for v in raw[key])
+        if "map_randomize" in raw:
+            if not isinstance(raw["map_randomize"], dict) or not all(
+                isinstance(r, dict) for r in raw["map_randomize"].values()
+            ):
+                raise ValueError(f"config {path}: map_randomize must map maps to randomize ranges")
+            raw["map_randomize"] = {str(m): r for m, r in raw["map_randomize"].items()}
         try:
             return cls(**raw)
         except TypeError as exc:
@@ -171,13 +188,18 @@ class TrainConfig:
         d["net_arch"] = list(self.net_arch)
         for key in ("eval_cases", "train_maps", "eval_maps"):
             d[key] = list(getattr(self, key))
+        d["map_randomize"] = {
+            m: {k: list(v) for k, v in ranges.items()} for m, ranges in self.map_randomize.items()
+        }
         return d
 
     def env_settings(self, rank: int) -> PpmcSettings:
         """The settings of training env ``rank``."""
         if not self.train_maps:
             return self.env
-        return replace(self.env, map=self.train_maps[rank % len(self.train_maps)])
+        name = self.train_maps[rank % len(self.train_maps)]
+        ranges = self.map_randomize.get(name, {})
+        return replace(self.env, map=name, randomize={**self.env.randomize, **ranges})
 
 
 class _Replace(dict[str, Any]):

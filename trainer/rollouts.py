@@ -84,7 +84,8 @@ class Actor:
     def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         mean = self.mean(obs)
         noise = rng.standard_normal(mean.shape, dtype=np.float32)
-        return mean + self.std * noise
+        action: np.ndarray = mean + self.std * noise
+        return action
 
     @functools.cached_property
     def std(self) -> np.ndarray:

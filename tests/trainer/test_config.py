@@ -140,6 +140,42 @@ def test_train_maps_go_round_robin_over_the_envs(tmp_path: Path) -> None:
     assert config.env_settings(1).reward == config.env.reward
 
 
+def test_map_randomize_replaces_the_envs_ranges_on_its_maps_only(tmp_path: Path) -> None:
+    config = _load(
+        tmp_path,
+        train_maps=[1, "random:7"],
+        map_randomize={"random:7": {"wheel_friction": [0.5, 1.25]}},
+        env={"randomize": {"wheel_friction": [0.3, 1.25], "mass_scale": [0.9, 1.3]}},
+    )
+    assert config.env_settings(0).randomize == {
+        "mass_scale": (0.9, 1.3),
+        "wheel_friction": (0.3, 1.25),
+    }
+    assert config.env_settings(1).randomize == {
+        "mass_scale": (0.9, 1.3),
+        "wheel_friction": (0.5, 1.25),
+    }
+    # It survives the run folder's config.yaml.
+    again = _load(tmp_path, **config.to_dict())
+    assert again.env_settings(1).randomize == config.env_settings(1).randomize
+
+
+@pytest.mark.parametrize(
+    ("map_randomize", "message"),
+    [
+        ({"2": {"wheel_friction": [0.5, 1.0]}}, "map_randomize: '2' is not one of train_maps"),
+        ({"1": {"wheel_frictin": [0.5, 1.0]}}, "map_randomize.1: .*'wheel_frictin'"),
+        ({"1": {"wheel_friction": [1.0, 0.5]}}, "map_randomize.1: .*low <= high"),
+        ({"1": [0.5, 1.0]}, "map_randomize must map maps to randomize ranges"),
+    ],
+)
+def test_a_bad_map_randomize_is_refused_naming_it(
+    tmp_path: Path, map_randomize: object, message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        _load(tmp_path, train_maps=["1"], map_randomize=map_randomize)
+
+
 def test_no_train_maps_means_every_env_on_the_env_map(tmp_path: Path) -> None:
     config = _load(tmp_path, env={"map": "3"})
     assert {config.env_settings(i).map for i in range(4)} == {"3"}
