@@ -1,6 +1,7 @@
 # The paper's learner on the robust policy's recipe: clover_ppmc.yaml with ACKTR and Table I's
-# settings (as acktr.yaml), to put beside PPO's results in the model card. Trained once, not
-# shipped (docs/experiments/robust-policy.md).
+# settings (as acktr.yaml), to put beside PPO's results in the model card. Trained once on the
+# first recipe (experiments/robust_first_try.yaml, revision 97d49cb), not shipped
+# (docs/experiments/robust-policy.md).
 # `ppmc-train --config configs/clover_ppmc_acktr.yaml --out runs/clover_ppmc_acktr`
 base: clover_ppmc.yaml
 algo: acktr
