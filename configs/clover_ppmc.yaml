@@ -2,6 +2,7 @@
 # profile, the world drawn per episode over the robustness suite's quantities) with what its run
 # pointed to (docs/experiments/robust-policy.md): the action noise kept to the end, low friction
 # only on ground it can climb, a longer run, and held-out maps alone in the periodic evaluation.
+# Trained once (revision ec72eb7), not shipped: docs/experiments/robust-policy.md.
 # `ppmc-train --config configs/clover_ppmc.yaml --out runs/clover_ppmc`
 base: experiments/robust_first_try.yaml
 total_timesteps: 2000000
