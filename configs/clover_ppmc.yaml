@@ -12,9 +12,9 @@ eval_maps: ["random:189", "random:353"]   # held-out maps; the first run's inclu
 # ground is steeper than 0.3 and at most 1.5 % steeper than 0.5 (the gradient of
 # load_terrain(MAP).heights_m), so friction below 0.5 is drawn on Map 1 only (none above 0.3).
 map_randomize:
-  random:1988: {wheel_friction: [0.5, 1.25]}
-  random:8061: {wheel_friction: [0.5, 1.25]}
-  random:16878: {wheel_friction: [0.5, 1.25]}
-  random:4024: {wheel_friction: [0.5, 1.25]}
-  random:13399: {wheel_friction: [0.5, 1.25]}
-  random:11892: {wheel_friction: [0.5, 1.25]}
+  random:1988: &rough {wheel_friction: [0.5, 1.25]}
+  random:8061: *rough
+  random:16878: *rough
+  random:4024: *rough
+  random:13399: *rough
+  random:11892: *rough

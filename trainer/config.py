@@ -120,13 +120,16 @@ class TrainConfig:
             raise ValueError(f"unknown eval case(s) {unknown}; known: {sorted(PAPER_CASES)}")
         for name in (*self.train_maps, *self.eval_maps):
             map_params(name)  # raises for an unknown map
-        for name in self.map_randomize:
+        checked = {}
+        for name, ranges in self.map_randomize.items():
             if name not in self.train_maps:
                 raise ValueError(f"map_randomize: {name!r} is not one of train_maps")
-            try:
-                self.env_settings(self.train_maps.index(name))
+            try:  # the env's own check, on the ranges this map's envs get
+                drawn = self.env_settings(self.train_maps.index(name)).randomize
             except ValueError as exc:
                 raise ValueError(f"map_randomize.{name}: {exc}") from None
+            checked[name] = {key: drawn[key] for key in ranges}
+        object.__setattr__(self, "map_randomize", checked)
         for name in ("init_action_std", "low_noise_std"):
             std = getattr(self, name)
             if std is not None and not (
