@@ -1,9 +1,10 @@
 """``ppmc/Clover-v0``: the PPMC training algorithm (paper, section III) as a Gymnasium env.
 
-Each episode starts at the map origin with a random heading and M waypoints drawn uniformly in
-the training perimeter (or fixed ones from ``reset(options={"waypoints": ...})``). The policy sees
-the current and the next goal through the observation layout of ``protocols.contract``; reaching
-a waypoint (|Px-Gx| <= BX and |Py-Gy| <= BY) advances the goal array and extends the time limit.
+Each episode starts at the map origin (or a point drawn in ``start_area_half_m``) with a random
+heading and M waypoints drawn uniformly in the training perimeter around it (or fixed ones from
+``reset(options={"waypoints": ...})``). The policy sees the current and the next goal through the
+observation layout of ``protocols.contract``; reaching a waypoint (|Px-Gx| <= BX and
+|Py-Gy| <= BY) advances the goal array and extends the time limit.
 
 Action: ``Box(-1, 1, (2,))``, left and right wheel pair (``protocols.contract.ActionMapping``).
 
@@ -127,6 +128,10 @@ class PpmcSettings:
     stuck_time_s: float = 2.0
     map_margin_m: float = 1.0
     start_jitter_m: float = 0.0
+    # Each episode starts at a point drawn uniformly in the square of this half-width around
+    # the map origin, with its random waypoints in the perimeter around that point: the whole
+    # map's ground in training instead of the 10 m square at its centre. 0: the origin.
+    start_area_half_m: float = 0.0
     # (low, high): each episode draws the wheels' friction uniformly from it (domain
     # randomization, e.g. 0.5-1.25); empty: always physics.wheel_friction.
     wheel_friction_range: tuple[float, ...] = ()
@@ -160,6 +165,11 @@ class PpmcSettings:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
         if not 0 < self.perimeter_half_m <= 18:
             raise ValueError(f"perimeter_half_m must be in (0, 18], got {self.perimeter_half_m}")
+        if not 0 <= self.start_area_half_m <= 18 - self.perimeter_half_m:
+            raise ValueError(
+                "start_area_half_m + perimeter_half_m must be <= 18 m (the map is 42 m wide), "
+                f"got start_area_half_m {self.start_area_half_m}"
+            )
         if len(self.reach_box_m) != 2 or min(self.reach_box_m) <= 0:
             raise ValueError(f"reach_box_m must be two positive numbers, got {self.reach_box_m}")
         for name in ("time_limit_s", "max_tilt_rad", "max_turn_rad"):
@@ -351,7 +361,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
         """Options: ``waypoints`` (fixed list of (x, y) m), ``yaw_rad`` (start heading),
-        ``start_xy_m`` (start position, default the origin plus ``start_jitter_m`` jitter)."""
+        ``start_xy_m`` (start position, default the origin, or a point drawn in
+        ``start_area_half_m`` for random waypoints, plus ``start_jitter_m`` jitter)."""
         super().reset(seed=seed)
         s, rng = self.settings, self.np_random
         options = options or {}
@@ -372,6 +383,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             fixed = False
         yaw = float(options.get("yaw_rad", rng.uniform(-math.pi, math.pi)))
         jitter = rng.uniform(-s.start_jitter_m, s.start_jitter_m, 2) if s.start_jitter_m else (0, 0)
+        if s.start_area_half_m and not fixed:  # drawn last: the same episodes when it is 0
+            cx, cy = (float(v) for v in rng.uniform(-s.start_area_half_m, s.start_area_half_m, 2))
+            wps = [(x + cx, y + cy) for x, y in wps]
+            jitter = (cx + jitter[0], cy + jitter[1])
         start = options.get("start_xy_m", (float(jitter[0]), float(jitter[1])))
         self.waypoints = wps
         if fixed:

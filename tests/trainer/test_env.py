@@ -56,6 +56,20 @@ def test_random_waypoints_lie_in_the_perimeter_and_heading_is_random() -> None:
     env.close()
 
 
+def test_a_start_area_spreads_episodes_over_the_map_with_waypoints_around_each_start() -> None:
+    env = CloverPpmcEnv(map="flat", perimeter_half_m=3.0, start_area_half_m=12.0)
+    starts = []
+    for seed in range(10):
+        env.reset(seed=seed)
+        x, y, _ = env.world.state().position_m
+        starts.append((x, y))
+        assert all(abs(wx - x) <= 3.05 and abs(wy - y) <= 3.05 for wx, wy in env.waypoints)
+    assert np.ptp([x for x, _ in starts]) > 8 and np.ptp([y for _, y in starts]) > 8
+    env.close()
+    with pytest.raises(ValueError, match="start_area_half_m"):
+        CloverPpmcEnv(map="flat", perimeter_half_m=5.0, start_area_half_m=14.0)
+
+
 def test_reward_terms_follow_eq2(flat_env: CloverPpmcEnv) -> None:
     flat_env.reset(seed=0, options={"waypoints": [(10.0, 0.0), (10.0, 5.0)], "yaw_rad": 0.0})
     for _ in range(20):
