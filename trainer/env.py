@@ -383,11 +383,11 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             fixed = False
         yaw = float(options.get("yaw_rad", rng.uniform(-math.pi, math.pi)))
         jitter = rng.uniform(-s.start_jitter_m, s.start_jitter_m, 2) if s.start_jitter_m else (0, 0)
+        cx = cy = 0.0
         if s.start_area_half_m and not fixed:  # drawn last: the same episodes when it is 0
             cx, cy = (float(v) for v in rng.uniform(-s.start_area_half_m, s.start_area_half_m, 2))
             wps = [(x + cx, y + cy) for x, y in wps]
-            jitter = (cx + jitter[0], cy + jitter[1])
-        start = options.get("start_xy_m", (float(jitter[0]), float(jitter[1])))
+        start = options.get("start_xy_m", (cx + float(jitter[0]), cy + float(jitter[1])))
         self.waypoints = wps
         if fixed:
             self._extensions = leg_budgets_s(wps, start, s.time_limit_s, s.physics.top_speed_m_s)
