@@ -362,7 +362,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     ) -> tuple[npt.NDArray[np.float32], dict[str, Any]]:
         """Options: ``waypoints`` (fixed list of (x, y) m), ``yaw_rad`` (start heading),
         ``start_xy_m`` (start position, default the origin, or a point drawn in
-        ``start_area_half_m`` for random waypoints, plus ``start_jitter_m`` jitter)."""
+        ``start_area_half_m`` for random waypoints, plus ``start_jitter_m`` jitter; random
+        waypoints lie around that default even when ``start_xy_m`` is given)."""
         super().reset(seed=seed)
         s, rng = self.settings, self.np_random
         options = options or {}
