@@ -110,6 +110,10 @@ class RewardWeights:
                 )
 
 
+# How far from the map origin a random waypoint may lie (x and y): 3 m inside the 21 m maps.
+MAX_WAYPOINT_REACH_M = 18.0
+
+
 @dataclass(frozen=True)
 class PpmcSettings:
     """The PPMC training algorithm's knobs (the paper's defaults; docs/design.md)."""
@@ -163,12 +167,15 @@ class PpmcSettings:
                 )
         if self.num_waypoints < 1:
             raise ValueError(f"num_waypoints must be >= 1, got {self.num_waypoints}")
-        if not 0 < self.perimeter_half_m <= 18:
-            raise ValueError(f"perimeter_half_m must be in (0, 18], got {self.perimeter_half_m}")
-        if not 0 <= self.start_area_half_m <= 18 - self.perimeter_half_m:
+        reach = MAX_WAYPOINT_REACH_M
+        if not 0 < self.perimeter_half_m <= reach:
             raise ValueError(
-                "start_area_half_m + perimeter_half_m must be <= 18 m (the map is 42 m wide), "
-                f"got start_area_half_m {self.start_area_half_m}"
+                f"perimeter_half_m must be in (0, {reach:g}], got {self.perimeter_half_m}"
+            )
+        if not 0 <= self.start_area_half_m <= reach - self.perimeter_half_m:
+            raise ValueError(
+                f"start_area_half_m + perimeter_half_m must be <= {reach:g} m (the map is 42 m "
+                f"wide), got start_area_half_m {self.start_area_half_m}"
             )
         if len(self.reach_box_m) != 2 or min(self.reach_box_m) <= 0:
             raise ValueError(f"reach_box_m must be two positive numbers, got {self.reach_box_m}")
