@@ -314,9 +314,14 @@ def specific_force_body_m_s2(
         dt = state.time_s - previous.time_s
         v, u = state.velocity_world_m_s, previous.velocity_world_m_s
         ax, ay, az = (v[0] - u[0]) / dt, (v[1] - u[1]) / dt, (v[2] - u[2]) / dt
-    rot = np.array(zyx_rotation(state.roll_rad, state.pitch_rad, state.yaw_rad))  # FLU -> ENU
-    f = rot.T @ np.array([ax, ay, az + gravity_m_s2])
-    return (float(f[0]), float(f[1]), float(f[2]))
+    # R' a with R: FLU -> ENU, in plain floats (this runs at every IMU sample)
+    r0, r1, r2 = zyx_rotation(state.roll_rad, state.pitch_rad, state.yaw_rad)
+    az += gravity_m_s2
+    return (
+        r0[0] * ax + r1[0] * ay + r2[0] * az,
+        r0[1] * ax + r1[1] * ay + r2[1] * az,
+        r0[2] * ax + r1[2] * ay + r2[2] * az,
+    )
 
 
 # -- the models -------------------------------------------------------------------------------
@@ -381,11 +386,21 @@ class _ImuModel:
                 ab[i] += d[3 + i] * aw
         self._last_t = t
         w, f = truth.angular_velocity_body_rad_s, specific_force
-        gr, gq = s.gyro_range_rad_s, s.gyro_resolution_rad_s
-        ar, aq = s.accel_range_m_s2, s.accel_resolution_m_s2
-        gyro = [_digitize(w[i] + gb[i] + d[6 + i] * self._gyro_std, gq, gr) for i in range(3)]
-        accel = [_digitize(f[i] + ab[i] + d[9 + i] * self._accel_std, aq, ar) for i in range(3)]
-        return ImuReading(t, (gyro[0], gyro[1], gyro[2]), (accel[0], accel[1], accel[2]))
+        gr, gq, g_std = s.gyro_range_rad_s, s.gyro_resolution_rad_s, self._gyro_std
+        ar, aq, a_std = s.accel_range_m_s2, s.accel_resolution_m_s2, self._accel_std
+        return ImuReading(
+            t,
+            (
+                _digitize(w[0] + gb[0] + d[6] * g_std, gq, gr),
+                _digitize(w[1] + gb[1] + d[7] * g_std, gq, gr),
+                _digitize(w[2] + gb[2] + d[8] * g_std, gq, gr),
+            ),
+            (
+                _digitize(f[0] + ab[0] + d[9] * a_std, aq, ar),
+                _digitize(f[1] + ab[1] + d[10] * a_std, aq, ar),
+                _digitize(f[2] + ab[2] + d[11] * a_std, aq, ar),
+            ),
+        )
 
 
 def _digitize(value: float, resolution: float, full_range: float) -> float:
@@ -440,12 +455,19 @@ class _EncoderModel:
         self._counts, self._counts_t = counts, t
         if previous is None:
             return None  # the baseline: no interval to count over yet
-        noise = self._rng.standard_normal(4).tolist()
-        per_count = q / (t - previous_t)
-        v = [
-            (c - previous[i]) * per_count + noise[i] * self._noise_std for i, c in enumerate(counts)
-        ]
-        return EncoderReading(t, (v[0], v[1], v[2], v[3]))
+        n0, n1, n2, n3 = self._rng.standard_normal(4).tolist()
+        per_count, std = q / (t - previous_t), self._noise_std
+        c0, c1, c2, c3 = counts
+        b0, b1, b2, b3 = previous
+        return EncoderReading(
+            t,
+            (
+                (c0 - b0) * per_count + n0 * std,
+                (c1 - b1) * per_count + n1 * std,
+                (c2 - b2) * per_count + n2 * std,
+                (c3 - b3) * per_count + n3 * std,
+            ),
+        )
 
 
 class _Delayed:

@@ -19,7 +19,6 @@ import math
 from dataclasses import fields
 from typing import Any
 
-import numpy as np
 import pybullet as p
 from pybullet_utils.bullet_client import BulletClient
 
@@ -295,22 +294,21 @@ class CloverWorld:
         cid = self._id
         pos, quat = p.getBasePositionAndOrientation(self._rover, physicsClientId=cid)
         lin, ang = p.getBaseVelocity(self._rover, physicsClientId=cid)
-        m = p.getMatrixFromQuaternion(quat, physicsClientId=cid)  # row-major
-        rot = np.array(m).reshape(3, 3)
+        # Plain floats: numpy's per-call cost on 3-vectors is ~20x the arithmetic, and this runs
+        # at every sensor sample. R, body -> world, row-major:
+        m0, m1, m2, m3, m4, m5, m6, m7, m8 = p.getMatrixFromQuaternion(quat, physicsClientId=cid)
+        wx, wy, wz = ang
         if self._com is not None:  # Bullet reports the centre of mass: back to the chassis
-            # arm = R (-cx, -cy, 0); v = v_com + w x arm (plain floats: numpy's cross of two
-            # 3-vectors costs ~20x the arithmetic, and this runs at every sensor sample)
+            # arm = R (-cx, -cy, 0); v = v_com + w x arm
             cx, cy = self._com
-            ax, ay, az = (-m[3 * i] * cx - m[3 * i + 1] * cy for i in range(3))
-            wx, wy, wz = ang
+            ax, ay, az = -m0 * cx - m1 * cy, -m3 * cx - m4 * cy, -m6 * cx - m7 * cy
             pos = (pos[0] + ax, pos[1] + ay, pos[2] + az)
             lin = (
                 lin[0] + wy * az - wz * ay,
                 lin[1] + wz * ax - wx * az,
                 lin[2] + wx * ay - wy * ax,
             )
-        v_body = rot.T @ np.asarray(lin)
-        w_body = rot.T @ np.asarray(ang)
+        vx, vy, vz = lin
         roll, pitch, yaw = p.getEulerFromQuaternion(quat, physicsClientId=cid)
         joints = p.getJointStates(self._rover, self._wheels, physicsClientId=cid)
         self._angles = (joints[0][0], joints[1][0], joints[2][0], joints[3][0])  # encoders'
@@ -318,8 +316,16 @@ class CloverWorld:
             time_s=self._time_s,
             position_m=(float(pos[0]), float(pos[1]), float(pos[2])),
             velocity_world_m_s=(float(lin[0]), float(lin[1]), float(lin[2])),
-            velocity_body_m_s=(float(v_body[0]), float(v_body[1]), float(v_body[2])),
-            angular_velocity_body_rad_s=(float(w_body[0]), float(w_body[1]), float(w_body[2])),
+            velocity_body_m_s=(
+                m0 * vx + m3 * vy + m6 * vz,
+                m1 * vx + m4 * vy + m7 * vz,
+                m2 * vx + m5 * vy + m8 * vz,
+            ),
+            angular_velocity_body_rad_s=(
+                m0 * wx + m3 * wy + m6 * wz,
+                m1 * wx + m4 * wy + m7 * wz,
+                m2 * wx + m5 * wy + m8 * wz,
+            ),
             roll_rad=roll,
             pitch_rad=pitch,
             yaw_rad=yaw,
