@@ -1,11 +1,13 @@
 """Env throughput against raw PyBullet stepping of the same world, measured in one run.
 
-    python benchmarks/env_throughput.py [--map 1] [--seconds 10]
+    python benchmarks/env_throughput.py [--map 1] [--seconds 10] [--config CONFIG]
 
-Prints: raw physics steps/s of CloverWorld (and the control steps/s that implies at 20 physics
-steps per control step), the env's control steps/s in one process, and a SubprocVecEnv over all
-cores; then the ratios env/raw (target >= 0.90) and vectorized/single (target >= 1.8x on 2 cores).
-All three run the same random-action workload on the same map with the default physics.
+Prints: raw physics steps/s of the env's world without its sensors (and the control steps/s
+that implies), the env's control steps/s in one process, and a SubprocVecEnv over all cores;
+then the ratios env/raw (target >= 0.90) and vectorized/single (target >= 1.8x on 2 cores).
+All three run the same random-action workload on the same map and physics: by default the env's
+defaults (the `field` profile, the evaluation's physics); with ``--config``, training env 0 of
+that config (its profile, physics and map, nothing drawn per episode).
 """
 
 from __future__ import annotations
@@ -13,31 +15,35 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 
+from trainer.env import CloverPpmcEnv, PpmcSettings
 
-def raw_rate(map_name: str, seconds: float) -> float:
+
+def raw_rate(env_settings: PpmcSettings, seconds: float) -> float:
+    """Physics steps/s of the env's world (its physics and motors) without sensors."""
     from sim_vehicle.world import CloverWorld
 
-    world = CloverWorld(map_name)
+    settings = env_settings.profile.sim_settings(env_settings.physics)
+    world = CloverWorld(env_settings.map, settings)
+    n = settings.steps_per_control
     rng = np.random.default_rng(0)
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         world.command(*rng.uniform(-2, 2, 2))
-        world.step(20)
-        steps += 20
-        if steps % 20_000 == 0:
+        world.step(n)
+        steps += n
+        if steps % (1000 * n) == 0:
             world.reset(0.0, 0.0, float(rng.uniform(-3, 3)))
     rate = steps / (time.perf_counter() - start)
     world.close()
     return rate
 
 
-def env_rate(map_name: str, seconds: float) -> float:
-    from trainer.env import CloverPpmcEnv
-
-    env = CloverPpmcEnv(map=map_name)
+def env_rate(env_settings: PpmcSettings, seconds: float) -> float:
+    env = CloverPpmcEnv(env_settings)
     env.reset(seed=0)
     rng = np.random.default_rng(0)
     steps, start = 0, time.perf_counter()
@@ -51,12 +57,10 @@ def env_rate(map_name: str, seconds: float) -> float:
     return rate
 
 
-def vec_rate(map_name: str, seconds: float, n_envs: int) -> float:
+def vec_rate(env_settings: PpmcSettings, seconds: float, n_envs: int) -> float:
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
-    from trainer.env import CloverPpmcEnv
-
-    venv = SubprocVecEnv([lambda: CloverPpmcEnv(map=map_name)] * n_envs, "forkserver")
+    venv = SubprocVecEnv([lambda: CloverPpmcEnv(env_settings)] * n_envs, "forkserver")
     venv.reset()
     rng = np.random.default_rng(0)
     steps, start = 0, time.perf_counter()
@@ -70,24 +74,35 @@ def vec_rate(map_name: str, seconds: float, n_envs: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--map", default="1")
+    parser.add_argument("--map", help="the map (default: 1, or the config's env 0 map)")
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--envs", type=int, default=os.cpu_count() or 1, help="vectorized envs")
-    args = parser.parse_args()
-    raw = raw_rate(args.map, args.seconds)
-    single = env_rate(args.map, args.seconds)
-    vec = vec_rate(args.map, args.seconds, args.envs)
-    from sim_vehicle.settings import SimSettings
-
-    p = SimSettings()
-    print(
-        f"map {args.map}, {os.cpu_count()} cores, default physics ({1000 * p.physics_dt_s:g} ms, "
-        f"{p.solver_iterations} solver iterations, threshold {p.solver_residual_threshold:g})"
+    parser.add_argument(
+        "--config", help="time training env 0 of this training config, with nothing drawn"
     )
-    print(f"raw PyBullet        {raw:9.0f} physics steps/s = {raw / 20:7.1f} control steps/s")
+    args = parser.parse_args()
+    if args.config:
+        from trainer.config import TrainConfig
+
+        settings = replace(TrainConfig.load(args.config).env_settings(0), randomize={})
+    else:
+        settings = PpmcSettings()
+    if args.map:
+        settings = replace(settings, map=args.map)
+    raw = raw_rate(settings, args.seconds)
+    single = env_rate(settings, args.seconds)
+    vec = vec_rate(settings, args.seconds, args.envs)
+    p = settings.profile.sim_settings(settings.physics)
+    n = p.steps_per_control
+    print(
+        f"map {settings.map}, {os.cpu_count()} cores, profile {settings.sim_profile}, physics "
+        f"{1000 * p.physics_dt_s:g} ms x {n}, {p.solver_iterations} solver iterations, "
+        f"threshold {p.solver_residual_threshold:g}"
+    )
+    print(f"raw PyBullet        {raw:9.0f} physics steps/s = {raw / n:7.1f} control steps/s")
     print(f"env, 1 process      {single:9.1f} control steps/s")
     print(f"vectorized, {args.envs} envs  {vec:9.1f} control steps/s")
-    print(f"env / raw           {single / (raw / 20):9.3f}  (target >= 0.90)")
+    print(f"env / raw           {single / (raw / n):9.3f}  (target >= 0.90)")
     print(f"vectorized / single {vec / single:9.2f}x (target >= 1.8x)")
 
 
