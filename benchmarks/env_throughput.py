@@ -19,15 +19,15 @@ from dataclasses import replace
 
 import numpy as np
 
+from sim_vehicle.settings import SimSettings
 from trainer.env import CloverPpmcEnv, PpmcSettings
 
 
-def raw_rate(env_settings: PpmcSettings, seconds: float) -> float:
-    """Physics steps/s of the env's world (its physics and motors) without sensors."""
+def raw_rate(map_name: str, settings: SimSettings, seconds: float) -> float:
+    """Physics steps/s of a world of ``settings`` (the env's physics and motors), no sensors."""
     from sim_vehicle.world import CloverWorld
 
-    settings = env_settings.profile.sim_settings(env_settings.physics)
-    world = CloverWorld(env_settings.map, settings)
+    world = CloverWorld(map_name, settings)
     n = settings.steps_per_control
     rng = np.random.default_rng(0)
     steps, start = 0, time.perf_counter()
@@ -89,11 +89,11 @@ def main() -> None:
         settings = PpmcSettings()
     if args.map:
         settings = replace(settings, map=args.map)
-    raw = raw_rate(settings, args.seconds)
+    p = settings.profile.sim_settings(settings.physics)  # the env's world, as it builds it
+    n = p.steps_per_control
+    raw = raw_rate(settings.map, p, args.seconds)
     single = env_rate(settings, args.seconds)
     vec = vec_rate(settings, args.seconds, args.envs)
-    p = settings.profile.sim_settings(settings.physics)
-    n = p.steps_per_control
     print(
         f"map {settings.map}, {os.cpu_count()} cores, profile {settings.sim_profile}, physics "
         f"{1000 * p.physics_dt_s:g} ms x {n}, {p.solver_iterations} solver iterations, "
