@@ -170,12 +170,18 @@ class EstimatorSettings:
     # over a sample (bumps, a wheel lifting); what persists is the slip state below
     wheel_slip_random_walk_m_s_sqrt_s: float = 0.02  # persistent slip, learned from the fixes:
     # a rover bogging down spins its wheels at 0.05-0.2 m/s rim speed while it stops; with
-    # 10 Hz RTK fixes this finds a 0.08 m/s spin in ~1.4 s (the speed error in normal driving
+    # 10 Hz RTK fixes this finds a 0.08 m/s spin in ~1.3 s (the speed error in normal driving
     # doubles, to ~9 mm/s). Sparse fixes cannot observe it: Profile.estimator_settings
     # lowers it there
-    wheel_slip_time_constant_s: float = 10.0  # slip fades back to none over this without fixes
-    # (dead reckoning then trusts the encoders again); its stationary spread is
-    # random walk x sqrt(time constant / 2): 0.045 m/s
+    wheel_slip_time_constant_s: float = 100.0  # slip fades back to none over this without
+    # fixes (dead reckoning then trusts the encoders again). Long, because the fade is a pull
+    # toward no slip that the fixes must overcome at every step: at 10 s a rover stuck with
+    # its wheels spinning at 0.15-0.2 m/s still read 1-2 cm/s, above and below the stall
+    # clock's 2 cm/s, and the stuck failsafe did not fire within 10 s; at 100 s it reads
+    # 6 mm/s and the failsafe fires 3-4 s after the stop (tests/protocols/test_estimator.py)
+    initial_slip_std_m_s: float = 0.045  # a rover starts without persistent slip; the prior
+    # is this or the slip's stationary spread (random walk x sqrt(time constant / 2)),
+    # whichever is less
     encoder_yaw_rate_fraction: float = 0.5  # skid-steer turns at 50-100 % of r dw / track
     # --- yaw rate without a gyro ---
     gyro_hold_s: float = 0.05  # a gyro sample stands for the yaw rate this long (5 samples)
@@ -457,7 +463,7 @@ class Estimator:
             math.pi**2,
             s.initial_speed_std_m_s**2,
             s.gyro_bias_std_rad_s**2,
-            self._q_s * s.wheel_slip_time_constant_s / 2,  # the slip's stationary spread
+            min(s.initial_slip_std_m_s**2, self._q_s * s.wheel_slip_time_constant_s / 2),
         ]
         self._roll = self._pitch = 0.0
         self._tilt_known = False

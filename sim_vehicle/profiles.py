@@ -170,8 +170,9 @@ SLIP_FIX_RATE_HZ = 1.0
 """The slowest fix stream the estimator learns the wheels' slip from (see
 :meth:`Profile.estimator_settings`)."""
 PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S = 1e-3
-"""The slip state's random walk below that rate: a stationary spread of 2 mm/s (7 cm over a
-30 s dead-reckoning leg), the encoders' own error class."""
+PINNED_SLIP_TIME_CONSTANT_S = 10.0
+"""The slip state's random walk and time constant below that rate: a stationary spread of
+2 mm/s (7 cm over a 30 s dead-reckoning leg), the encoders' own error class."""
 
 
 @dataclass(frozen=True)
@@ -286,15 +287,17 @@ class Profile:
         default = EstimatorSettings()
         gap_s = default.max_fix_gap_s
         slip = default.wheel_slip_random_walk_m_s_sqrt_s
+        slip_tau = default.wheel_slip_time_constant_s
         if fix is not None:
             gap_s = max(gap_s, 2.5 / fix.rate_hz)  # two fixes missed in a row is a fault
         if fix is None or fix.rate_hz < SLIP_FIX_RATE_HZ:
-            slip = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S
+            slip, slip_tau = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S, PINNED_SLIP_TIME_CONSTANT_S
         return EstimatorSettings(
             gravity_m_s2=self.gravity_m_s2,
             fix_expected=fix is not None,
             max_fix_gap_s=gap_s,
             wheel_slip_random_walk_m_s_sqrt_s=slip,
+            wheel_slip_time_constant_s=slip_tau,
         )
 
     def to_dict(self) -> dict[str, Any]:

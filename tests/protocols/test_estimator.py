@@ -20,7 +20,7 @@ import pytest
 
 from protocols.estimator import Estimator, EstimatorSettings, Pose
 from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
-from protocols.state import STALL_SPEED_M_S, VehicleState, wrap_angle
+from protocols.state import STALL_SPEED_M_S, StallClock, VehicleState, wrap_angle
 
 DT_S = 0.01  # IMU and encoders at 100 Hz
 G = 9.81
@@ -482,8 +482,8 @@ def test_wheels_spinning_on_the_spot_are_seen_as_stopped_from_the_fixes() -> Non
     readings = spinning(make_readings(truth, profile=Profile(heading=False)), 0.084)
     _, states = run(readings)
     speeds = [(float(truth.t[k]), s.velocity_body_m_s[0]) for k, s in enumerate(states)]
-    # Measured: the speed falls under the stall clock's 2 cm/s 1.35 s after the rover stopped
-    # (the encoders say 8.4 cm/s throughout) and stays at 0.9 cm/s on average after; the
+    # Measured: the speed falls under the stall clock's 2 cm/s 1.25 s after the rover stopped
+    # (the encoders say 8.4 cm/s throughout) and stays at 0.6 cm/s on average after; the
     # position follows the fixes (max error 3.9 cm). Without the slip state the speed stays at
     # the encoders' 8.4 cm/s and the position runs 16 cm ahead. Bounds ~1.5x.
     found = next(t for t, v in speeds if t >= 10.0 and abs(v) < STALL_SPEED_M_S) - 10.0
@@ -495,6 +495,31 @@ def test_wheels_spinning_on_the_spot_are_seen_as_stopped_from_the_fixes() -> Non
     # Driving again, the slip it learned fades: the speed is back at the truth's.
     back = [v - truth.v[k] for k, (t, v) in enumerate(speeds) if t >= 25.0]
     assert rmse(np.array(back)) < 0.015
+
+
+@pytest.mark.parametrize("rim_speed_m_s", [0.084, 0.2])
+def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels(
+    rim_speed_m_s: float,
+) -> None:
+    """The runtime's stuck failsafe (StallClock, 2 s) runs on the estimate: it must see a stuck
+    rover stay stopped, not only dip under 2 cm/s once. At the top speed's rim speed (0.2 m/s)
+    a slip that fades in 10 s left the estimate at 1-2 cm/s and the clock never reached 2 s in
+    the 10 s stall."""
+    truth = make_truth(bog_down, 30.0)
+    for seed in range(3):
+        readings = spinning(
+            make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_speed_m_s
+        )
+        _, states = run(readings)
+        clock, fired = StallClock(), None
+        for k in range(0, len(states), 10):  # the 0.1 s control period
+            t = float(truth.t[k])
+            if 10.0 <= t < 20.0 and clock.update(states[k], 1.0, 0.1) >= 2.0 - 1e-9:
+                fired = t - 10.0
+                break
+        # Measured: 3.3-4.0 s after the stop (the estimate under 2 cm/s after ~1.3 s, then the
+        # 2 s clock); with the 10 s fade 3.3-6.9 s at 0.084 m/s and never at 0.2 m/s.
+        assert fired is not None and fired < 5.0, (seed, fired)
 
 
 def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:

@@ -183,6 +183,7 @@ def test_ppmc_sitl_configures_the_runtime_for_the_profiles_rover() -> None:
         "gravity_m_s2=1.62",
         "max_fix_gap_s=75.0",
         "wheel_slip_random_walk_m_s_sqrt_s=0.001",  # a fix every 30 s cannot observe slip
+        "wheel_slip_time_constant_s=10.0",
     }
     moved = runtime_arguments(get_profile("field").apply({"gravity_m_s2": 3.7}), 0.0)
     assert "gravity_m_s2=3.7" in moved  # the rover knows its gravity; not its sensors' noise
