@@ -32,8 +32,9 @@ pure: plain Python floats, no clock (``now`` is passed in), no I/O, deterministi
 **Slip.** ``s`` is a Gauss-Markov process (``wheel_slip_random_walk_m_s_sqrt_s``, fading with
 ``wheel_slip_time_constant_s``): the fixes tell it from the encoders, so a rover that bogs down
 with its wheels spinning is seen to stop (the speed falls under the stall clock's 2 cm/s about
-1.4 s after it stopped, with 10 Hz RTK fixes), and a persistent error such as sinkage's shorter
-rolling radius is learned; without fixes it fades and dead reckoning trusts the encoders again.
+1.3 s after it stopped, with 10 Hz RTK fixes, and stays there, so the stuck failsafe fires), and
+a persistent error such as sinkage's shorter rolling radius is learned; without fixes it fades
+(over 100 s) and dead reckoning trusts the encoders again.
 The price is the fixes' noise in the speed (about 8 mm/s RMS against 4 mm/s on the encoders
 alone). Sparse fixes cannot observe it; the profiles then pin it near zero
 (``sim_vehicle.profiles``).

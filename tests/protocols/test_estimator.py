@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from protocols.estimator import Estimator, EstimatorSettings, Pose
+from protocols.recovery import StallRecovery
 from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
 from protocols.state import STALL_SPEED_M_S, StallClock, VehicleState, wrap_angle
 
@@ -511,15 +512,25 @@ def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels
             make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_speed_m_s
         )
         _, states = run(readings)
-        clock, fired = StallClock(), None
+        clock, recovery = StallClock(), StallRecovery()
+        fired = recovered = None
         for k in range(0, len(states), 10):  # the 0.1 s control period
             t = float(truth.t[k])
-            if 10.0 <= t < 20.0 and clock.update(states[k], 1.0, 0.1) >= 2.0 - 1e-9:
+            if t < 5.0:
+                continue
+            recovery.act(states[k], (1.0, 1.0))
+            if t < 10.0:
+                continue
+            if recovered is None and recovery.active:
+                recovered = t - 10.0
+            if clock.update(states[k], 1.0, 0.1) >= 2.0 - 1e-9:
                 fired = t - 10.0
                 break
         # Measured: 3.3-4.0 s after the stop (the estimate under 2 cm/s after ~1.3 s, then the
-        # 2 s clock); with the 10 s fade 3.3-6.9 s at 0.084 m/s and never at 0.2 m/s.
+        # 2 s clock); with the 10 s fade 3.3-6.9 s at 0.084 m/s and never at 0.2 m/s. The
+        # stall recovery's trigger comes first, 1.4-3.3 s after the stop.
         assert fired is not None and fired < 5.0, (seed, fired)
+        assert recovered is not None and recovered < fired, (seed, recovered, fired)
 
 
 def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:
