@@ -178,8 +178,9 @@ class EstimatorSettings:
     # fixes (dead reckoning then trusts the encoders again). Long, because the fade is a pull
     # toward no slip that the fixes must overcome at every step: at 10 s a rover stuck with
     # its wheels spinning at 0.15-0.2 m/s still read 1-2 cm/s, above and below the stall
-    # clock's 2 cm/s, and the stuck failsafe did not fire within 10 s; at 100 s it reads
-    # 6 mm/s and the failsafe fires 3-4 s after the stop (tests/protocols/test_estimator.py)
+    # clock's 2 cm/s, and the stuck failsafe mostly did not fire within 10 s; at 100 s it reads
+    # 6 mm/s and the failsafe fires 3-4 s after the stop (tests/protocols/test_estimator.py).
+    # The price: a slip learned before a fix outage persists through it (docs/benchmarks.md)
     initial_slip_std_m_s: float = 0.045  # a rover starts without persistent slip; the prior
     # is this or the slip's stationary spread (random walk x sqrt(time constant / 2)),
     # whichever is less
