@@ -1,0 +1,109 @@
+"""Does the onboard estimate see a stuck rover stop, and stay stopped? Per slip time constant.
+
+    python -m benchmarks.stuck_on_estimate [--time-constants 10 100] [--seeds 5]
+                                           [--rims 0.04 0.084 0.15 0.2]
+
+(as a module, from the repository root: it builds its streams with the test's helpers)
+
+The synthetic 10 Hz RTK streams of ``tests/protocols/test_estimator.py``: a rover drives, is
+stuck from 10 s to 20 s with its wheels spinning at each ``--rims`` rim speed (m/s), then
+drives on; no heading sensor. For each ``wheel_slip_time_constant_s`` (the rest of
+``EstimatorSettings`` at its defaults) it prints, over seeds and rim speeds: when the estimated
+speed first falls under the stall clock's 2 cm/s after the stop; its mean while stuck (12-20 s);
+the share of 0.1 s control steps there at 2 cm/s or more (each resets the stall clock); when the
+stuck failsafe (``StallClock`` reaching 2 s) and the stall recovery's trigger fire (10 s: not in
+the stall); and the speed's RMSE in normal driving (an S-curve, after 5 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+import numpy as np
+
+from protocols.estimator import Estimator, EstimatorSettings
+from protocols.recovery import StallRecovery
+from protocols.state import STALL_SPEED_M_S, StallClock
+from tests.protocols.test_estimator import (
+    Profile,
+    bog_down,
+    make_readings,
+    make_truth,
+    rmse,
+    run,
+    s_curve,
+    spinning,
+)
+
+STOP_S, END_S, FAILSAFE_S = 10.0, 20.0, 2.0
+
+
+def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dict[str, float]:
+    truth = make_truth(bog_down, 30.0)
+    readings = spinning(make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_m_s)
+    _, states = run(readings, Estimator(settings))
+    t = truth.t
+    v = np.array([s.velocity_body_m_s[0] for s in states])
+    below = np.flatnonzero((t >= STOP_S) & (np.abs(v) < STALL_SPEED_M_S))
+    stuck = (t >= 12.0) & (t < END_S) & (np.arange(len(t)) % 10 == 0)
+    clock, recovery = StallClock(), StallRecovery()
+    fired = recovered = END_S - STOP_S
+    for k in range(0, len(states), 10):  # the 0.1 s control period
+        if t[k] < 5.0 or t[k] >= END_S:
+            continue
+        recovery.act(states[k], (1.0, 1.0))
+        if t[k] < STOP_S:
+            continue
+        if recovery.active:
+            recovered = min(recovered, float(t[k]) - STOP_S)
+        if clock.update(states[k], 1.0, 0.1) >= FAILSAFE_S - 1e-9:
+            fired = float(t[k]) - STOP_S
+            break
+    return {
+        "first_below_s": float(t[below[0]]) - STOP_S if below.size else END_S - STOP_S,
+        "stuck_speed_m_s": float(np.mean(np.abs(v[stuck]))),
+        "clock_resets": float(np.mean(np.abs(v[stuck]) >= STALL_SPEED_M_S)),
+        "failsafe_s": fired,
+        "recovery_s": recovered,
+    }
+
+
+def driving_rmse(settings: EstimatorSettings, seed: int) -> float:
+    truth = make_truth(s_curve, 30.0)
+    _, states = run(make_readings(truth, seed=seed), Estimator(settings))
+    err = np.array([s.velocity_body_m_s[0] - truth.v[k] for k, s in enumerate(states)])
+    return rmse(err[truth.t >= 5.0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--time-constants", type=float, nargs="+", default=[10.0, 100.0])
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--rims", type=float, nargs="+", default=[0.04, 0.084, 0.15, 0.2])
+    args = parser.parse_args()
+    print(f"seeds 0-{args.seeds - 1}, rim speeds {args.rims} m/s; mean (max) over them")
+    for tau in args.time_constants:
+        settings = replace(EstimatorSettings(), wheel_slip_time_constant_s=tau)
+        rows = [stuck_figures(settings, s, r) for s in range(args.seeds) for r in args.rims]
+        drive = np.mean([driving_rmse(settings, s) for s in range(args.seeds)])
+        print(f"slip time constant {tau:g} s")
+        for key, unit in (
+            ("first_below_s", "s"),
+            ("stuck_speed_m_s", "m/s"),
+            ("clock_resets", "of steps"),
+            ("failsafe_s", "s"),
+            ("recovery_s", "s"),
+        ):
+            values = [row[key] for row in rows]
+            print(f"  {key:18s} {np.mean(values):8.4f} ({np.max(values):.4f}) {unit}")
+        per_rim = [
+            np.mean([row["failsafe_s"] for row in rows[i :: len(args.rims)]])
+            for i in range(len(args.rims))
+        ]
+        print(f"  failsafe_s per rim {' '.join(f'{x:.2f}' for x in per_rim)}")
+        print(f"  driving speed RMSE {drive:8.4f} m/s")
+
+
+if __name__ == "__main__":
+    main()
