@@ -1,24 +1,23 @@
-"""Does the onboard estimate see a stuck rover stop, and stay stopped? Per slip time constant.
+"""Does the onboard estimate see a stuck rover stop, and stay stopped? Per estimator variant.
 
-    python -m benchmarks.stuck_on_estimate [--time-constants 10 100] [--seeds 5]
-                                           [--rims 0.04 0.084 0.15 0.2]
+    python -m benchmarks.stuck_on_estimate [--seeds 5] [--rims 0.04 0.084 0.15 0.2]
 
 (as a module, from the repository root: it builds its streams with the test's helpers)
 
 The synthetic 10 Hz RTK streams of ``tests/protocols/test_estimator.py``: a rover drives, is
 stuck from 10 s to 20 s with its wheels spinning at each ``--rims`` rim speed (m/s), then
-drives on; no heading sensor. For each ``wheel_slip_time_constant_s`` (the rest of
-``EstimatorSettings`` at its defaults) it prints, over seeds and rim speeds: when the estimated
-speed first falls under the stall clock's 2 cm/s after the stop; its mean while stuck (12-20 s);
-the share of 0.1 s control steps there at 2 cm/s or more (each resets the stall clock); when the
-stuck failsafe (``StallClock`` reaching 2 s) and the stall recovery's trigger fire (10 s: not in
-the stall); and the speed's RMSE in normal driving (an S-curve, after 5 s).
+drives on; no heading sensor. For each variant of ``EstimatorSettings`` (``VARIANTS``: the
+slip's fade while fixes come, the stop detector on or off; the rest at the defaults) it prints,
+over seeds and rim speeds: when the estimated speed first falls under the stall clock's 2 cm/s
+after the stop; its mean while stuck (12-20 s); the share of 0.1 s control steps there at
+2 cm/s or more (each resets the stall clock); when the stuck failsafe (``StallClock`` reaching
+2 s) and the stall recovery's trigger fire (10 s: not in the stall); and, in normal driving (an
+S-curve, after 5 s), the speed's RMSE and the stop detector's releases (each a false alarm).
 """
 
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 
 import numpy as np
 
@@ -37,6 +36,15 @@ from tests.protocols.test_estimator import (
 )
 
 STOP_S, END_S, FAILSAFE_S = 10.0, 20.0, 2.0
+OFF = 1e9
+"""A stop detector threshold no sum reaches."""
+VARIANTS = {
+    "10 s fade, no stop detector": EstimatorSettings(
+        wheel_slip_time_constant_s=10.0, slip_release_threshold_sigmas=OFF
+    ),
+    "100 s fade, no stop detector": EstimatorSettings(slip_release_threshold_sigmas=OFF),
+    "100 s fade and the stop detector (the defaults)": EstimatorSettings(),
+}
 
 
 def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dict[str, float]:
@@ -69,25 +77,24 @@ def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dic
     }
 
 
-def driving_rmse(settings: EstimatorSettings, seed: int) -> float:
+def driving(settings: EstimatorSettings, seed: int) -> tuple[float, int]:
+    """The speed's RMSE and the stop detector's releases in normal driving."""
     truth = make_truth(s_curve, 30.0)
-    _, states = run(make_readings(truth, seed=seed), Estimator(settings))
+    est, states = run(make_readings(truth, seed=seed), Estimator(settings))
     err = np.array([s.velocity_body_m_s[0] - truth.v[k] for k, s in enumerate(states)])
-    return rmse(err[truth.t >= 5.0])
+    return rmse(err[truth.t >= 5.0]), est.health.counts.get("slip_release", 0)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--time-constants", type=float, nargs="+", default=[10.0, 100.0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--rims", type=float, nargs="+", default=[0.04, 0.084, 0.15, 0.2])
     args = parser.parse_args()
     print(f"seeds 0-{args.seeds - 1}, rim speeds {args.rims} m/s; mean (max) over them")
-    for tau in args.time_constants:
-        settings = replace(EstimatorSettings(), wheel_slip_time_constant_s=tau)
+    for name, settings in VARIANTS.items():
         rows = [stuck_figures(settings, s, r) for s in range(args.seeds) for r in args.rims]
-        drive = np.mean([driving_rmse(settings, s) for s in range(args.seeds)])
-        print(f"slip time constant {tau:g} s")
+        drives = [driving(settings, s) for s in range(args.seeds)]
+        print(name)
         for key, unit in (
             ("first_below_s", "s"),
             ("stuck_speed_m_s", "m/s"),
@@ -102,7 +109,8 @@ def main() -> None:
             for i in range(len(args.rims))
         ]
         print(f"  failsafe_s per rim {' '.join(f'{x:.2f}' for x in per_rim)}")
-        print(f"  driving speed RMSE {drive:8.4f} m/s")
+        print(f"  driving speed RMSE {np.mean([d[0] for d in drives]):8.4f} m/s")
+        print(f"  driving releases   {sum(d[1] for d in drives):5d} in {30 * args.seeds} s")
 
 
 if __name__ == "__main__":

@@ -82,7 +82,7 @@ and ``heading_``; ``imu_missing``, ``encoders_missing`` (readings without them);
 (fields dropped); ``fix_accepted``, ``fix_rejected``, ``fix_z_rejected``, ``fix_reset``,
 ``heading_accepted``, ``heading_rejected``, ``heading_reset``, ``course_init``,
 ``yaw_rate_from_encoders``, ``yaw_rate_held``, ``numeric_fault``, ``now_nan``, ``now_backwards``,
-``resets``.
+``resets``, ``slip_release``.
 
 Unusable reasons (:attr:`EstimatorHealth.reasons`, all must be absent for ``usable``):
 ``not_started`` (no IMU sample yet), ``no_imu`` (none for ``imu_timeout_s``), ``heading_unknown``,
@@ -108,6 +108,10 @@ _N = 7
 _WHEELS = -1
 """The index of the encoders' measurement in a :data:`_Measurement`: not one state component
 but the wheels' rim speed, ``v + s``."""
+_RELEASE = -2
+"""The index of a stop detector's release in a :data:`_Measurement` (see
+:meth:`Estimator._detect_stop`): not an observation but variance added along speed minus
+slip, the direction the encoders cannot see."""
 _EPS_S = 1e-9
 """Two times this close are the same instant (fixes stamped on IMU ticks, up to rounding)."""
 _YAW_UNKNOWN_STD_RAD = 1.0
@@ -174,13 +178,25 @@ class EstimatorSettings:
     # 10 Hz RTK fixes this finds a 0.08 m/s spin in ~1.3 s (the speed error in normal driving
     # doubles, to ~9 mm/s). Sparse fixes cannot observe it: Profile.estimator_settings
     # lowers it there
-    wheel_slip_time_constant_s: float = 100.0  # slip fades back to none over this without
-    # fixes (dead reckoning then trusts the encoders again). Long, because the fade is a pull
-    # toward no slip that the fixes must overcome at every step: at 10 s a rover stuck with
-    # its wheels spinning at 0.15-0.2 m/s still read 1-2 cm/s, above and below the stall
-    # clock's 2 cm/s, and the stuck failsafe mostly did not fire within 10 s; at 100 s it reads
-    # 6 mm/s and the failsafe fires 3-4 s after the stop (tests/protocols/test_estimator.py).
-    # The price: a slip learned before a fix outage persists through it (docs/benchmarks.md)
+    wheel_slip_time_constant_s: float = 100.0  # while fixes come, slip fades toward none
+    # over this. Long, because the fade is a pull toward no slip that the fixes must overcome
+    # at every step: at 10 s a rover stuck with its wheels spinning at 0.15-0.2 m/s still read
+    # 1-2 cm/s, above and below the stall clock's 2 cm/s, and the stuck failsafe mostly did not
+    # fire within 10 s; at 100 s it reads 6 mm/s and the failsafe fires 3-4 s after the stop
+    # (tests/protocols/test_estimator.py)
+    outage_slip_time_constant_s: float = 10.0  # ... and over this in a fix outage, so dead
+    # reckoning soon trusts the encoders again: a slip learned before the outage is the last
+    # ground's, and held for 30 s it tripled the drift (docs/benchmarks.md)
+    slip_outage_after_s: float = 1.0  # an outage: no fix accepted for this long (10 RTK fixes)
+    slip_release_drift_sigmas: float = 1.0  # the stop detector: a two-sided CUSUM of the fixes'
+    # along-track innovations (in their standard deviations), less this drift per fix ...
+    slip_release_threshold_sigmas: float = 4.0  # ... reaching this frees the split between
+    # speed and slip (the encoders see only their sum) back to where the run began, so the
+    # fixes since then re-decide it: a hard stop with the wheels spinning (or a break free)
+    # is read in a few fixes, not the slip random walk's 1-2 s. In normal driving the sum
+    # stays under it (a false release costs a moment's noisier speed)
+    slip_release_std_m_s: float = 0.15  # how far the release frees the split: most of
+    # CLOVER's 0.2 m/s top speed
     initial_slip_std_m_s: float = 0.045  # a rover starts without persistent slip; the prior
     # is this or the slip's stationary spread (random walk x sqrt(time constant / 2)),
     # whichever is less
@@ -280,7 +296,9 @@ class _Step:
     (``offset + gain * (gyro_z - b)``; a fallback's rate error of variance ``rate_var`` is
     correlated over about a second, so the heading's variance grows by ``rate_var x dt``),
     the cosine and sine of the pitch the speed was resolved with (kept, not recomputed at every
-    replay), the measurements accepted here, the posterior."""
+    replay), the slip's fade rate over the interval (faster in a fix outage; fixed when the
+    step is made, so a replay fades as the first pass did), the measurements accepted here,
+    the posterior."""
 
     __slots__ = (
         "cos_pitch",
@@ -291,6 +309,7 @@ class _Step:
         "p",
         "rate_var",
         "sin_pitch",
+        "slip_rate",
         "t",
         "x",
     )
@@ -304,6 +323,7 @@ class _Step:
         rate_var: float,
         cos_pitch: float,
         sin_pitch: float,
+        slip_rate: float,
         x: _Mean,
         p: _Cov,
     ) -> None:
@@ -314,6 +334,7 @@ class _Step:
         self.rate_var = rate_var
         self.cos_pitch = cos_pitch
         self.sin_pitch = sin_pitch
+        self.slip_rate = slip_rate
         self.meas: list[_Measurement] = []
         self.x = x
         self.p = p
@@ -339,6 +360,7 @@ class Estimator:
         self._q_b = s.gyro_bias_random_walk_rad_s_sqrt_s**2
         self._q_s = s.wheel_slip_random_walk_m_s_sqrt_s**2
         self._slip_rate = 1.0 / s.wheel_slip_time_constant_s
+        self._outage_slip_rate = 1.0 / s.outage_slip_time_constant_s
         self._enc_var = (0.5 * s.wheel_radius_m * s.encoder_speed_std_rad_s) ** 2
         self._max_future_s = s.max_future_s
         self._tilt_bias_tc2 = s.tilt_time_constant_s * s.tilt_bias_time_constant_s
@@ -361,6 +383,9 @@ class Estimator:
         self._enc_t = -math.inf
         self._rejections = {"fix": 0, "heading": 0}
         self._anchor: tuple[float, float, float] | None = None  # fix x, y; yaw state there
+        self._prior: tuple[_Mean, _Cov] = ([], [])  # the last _measure's state before it
+        self._cusum = [0.0, 0.0]  # the stop detector's sums, fixes behind and ahead
+        self._cusum_t = [-math.inf, -math.inf]  # ... and the fix time each last was zero
         self._reset(None)
 
     # ----------------------------------------------------------------------------- public
@@ -501,7 +526,9 @@ class Estimator:
         for i, var in enumerate(diag):
             p[_IJ[i][i]] = var
         pitch = self._pitch
-        self._steps = [_Step(t0, 0.0, 0.0, 0.0, 0.0, math.cos(pitch), math.sin(pitch), x, p)]
+        self._steps = [
+            _Step(t0, 0.0, 0.0, 0.0, 0.0, math.cos(pitch), math.sin(pitch), self._slip_rate, x, p)
+        ]
         self._times = [t0]
         self._started = at is not None
         self._now = t0 if at is not None else -math.inf
@@ -513,6 +540,8 @@ class Estimator:
         self._enc_t = -math.inf
         self._rejections = {"fix": 0, "heading": 0}
         self._anchor = None
+        self._cusum = [0.0, 0.0]
+        self._cusum_t = [t0, t0]
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -721,6 +750,7 @@ class Estimator:
             self._fix_t = t if self._fix_t is None else max(self._fix_t, t)
             if len(accepted) > 1 and not accepted[1]:
                 self._count("fix_z_rejected")
+            self._detect_stop(t, px, py, var)
             self._course_init(t, px, py)
         else:
             self._count("fix_rejected")
@@ -731,6 +761,8 @@ class Estimator:
                 self._fix_t = t if self._fix_t is None else max(self._fix_t, t)
                 self._rejections["fix"] = 0
                 self._anchor = None
+                self._cusum = [0.0, 0.0]
+                self._cusum_t = [t, t]
 
     def _use_heading(self, reading: SensorReading, now: float) -> None:
         s = self.settings
@@ -808,7 +840,7 @@ class Estimator:
             wrap_angle(x[_YAW] + rate * dt),
             x[_V],
             x[_B],
-            x[_S] * math.exp(-dt * self._slip_rate),
+            x[_S] * math.exp(-dt * step.slip_rate),
         ]
 
     def _propagate(self, x: _Mean, p: _Cov, dt: float, step: _Step) -> tuple[_Mean, _Cov]:
@@ -830,7 +862,7 @@ class Estimator:
         c_pitch, s_pitch = step.cos_pitch, step.sin_pitch
         known = p[_PYAW] <= _YAW_UNKNOWN_VAR
         vdt = v * dt * c_pitch if known else 0.0
-        f66 = math.exp(-dt * self._slip_rate)
+        f66 = math.exp(-dt * step.slip_rate)
         # The mean, as _mean: with the heading unknown the rover is not moved.
         xn = [
             x[_X] + vdt * c_yaw,
@@ -939,6 +971,12 @@ class Estimator:
         idx, values, variances = meas
         if len(idx) == 1:  # the usual case: wheels, height or heading
             i = idx[0]
+            if i == _RELEASE:
+                p = list(p)
+                p[_PVV] += values[0]
+                p[_PSS] += values[0]
+                p[_PVS] -= values[0]
+                return list(x), p
             if i == _WHEELS:
                 col = tuple(map(operator.add, _COLUMN[_V](p), _COLUMN[_S](p)))  # P h
                 innovation = values[0] - x[_V] - x[_S]
@@ -1054,7 +1092,10 @@ class Estimator:
         """Append a step at ``t`` (after the head) with the yaw-rate input over the gap."""
         head = self._steps[-1]
         pitch = self._pitch
-        step = _Step(t, *rate_input, math.cos(pitch), math.sin(pitch), head.x, head.p)
+        fix_t = self._fix_t
+        outage = fix_t is None or t - fix_t > self.settings.slip_outage_after_s
+        slip_rate = self._outage_slip_rate if outage else self._slip_rate
+        step = _Step(t, *rate_input, math.cos(pitch), math.sin(pitch), slip_rate, head.x, head.p)
         step.x, step.p = self._propagate(head.x, head.p, t - head.t, step)
         self._steps.append(step)
         self._times.append(t)
@@ -1106,12 +1147,14 @@ class Estimator:
                 step.rate_var,
                 step.cos_pitch,
                 step.sin_pitch,
+                step.slip_rate,
                 step.x,
                 step.p,
             )
             x, p = self._propagate(before.x, before.p, t - before.t, step)
         else:
             x, p = step.x, step.p
+        self._prior = (x, p)
         accepted: list[bool] = []
         applied: list[_Measurement] = []
         for k, spec in enumerate(specs):
@@ -1131,6 +1174,37 @@ class Estimator:
             if i + 1 < len(steps):
                 self._replay(i + 1)
         return accepted
+
+    def _detect_stop(self, t: float, px: float, py: float, var: float) -> None:
+        """The stop detector, on a fix at ``t`` just accepted (``self._prior``: the state
+        before it). The fix's innovation along the heading, in its standard deviation, feeds
+        a two-sided CUSUM; one sum reaching ``slip_release_threshold_sigmas`` means the rover
+        has run behind (or ahead of) what its wheels say since the fix where that sum was last
+        zero: its speed and slip are freed there (a ``_RELEASE`` measurement, replayed like
+        any other) and the steps since are propagated again, re-applying their fixes. Without
+        a known heading there is no along-track."""
+        s = self.settings
+        x, p = self._prior
+        if p[_PYAW] > _YAW_UNKNOWN_VAR:
+            self._cusum, self._cusum_t = [0.0, 0.0], [t, t]
+            return
+        c, sn = math.cos(x[_YAW]), math.sin(x[_YAW])
+        along = (px - x[_X]) * c + (py - x[_Y]) * sn
+        spread = c * c * p[_PXX] + 2.0 * c * sn * p[_PXY] + sn * sn * p[_PYY] + var
+        z = along / math.sqrt(spread)
+        k = s.slip_release_drift_sigmas
+        for side, step_z in enumerate((-z, z)):  # behind (a stop going forward), ahead
+            g = self._cusum[side] + step_z - k
+            if g <= 0.0:
+                self._cusum[side], self._cusum_t[side] = 0.0, t
+            elif g < s.slip_release_threshold_sigmas:
+                self._cusum[side] = g
+            else:
+                self._count("slip_release")
+                onset = max(self._cusum_t[side], self._steps[0].t)
+                self._cusum, self._cusum_t = [0.0, 0.0], [t, t]
+                self._measure(onset, [((_RELEASE,), (s.slip_release_std_m_s**2,), ())], None)
+                return
 
     def _replay(self, start: int) -> None:
         """Propagate again from step ``start`` to the head, re-applying each step's

@@ -288,16 +288,23 @@ class Profile:
         gap_s = default.max_fix_gap_s
         slip = default.wheel_slip_random_walk_m_s_sqrt_s
         slip_tau = default.wheel_slip_time_constant_s
+        outage_tau = default.outage_slip_time_constant_s
+        outage_s = default.slip_outage_after_s
         if fix is not None:
             gap_s = max(gap_s, 2.5 / fix.rate_hz)  # two fixes missed in a row is a fault
         if fix is None or fix.rate_hz < SLIP_FIX_RATE_HZ:
-            slip, slip_tau = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S, PINNED_SLIP_TIME_CONSTANT_S
+            slip = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S
+            slip_tau = outage_tau = PINNED_SLIP_TIME_CONSTANT_S
+        else:  # an outage: two fixes missed in a row, at least
+            outage_s = max(outage_s, 2.5 / fix.rate_hz)
         return EstimatorSettings(
             gravity_m_s2=self.gravity_m_s2,
             fix_expected=fix is not None,
             max_fix_gap_s=gap_s,
             wheel_slip_random_walk_m_s_sqrt_s=slip,
             wheel_slip_time_constant_s=slip_tau,
+            outage_slip_time_constant_s=outage_tau,
+            slip_outage_after_s=outage_s,
         )
 
     def to_dict(self) -> dict[str, Any]:

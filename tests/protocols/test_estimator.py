@@ -308,8 +308,11 @@ def test_a_late_fix_is_applied_at_its_time() -> None:
     assert rmse(results["naive"]) > 2.0 * rmse(results["late"])
 
 
-def test_a_late_fix_replayed_equals_the_same_fix_on_time_to_the_bit() -> None:
-    """The replay re-runs the steps after a late fix exactly as they ran had it come on time.
+@pytest.mark.parametrize("stop_s", [None, 2.0], ids=["driving", "stopped_at_2s"])
+def test_a_late_fix_replayed_equals_the_same_fix_on_time_to_the_bit(stop_s: float | None) -> None:
+    """The replay re-runs the steps after a late fix exactly as they ran had it come on time,
+    and so does a stop detector's release (``stopped_at_2s``: the fixes stay where the rover
+    was at 2 s while its wheels spin on).
 
     The tilt filter is kept out of it (no x, y rotation, an accelerometer the gate refuses), as
     it reads the filter's speed and bias when each sample comes: with it the inputs the steps
@@ -323,7 +326,7 @@ def test_a_late_fix_replayed_equals_the_same_fix_on_time_to_the_bit() -> None:
     fixes = []
     for k in range(1, 41):  # valid at 0.1 ... 4.0 s, every other one between two ticks
         tv = round(0.1 * k + (0.004 if k % 2 else 0.0), 6)
-        yaw = 0.3 + rate * tv
+        yaw = 0.3 + rate * (tv if stop_s is None else min(tv, stop_s))
         x = speed / rate * (math.sin(yaw) - math.sin(0.3)) + rng.normal(0, 0.015)
         y = -speed / rate * (math.cos(yaw) - math.cos(0.3)) + rng.normal(0, 0.015)
         fixes.append(PositionFix(tv, (x, y, 0.0), 0.015))
@@ -348,6 +351,7 @@ def test_a_late_fix_replayed_equals_the_same_fix_on_time_to_the_bit() -> None:
             out.append((t, est.update(reading, t)))
         counts = est.health.counts
         assert counts["fix_accepted"] == 40 and "imu_time_backwards" not in counts
+        assert ("slip_release" in counts) == (stop_s is not None)
         return out
 
     on_time = run_with(lambda f: f.time_s)
@@ -533,6 +537,87 @@ def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels
         assert recovered is not None and recovered < fired, (seed, recovered, fired)
 
 
+@pytest.mark.parametrize("rim_speed_m_s", [0.15, 0.2])
+def test_the_stop_detector_reads_a_hard_stop_sooner(rim_speed_m_s: float) -> None:
+    """A rover driving into ground it cannot climb stops in a fraction of a second while its
+    wheels spin on. The fixes' along-track innovations then run one way; the detector frees the
+    split between speed and slip where they began, so the stop is read in a few fixes rather
+    than at the slip random walk's pace."""
+    truth = make_truth(bog_down, 30.0)
+    found: dict[bool, list[float]] = {True: [], False: []}
+    for detector in (True, False):
+        settings = EstimatorSettings(slip_release_threshold_sigmas=4.0 if detector else 1e9)
+        for seed in range(3):
+            readings = spinning(
+                make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_speed_m_s
+            )
+            est, states = run(readings, Estimator(settings))
+            below = next(
+                float(truth.t[k])
+                for k, state in enumerate(states)
+                if truth.t[k] >= 10.0 and abs(state.velocity_body_m_s[0]) < STALL_SPEED_M_S
+            )
+            found[detector].append(below - 10.0)
+            assert est.health.counts.get("slip_release", 0) == (2 if detector else 0)
+    # Measured (seeds 0-2): under 2 cm/s 0.75-1.15 s after the stop at 0.15 m/s and
+    # 0.55-0.67 s at 0.2 m/s; without the detector 1.47-1.76 s and 1.68-1.85 s. The two
+    # releases are the stop and the drive on at 20 s. Bounds: 1.3x the worst, and a mean at
+    # most 0.7x the detector-less one (measured 0.60x and 0.35x).
+    assert max(found[True]) < 1.5, found
+    assert np.mean(found[True]) < 0.7 * np.mean(found[False]), found
+
+
+def test_no_stop_is_detected_in_normal_driving() -> None:
+    """A false release costs a moment's noisier speed; in normal driving there are none."""
+    for motion in (s_curve, stop_and_go, circle):
+        truth = make_truth(motion, 40.0)
+        for seed in range(3):
+            for heading in (True, False):
+                readings = make_readings(truth, seed=seed, profile=Profile(heading=heading))
+                est, _ = run(readings)
+                # Measured: none over these 720 s (nor over 1920 s of four paths, six seeds);
+                # a detector at half the drift (0.5 sigma) releases 7 times there, at a
+                # threshold of 3 sigma 4 times.
+                assert est.health.counts.get("slip_release", 0) == 0, (motion, seed, heading)
+
+
+def loose_ground(readings: list[SensorReading], end_s: float, factor: float) -> list[SensorReading]:
+    """The readings with the wheels turning ``factor`` times faster than the ground speed
+    before ``end_s`` (loose soil), and as usual after (firm ground)."""
+    out = []
+    for r in readings:
+        if r.time_s < end_s and r.encoders is not None:
+            speeds = tuple(w * factor for w in r.encoders.wheel_speeds_rad_s)
+            r = replace(r, encoders=EncoderReading(r.time_s, speeds))  # type: ignore[arg-type]
+        out.append(r)
+    return out
+
+
+def test_a_slip_learned_before_an_outage_fades_in_it() -> None:
+    """On loose ground the fixes teach the filter a slip; when the fixes stop as the ground
+    firms, that slip is the last ground's, and dead reckoning should trust the encoders again
+    soon (``outage_slip_time_constant_s``), not at the 100 s fade that keeps a stuck rover
+    read as stopped while fixes come."""
+    truth = make_truth(s_curve, 45.0)
+    first, last = round(20.15 / DT_S), round(40.15 / DT_S) - 1  # the outage's first, last tick
+    driven = float(np.sum(truth.v[first:last]) * DT_S)
+    drift: dict[float, list[float]] = {10.0: [], 100.0: []}
+    for tau in drift:
+        for seed in range(3):
+            readings = make_readings(truth, seed=seed, profile=Profile(outage=(20.0, 40.0)))
+            settings = EstimatorSettings(outage_slip_time_constant_s=tau)
+            _, states = run(loose_ground(readings, 20.0, 1.15), Estimator(settings))
+            moved = np.subtract(states[last].position_m, states[first].position_m)
+            grown = moved - (truth.position(last) - truth.position(first))
+            drift[tau].append(math.hypot(grown[0], grown[1]) / driven)
+    # Measured (seeds 0-2, 15 % slip, a 20 s outage over 4 m): 4.3, 3.7 and 6.5 % with the
+    # 10 s fade in outages, 8.8, 7.6 and 13.1 % with 100 s. Bounds: 1.25x the worst, and 0.6x
+    # the 100 s drift (measured 0.49x each).
+    assert max(drift[10.0]) < 0.08, drift
+    for fast, slow in zip(drift[10.0], drift[100.0], strict=True):
+        assert fast < 0.6 * slow, drift
+
+
 def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:
     """``_propagate`` and ``_correct`` (the covariance's upper triangle, written out) against
     ``F P F' + Q`` with ``F`` from finite differences of ``_mean``, and the Joseph-form update
@@ -548,7 +633,7 @@ def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:
     cov[:, 3] *= 0.1
     packed = [float(cov[i, j]) for i, j in module._UPPER]
     x = [1.0, -2.0, 0.3, 0.7, 0.18, 0.004, 0.03]
-    step = module._Step(0.0, 0.01, 0.98, 0.2, 1e-4, math.cos(0.1), math.sin(0.1), x, packed)
+    step = module._Step(0.0, 0.01, 0.98, 0.2, 1e-4, math.cos(0.1), math.sin(0.1), 0.01, x, packed)
 
     def unpack(p: list[float]) -> np.ndarray:
         m = np.zeros((n, n))
@@ -595,6 +680,11 @@ def test_the_written_out_arithmetic_equals_the_matrix_form() -> None:
             p = i_kh @ p @ i_kh.T + var * np.outer(gain, gain)
         np.testing.assert_allclose(out[0], mean, rtol=0, atol=1e-12)
         np.testing.assert_allclose(unpack(out[1]), p, rtol=0, atol=1e-12)
+    # The stop detector's release adds variance along speed minus slip, nothing else.
+    out = est._correct(x, packed, ((module._RELEASE,), (0.0225,), ()), None)
+    assert out is not None and out[0] == x
+    d = np.array([0, 0, 0, 0, 1, 0, -1], dtype=float)
+    np.testing.assert_allclose(unpack(out[1]), cov + 0.0225 * np.outer(d, d), rtol=0, atol=1e-15)
 
 
 # --------------------------------------------------------------------------------- bad input
