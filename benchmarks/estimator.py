@@ -25,8 +25,9 @@ interval's end, as a share of the distance, is printed too: it also holds what t
 odometry).
 
 An episode that ends early (a policy failure: the shipped policy was trained on exact state) is
-still measured over the steps it drove, and the table says how many cases succeeded. About 3
-minutes on two cores.
+still measured over the steps it drove, and the table says how many cases succeeded. The
+``field`` rows also count the stop detector's releases (``protocols.estimator``): each is a run of
+fixes behind or ahead of the wheels, a hard stop or a false alarm. About 1.5 minutes on one core.
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ class Track:
     it (the dead reckoning's own drift), the distance driven and the time, in m, m, m, s."""
     successes: int = 0
     cases: int = 0
+    releases: int = 0
+    """The stop detector's releases (``slip_release``) over the cases, in ``seconds`` driven."""
+    seconds: float = 0.0
 
 
 def drive(
@@ -101,11 +105,13 @@ def drive(
                 track.heading_errors_rad.append(abs(wrap_angle(truth.yaw_rad - estimate.yaw_rad)))
                 driven += math.dist(previous[:2], truth.position_m[:2])
                 since_s += env.dt_s
+                track.seconds += env.dt_s
                 previous = truth.position_m
                 if terminated or truncated:
                     break
             track.cases += 1
             track.successes += bool(info["is_success"])
+        track.releases = onboard.health.counts.get("slip_release", 0)
     finally:
         env.close()
 
@@ -143,9 +149,13 @@ def main(argv: list[str] | None = None) -> int:
              else "-", ok[1]),
             (f"{name}: cases successful", f"{track.successes}/{track.cases}", "-", None),
         ]  # fmt: skip
+        if name == "field":
+            rows.append((f"field: stop detector releases (in {track.seconds:.0f} s)",
+                         str(track.releases), "-", None))  # fmt: skip
         figures[name] = {"position_rmse_m": rmse, "position_max_m": peak,
                          "heading_rmse_deg": heading, "steps": len(track.position_errors_m),
-                         "successes": track.successes, "cases": track.cases}  # fmt: skip
+                         "successes": track.successes, "cases": track.cases,
+                         "slip_releases": track.releases}  # fmt: skip
     shares = [g / d for _, g, d, t in outage_track.drifts if t >= args.outage_s and d > 0]
     rows.append(
         (f"field: {args.outage_s:g} s outage drift (max of {len(shares)})",

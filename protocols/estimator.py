@@ -30,14 +30,26 @@ pure: plain Python floats, no clock (``now`` is passed in), no I/O, deterministi
   learns it and dead-reckons on the corrected rate when fixes stop.
 
 **Slip.** ``s`` is a Gauss-Markov process (``wheel_slip_random_walk_m_s_sqrt_s``, fading with
-``wheel_slip_time_constant_s``): the fixes tell it from the encoders, so a rover that bogs down
-with its wheels spinning is seen to stop (the speed falls under the stall clock's 2 cm/s about
-1.3 s after it stopped, with 10 Hz RTK fixes, and stays there, so the stuck failsafe fires), and
-a persistent error such as sinkage's shorter rolling radius is learned; without fixes it fades
-(over 100 s) and dead reckoning trusts the encoders again.
+``wheel_slip_time_constant_s`` while fixes come and ``outage_slip_time_constant_s`` once none has
+been accepted for ``slip_outage_after_s``): the fixes tell it from the encoders, so a rover that
+bogs down with its wheels spinning is seen to stop and stays so (the stuck failsafe fires), and a
+persistent error such as sinkage's shorter rolling radius is learned; in an outage the slip
+learned on the ground before it fades (over 10 s) and dead reckoning trusts the encoders again.
 The price is the fixes' noise in the speed (about 8 mm/s RMS against 4 mm/s on the encoders
 alone). Sparse fixes cannot observe it; the profiles then pin it near zero
 (``sim_vehicle.profiles``).
+
+*The stop detector.* The encoders see only ``v + s``, and the slip's random walk lets the fixes
+move the split slowly: a rover that drives into ground it cannot climb stops within 0.2 s with
+its wheels spinning on, and the speed would take 1-2 s to fall under the stall clock's 2 cm/s.
+So every accepted fix's innovation along the heading, in its standard deviation, feeds a
+two-sided CUSUM (less ``slip_release_drift_sigmas`` per fix); a sum reaching
+``slip_release_threshold_sigmas`` adds ``slip_release_std_m_s`` squared of variance along
+``v - s`` at the fix where that sum was last zero (when the run began), and the steps since are
+replayed: their fixes re-decide the split, and a stop at 0.15-0.2 m/s rim speed is read
+0.6-1.2 s after it happens rather than 1.5-1.9 s (``benchmarks/stuck_on_estimate.py``); slower
+spins stay under the threshold. The release is stored with that step's measurements, so a
+replay repeats it.
 
 Body velocity is ``(v, 0, 0)``: skid-steer lateral slip is not modelled (it is a random walk
 of the position, ``position_random_walk_m_sqrt_s``).

@@ -362,6 +362,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             "time_limit_s": self.time_limit_s,
             "truth": self._state,
             "estimate": self._seen,
+            "stalled_s": self._stall.stalled_s,  # the fail criterion's clock, on the truth
+            "seen_stalled_s": self._seen_stall.stalled_s,  # the observation's, on the estimate
         }
 
     def reset(

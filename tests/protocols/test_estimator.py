@@ -530,9 +530,9 @@ def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels
             if clock.update(states[k], 1.0, 0.1) >= 2.0 - 1e-9:
                 fired = t - 10.0
                 break
-        # Measured: 3.3-4.0 s after the stop (the estimate under 2 cm/s after ~1.3 s, then the
+        # Measured: 2.5-3.6 s after the stop (the estimate under 2 cm/s after 0.5-1.6 s, then the
         # 2 s clock); with the 10 s fade 3.3-6.9 s at 0.084 m/s and never at 0.2 m/s. The
-        # stall recovery's trigger comes first, 1.4-3.3 s after the stop.
+        # stall recovery's trigger comes first, 1.4-2.6 s after the stop.
         assert fired is not None and fired < 5.0, (seed, fired)
         assert recovered is not None and recovered < fired, (seed, recovered, fired)
 

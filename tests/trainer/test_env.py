@@ -300,9 +300,12 @@ def test_on_field_the_policy_sees_the_estimate_and_info_carries_both() -> None:
     assert infos[-1]["estimate"] == again[-1]["estimate"]  # the seed's sensor noise
     assert infos[0]["sensor_seed"] == again[0]["sensor_seed"] != other[0]["sensor_seed"]
     assert infos[-1]["position_m"] == infos[-1]["truth"].position_m  # the path is the truth's
+    # The two stall clocks: the fail criterion's on the truth, the observation's on the estimate.
+    assert all(i["stalled_s"] >= 0 and i["seen_stalled_s"] >= 0 for i in infos)
     paper = CloverPpmcEnv(map="1", layout="ego-20", sim_profile="paper")
     for info in _drive(paper, seed=5):
         assert info["estimate"] is info["truth"]
+        assert info["seen_stalled_s"] == info["stalled_s"]
     paper.close()
 
 
