@@ -48,8 +48,9 @@ two-sided CUSUM (less ``slip_release_drift_sigmas`` per fix); a sum reaching
 ``v - s`` at the fix where that sum was last zero (when the run began), and the steps since are
 replayed: their fixes re-decide the split, and a stop at 0.15-0.2 m/s rim speed is read
 0.6-1.2 s after it happens rather than 1.5-1.9 s (``benchmarks/stuck_on_estimate.py``); slower
-spins stay under the threshold. The release is stored with that step's measurements, so a
-replay repeats it.
+spins stay under the threshold, and so do the fixes after an outage or between sparse map
+fixes (the covariance grown over the gap keeps their innovations in proportion). The release is
+stored with that step's measurements, so a replay repeats it.
 
 Body velocity is ``(v, 0, 0)``: skid-steer lateral slip is not modelled (it is a random walk
 of the position, ``position_random_walk_m_sqrt_s``).
@@ -63,7 +64,8 @@ take the same path, so any sensor may be stamped before the latest IMU sample. T
 state is the newest step's mean carried forward to ``now`` (at most ``max_reading_age_s``) on
 its inputs, so its ``time_s`` is the caller's clock.
 
-**Cost.** A step is a 7x7 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps.
+**Cost.** A step is a 7x7 propagation and a scalar update; a fix 0.15 s late re-runs ~15 steps
+(a stop detector's release, rare, re-runs the steps since its run began).
 The history is capped at ``max_history_steps``, which bounds the worst call. It runs ten to
 twenty times per 0.1 s control period, onboard and in the training env, so the arithmetic is
 written for CPython, where numpy's per-call overhead on 6x6 arrays costs more than the

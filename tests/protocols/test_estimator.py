@@ -568,14 +568,20 @@ def test_the_stop_detector_reads_a_hard_stop_sooner(rim_speed_m_s: float) -> Non
 
 
 def test_no_stop_is_detected_in_normal_driving() -> None:
-    """A false release costs a moment's noisier speed; in normal driving there are none."""
-    for motion in (s_curve, stop_and_go, circle):
+    """A false release costs a moment's noisier speed; in normal driving there are none, nor
+    after a fix outage, whose first fixes correct what dead reckoning drifted."""
+    for motion, outage in (
+        (s_curve, None),
+        (stop_and_go, None),
+        (circle, None),
+        (s_curve, (15.0, 30.0)),
+    ):
         truth = make_truth(motion, 40.0)
         for seed in range(3):
             for heading in (True, False):
-                readings = make_readings(truth, seed=seed, profile=Profile(heading=heading))
-                est, _ = run(readings)
-                # Measured: none over these 720 s (nor over 1920 s of four paths, six seeds);
+                profile = Profile(heading=heading, outage=outage)
+                est, _ = run(make_readings(truth, seed=seed, profile=profile))
+                # Measured: none over these 960 s (nor over 1920 s of four paths, six seeds);
                 # a detector at half the drift (0.5 sigma) releases 7 times there, at a
                 # threshold of 3 sigma 4 times.
                 assert est.health.counts.get("slip_release", 0) == 0, (motion, seed, heading)
