@@ -11,8 +11,9 @@ slip's fade while fixes come, the stop detector on or off; the rest at the defau
 over seeds and rim speeds: when the estimated speed first falls under the stall clock's 2 cm/s
 after the stop; its mean while stuck (12-20 s); the share of 0.1 s control steps there at
 2 cm/s or more (each resets the stall clock); when the stuck failsafe (``StallClock`` reaching
-2 s) and the stall recovery's trigger fire (10 s: not in the stall); and, in normal driving (an
-S-curve, after 5 s), the speed's RMSE and the stop detector's releases (each a false alarm).
+2 s) and the stall recovery's trigger fire (10 s: not in the stall); and, in normal driving (40 s
+of each of the test's four paths, with and without the heading sensor; the RMSE after 5 s), the
+speed's RMSE and the stop detector's releases (each a false alarm).
 """
 
 from __future__ import annotations
@@ -27,24 +28,30 @@ from protocols.state import STALL_SPEED_M_S, StallClock
 from tests.protocols.test_estimator import (
     Profile,
     bog_down,
+    circle,
     make_readings,
     make_truth,
     rmse,
     run,
     s_curve,
     spinning,
+    stop_and_go,
+    straight,
 )
 
 STOP_S, END_S, FAILSAFE_S = 10.0, 20.0, 2.0
 OFF = 1e9
 """A stop detector threshold no sum reaches."""
-VARIANTS = {
+VARIANTS = {  # the last two: the detector's sensitivity
     "10 s fade, no stop detector": EstimatorSettings(
         wheel_slip_time_constant_s=10.0, slip_release_threshold_sigmas=OFF
     ),
     "100 s fade, no stop detector": EstimatorSettings(slip_release_threshold_sigmas=OFF),
     "100 s fade and the stop detector (the defaults)": EstimatorSettings(),
+    "the stop detector at a drift of 0.5": EstimatorSettings(slip_release_drift_sigmas=0.5),
+    "the stop detector at a threshold of 3": EstimatorSettings(slip_release_threshold_sigmas=3.0),
 }
+PATHS = (s_curve, circle, stop_and_go, straight)
 
 
 def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dict[str, float]:
@@ -77,12 +84,18 @@ def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dic
     }
 
 
-def driving(settings: EstimatorSettings, seed: int) -> tuple[float, int]:
-    """The speed's RMSE and the stop detector's releases in normal driving."""
-    truth = make_truth(s_curve, 30.0)
-    est, states = run(make_readings(truth, seed=seed), Estimator(settings))
-    err = np.array([s.velocity_body_m_s[0] - truth.v[k] for k, s in enumerate(states)])
-    return rmse(err[truth.t >= 5.0]), est.health.counts.get("slip_release", 0)
+def driving(settings: EstimatorSettings, seed: int) -> list[tuple[float, int]]:
+    """The speed's RMSE (after 5 s) and the stop detector's releases in normal driving: 40 s
+    of each of the test's four paths, with and without the heading sensor."""
+    out = []
+    for path in PATHS:
+        truth = make_truth(path, 40.0)
+        for heading in (True, False):
+            readings = make_readings(truth, seed=seed, profile=Profile(heading=heading))
+            est, states = run(readings, Estimator(settings))
+            err = np.array([s.velocity_body_m_s[0] - truth.v[k] for k, s in enumerate(states)])
+            out.append((rmse(err[truth.t >= 5.0]), est.health.counts.get("slip_release", 0)))
+    return out
 
 
 def main() -> None:
@@ -93,7 +106,7 @@ def main() -> None:
     print(f"seeds 0-{args.seeds - 1}, rim speeds {args.rims} m/s; mean (max) over them")
     for name, settings in VARIANTS.items():
         rows = [stuck_figures(settings, s, r) for s in range(args.seeds) for r in args.rims]
-        drives = [driving(settings, s) for s in range(args.seeds)]
+        drives = [d for s in range(args.seeds) for d in driving(settings, s)]
         print(name)
         for key, unit in (
             ("first_below_s", "s"),
@@ -110,7 +123,7 @@ def main() -> None:
         ]
         print(f"  failsafe_s per rim {' '.join(f'{x:.2f}' for x in per_rim)}")
         print(f"  driving speed RMSE {np.mean([d[0] for d in drives]):8.4f} m/s")
-        print(f"  driving releases   {sum(d[1] for d in drives):5d} in {30 * args.seeds} s")
+        print(f"  driving releases   {sum(d[1] for d in drives):5d} in {40 * len(drives)} s")
 
 
 if __name__ == "__main__":

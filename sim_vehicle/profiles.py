@@ -295,7 +295,7 @@ class Profile:
         if fix is None or fix.rate_hz < SLIP_FIX_RATE_HZ:
             slip = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S
             slip_tau = outage_tau = PINNED_SLIP_TIME_CONSTANT_S
-        else:  # an outage: two fixes missed in a row, at least
+        else:  # a fix stream the slip is learned from: an outage is 2.5 periods without one
             outage_s = max(outage_s, 2.5 / fix.rate_hz)
         return EstimatorSettings(
             gravity_m_s2=self.gravity_m_s2,

@@ -581,9 +581,9 @@ def test_no_stop_is_detected_in_normal_driving() -> None:
             for heading in (True, False):
                 profile = Profile(heading=heading, outage=outage)
                 est, _ = run(make_readings(truth, seed=seed, profile=profile))
-                # Measured: none over these 960 s (nor over 1920 s of four paths, six seeds);
-                # a detector at half the drift (0.5 sigma) releases 7 times there, at a
-                # threshold of 3 sigma 4 times.
+                # Measured: none over these 960 s (nor over 1920 s of four paths, six seeds:
+                # python -m benchmarks.stuck_on_estimate --seeds 6); a detector at half the
+                # drift (0.5 sigma) releases 7 times there, at a threshold of 3 sigma 4 times.
                 assert est.health.counts.get("slip_release", 0) == 0, (motion, seed, heading)
 
 
