@@ -1,6 +1,7 @@
 """Does the onboard estimate see a stuck rover stop, and stay stopped? Per estimator variant.
 
     python -m benchmarks.stuck_on_estimate [--seeds 5] [--rims 0.04 0.084 0.15 0.2]
+                                           [--stuck-trigger-s 0]
 
 (as a module, from the repository root: it builds its streams with the test's helpers)
 
@@ -23,7 +24,7 @@ import argparse
 import numpy as np
 
 from protocols.estimator import Estimator, EstimatorSettings
-from protocols.recovery import StallRecovery
+from protocols.recovery import RecoverySettings, StallRecovery
 from protocols.state import STALL_SPEED_M_S, StallClock
 from tests.protocols.test_estimator import (
     Profile,
@@ -54,7 +55,9 @@ VARIANTS = {  # the last two: the detector's sensitivity
 PATHS = (s_curve, circle, stop_and_go, straight)
 
 
-def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dict[str, float]:
+def stuck_figures(
+    settings: EstimatorSettings, seed: int, rim_m_s: float, recovery_settings: RecoverySettings
+) -> dict[str, float]:
     truth = make_truth(bog_down, 30.0)
     readings = spinning(make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_m_s)
     _, states = run(readings, Estimator(settings))
@@ -62,7 +65,7 @@ def stuck_figures(settings: EstimatorSettings, seed: int, rim_m_s: float) -> dic
     v = np.array([s.velocity_body_m_s[0] for s in states])
     below = np.flatnonzero((t >= STOP_S) & (np.abs(v) < STALL_SPEED_M_S))
     stuck = (t >= 12.0) & (t < END_S) & (np.arange(len(t)) % 10 == 0)
-    clock, recovery = StallClock(), StallRecovery()
+    clock, recovery = StallClock(), StallRecovery(recovery_settings)
     fired = recovered = END_S - STOP_S
     for k in range(0, len(states), 10):  # the 0.1 s control period
         if t[k] < 5.0 or t[k] >= END_S:
@@ -102,10 +105,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--rims", type=float, nargs="+", default=[0.04, 0.084, 0.15, 0.2])
+    parser.add_argument(
+        "--stuck-trigger-s",
+        type=float,
+        default=0.0,
+        help="the stall recovery's trigger on the observed stall clock (RecoverySettings."
+        "stuck_trigger_s; 0, the default: off, as the shipped policy's recovery)",
+    )
     args = parser.parse_args()
+    recovery = RecoverySettings(stuck_trigger_s=args.stuck_trigger_s)
     print(f"seeds 0-{args.seeds - 1}, rim speeds {args.rims} m/s; mean (max) over them")
     for name, settings in VARIANTS.items():
-        rows = [stuck_figures(settings, s, r) for s in range(args.seeds) for r in args.rims]
+        rows = [
+            stuck_figures(settings, s, r, recovery) for s in range(args.seeds) for r in args.rims
+        ]
         drives = [d for s in range(args.seeds) for d in driving(settings, s)]
         print(name)
         for key, unit in (
