@@ -554,8 +554,7 @@ class Estimator:
         self._enc_t = -math.inf
         self._rejections = {"fix": 0, "heading": 0}
         self._anchor = None
-        self._cusum = [0.0, 0.0]
-        self._cusum_t = [t0, t0]
+        self._restart_stop_detector(t0)
 
     def _count(self, reason: str) -> None:
         self._counts[reason] = self._counts.get(reason, 0) + 1
@@ -775,8 +774,7 @@ class Estimator:
                 self._fix_t = t if self._fix_t is None else max(self._fix_t, t)
                 self._rejections["fix"] = 0
                 self._anchor = None
-                self._cusum = [0.0, 0.0]
-                self._cusum_t = [t, t]
+                self._restart_stop_detector(t)
 
     def _use_heading(self, reading: SensorReading, now: float) -> None:
         s = self.settings
@@ -1200,7 +1198,7 @@ class Estimator:
         s = self.settings
         x, p = self._prior
         if p[_PYAW] > _YAW_UNKNOWN_VAR:
-            self._cusum, self._cusum_t = [0.0, 0.0], [t, t]
+            self._restart_stop_detector(t)
             return
         c, sn = math.cos(x[_YAW]), math.sin(x[_YAW])
         along = (px - x[_X]) * c + (py - x[_Y]) * sn
@@ -1216,9 +1214,13 @@ class Estimator:
             else:
                 self._count("slip_release")
                 onset = max(self._cusum_t[side], self._steps[0].t)
-                self._cusum, self._cusum_t = [0.0, 0.0], [t, t]
+                self._restart_stop_detector(t)
                 self._measure(onset, [((_RELEASE,), (s.slip_release_std_m_s**2,), ())], None)
                 return
+
+    def _restart_stop_detector(self, t: float) -> None:
+        """Both sums to zero, as of the fix (or reset) at ``t``."""
+        self._cusum, self._cusum_t = [0.0, 0.0], [t, t]
 
     def _replay(self, start: int) -> None:
         """Propagate again from step ``start`` to the head, re-applying each step's

@@ -290,13 +290,13 @@ class Profile:
         slip_tau = default.wheel_slip_time_constant_s
         outage_tau = default.outage_slip_time_constant_s
         outage_s = default.slip_outage_after_s
-        if fix is not None:
-            gap_s = max(gap_s, 2.5 / fix.rate_hz)  # two fixes missed in a row is a fault
+        missed_s = 2.5 / fix.rate_hz if fix is not None else 0.0  # two fixes missed in a row
+        gap_s = max(gap_s, missed_s)  # ... is a fault
         if fix is None or fix.rate_hz < SLIP_FIX_RATE_HZ:
             slip = PINNED_SLIP_RANDOM_WALK_M_S_SQRT_S
             slip_tau = outage_tau = PINNED_SLIP_TIME_CONSTANT_S
-        else:  # a fix stream the slip is learned from: an outage is 2.5 periods without one
-            outage_s = max(outage_s, 2.5 / fix.rate_hz)
+        else:  # a fix stream the slip is learned from: two missed fixes are an outage too
+            outage_s = max(outage_s, missed_s)
         return EstimatorSettings(
             gravity_m_s2=self.gravity_m_s2,
             fix_expected=fix is not None,

@@ -300,13 +300,30 @@ def test_on_field_the_policy_sees_the_estimate_and_info_carries_both() -> None:
     assert infos[-1]["estimate"] == again[-1]["estimate"]  # the seed's sensor noise
     assert infos[0]["sensor_seed"] == again[0]["sensor_seed"] != other[0]["sensor_seed"]
     assert infos[-1]["position_m"] == infos[-1]["truth"].position_m  # the path is the truth's
-    # The two stall clocks: the fail criterion's on the truth, the observation's on the estimate.
-    assert all(i["stalled_s"] >= 0 and i["seen_stalled_s"] >= 0 for i in infos)
     paper = CloverPpmcEnv(map="1", layout="ego-20", sim_profile="paper")
     for info in _drive(paper, seed=5):
         assert info["estimate"] is info["truth"]
         assert info["seen_stalled_s"] == info["stalled_s"]
     paper.close()
+
+
+def test_info_carries_the_stall_clocks_of_the_truth_and_of_the_estimate() -> None:
+    """On near-frictionless ground the wheels spin and the rover stays put: the fail
+    criterion's clock (``stalled_s``, on the truth) runs at once, the observation's
+    (``seen_stalled_s``, on the estimate) once the estimate has seen the stop."""
+    env = CloverPpmcEnv(map="flat", layout="ego-21", perturb={"wheel_friction": 0.02})
+    env.reset(seed=5, options={"waypoints": [(3.0, 0.0)], "yaw_rad": 0.0})
+    infos = []
+    for _ in range(25):
+        _, _, terminated, truncated, info = env.step(np.array([1.0, 1.0], dtype=np.float32))
+        infos.append(info)
+        if terminated or truncated:
+            break
+    env.close()
+    # Measured: the truth's clock at 1.0 s after 25 steps, the estimate's at 0.8 s.
+    assert infos[-1]["stalled_s"] >= 0.9
+    assert any(i["seen_stalled_s"] < i["stalled_s"] for i in infos)
+    assert all(i["seen_stalled_s"] <= i["stalled_s"] + 1e-9 for i in infos[15:])
 
 
 def test_the_profile_and_perturbations_are_validated_and_reach_the_world() -> None:
