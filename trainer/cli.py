@@ -56,9 +56,16 @@ def export_main(argv: list[str] | None = None) -> int:
         prog="ppmc-export",
         description="Export a trained policy to ONNX (opset 17): contract observations in, motor "
         "commands in [-1, 1] out, with the contract in the model's metadata. Checks the graph "
-        "with onnx.checker and its parity with the torch policy.",
+        "with onnx.checker and its parity with the torch policy. Given an exported .onnx "
+        "instead, writes a copy with the stall recovery named by --recovery and nothing else "
+        "changed (checked to act as the source does).",
     )
-    parser.add_argument("run", type=Path, help="run folder (best model) or SB3 .zip in one")
+    parser.add_argument(
+        "run",
+        type=Path,
+        help="run folder (best model) or SB3 .zip in one; or an exported .onnx to re-name the "
+        "recovery of (needs --recovery and another --out)",
+    )
     parser.add_argument(
         "--out",
         type=Path,
@@ -86,6 +93,8 @@ def export_main(argv: list[str] | None = None) -> int:
     from protocols.recovery import RecoverySettings
     from trainer.export import export_onnx, parity, parity_observations
 
+    if args.run.suffix == ".onnx":
+        return _rewrite_recovery(args.run, args.out, args.recovery, args.parity_samples)
     try:
         recovery = None if args.recovery is None else RecoverySettings.from_json(args.recovery)
         out, contract = export_onnx(args.run, args.out, recovery)
@@ -101,4 +110,33 @@ def export_main(argv: list[str] | None = None) -> int:
     )
     if err > 1e-5:
         return _fail(f"ONNX and torch disagree by {err:.2e} (> 1e-5)")
+    return 0
+
+
+def _rewrite_recovery(source: Path, out: Path, recovery_json: str | None, samples: int) -> int:
+    """``ppmc-export MODEL.onnx --recovery JSON --out NEW.onnx``: the rewrite, then both models
+    run on ``samples`` random observations, which must give the same actions bit for bit."""
+    import numpy as np
+
+    from protocols.recovery import RecoverySettings
+    from runtime.policy import Policy
+    from trainer.export import rewrite_recovery
+
+    if recovery_json is None:
+        return _fail(f"{source} is an exported model: give --recovery [JSON] for its new recovery")
+    try:
+        recovery = RecoverySettings.from_json(recovery_json)
+        written, contract = rewrite_recovery(source, out, recovery)
+        before, after = Policy(source, robot=None), Policy(written, robot=None)
+    except ValueError as exc:
+        return _fail(str(exc))
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, (samples, contract.layout.size)).astype(np.float32)
+    err = max(float(np.max(np.abs(before.act(o) - after.act(o)))) for o in obs)
+    print(
+        f"wrote {written} ({written.stat().st_size} bytes): {source.name} with the stall "
+        f"recovery {recovery.to_json()}; max |new - old| over {len(obs)} observations: {err:.2e}"
+    )
+    if err != 0.0:
+        return _fail(f"{written} acts differently from {source} ({err:.2e})")
     return 0

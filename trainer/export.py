@@ -10,7 +10,7 @@ normalization to the consumer, which is where mismatches come from (SB3 #1211, r
 from __future__ import annotations
 
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -167,6 +167,36 @@ def export_onnx(
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
     return out, contract
+
+
+def rewrite_recovery(
+    source: str | Path, out: str | Path, recovery: RecoverySettings
+) -> tuple[Path, PolicyContract]:
+    """Copy the exported policy at ``source`` to ``out`` with ``recovery`` named in its contract:
+    the graph and every other metadata entry as they were, so a shipped policy's recovery can be
+    changed without the SB3 model it came from. The source must load as a policy this build
+    flies, and ``out`` must be another file (the source is never overwritten); ``out`` is written
+    whole or not at all. Returns its path and contract."""
+    import onnx
+
+    from runtime.policy import Policy
+
+    source, out = Path(source), Path(out)
+    contract = Policy(source, robot=None).contract
+    if out.resolve() == source.resolve():
+        raise ValueError(f"--out {out} is the source model: write the rewritten one elsewhere")
+    proto = onnx.load(str(source))
+    meta = {p.key: p.value for p in proto.metadata_props}
+    meta["ppmc.recovery"] = recovery.to_json()
+    del proto.metadata_props[:]
+    for key, value in meta.items():
+        proto.metadata_props.add(key=key, value=value)
+    onnx.checker.check_model(proto)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    onnx.save(proto, str(partial))
+    partial.replace(out)
+    return out, replace(contract, recovery=recovery)
 
 
 def parity(

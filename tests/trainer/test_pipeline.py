@@ -349,6 +349,48 @@ def test_a_policy_ships_with_a_stall_recovery_and_is_evaluated_with_or_without_i
         assert doc["rows"][0]["recoveries"] == doc["total"]["recoveries"]
 
 
+def test_an_exported_policy_gets_another_recovery_and_nothing_else_changes(
+    tmp_path: Path,
+) -> None:
+    """``ppmc-export MODEL.onnx --recovery JSON``: the shipped model with a recovery it was not
+    exported with; the graph, the other metadata and the actions unchanged; the source and an
+    existing output never overwritten by a refused call."""
+    from protocols.recovery import RecoverySettings
+    from runtime.policy import Policy
+
+    shipped = Path(__file__).parents[2] / "models" / "clover_ppmc.onnx"
+    source = tmp_path / "shipped.onnx"
+    source.write_bytes(shipped.read_bytes())
+    out = tmp_path / "faster.onnx"
+    done = run(
+        "ppmc-export", str(source), "--recovery", '{"stuck_trigger_s": 0.5}', "--out", str(out),
+        "--parity-samples", "300",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "max |new - old| over 300 observations: 0.00e+00" in done.stdout
+    old, new = onnx.load(str(source)), onnx.load(str(out))
+    assert new.graph == old.graph
+    meta_old = {p.key: p.value for p in old.metadata_props}
+    meta_new = {p.key: p.value for p in new.metadata_props}
+    assert meta_new.pop("ppmc.recovery") != meta_old.pop("ppmc.recovery")
+    assert meta_new == meta_old
+    assert Policy(out).contract.recovery == RecoverySettings(stuck_trigger_s=0.5)
+    assert source.read_bytes() == shipped.read_bytes()
+
+    written = out.read_bytes()
+    for args, message in (
+        (("--recovery", "--out", str(source)), "is the source model"),
+        (("--out", str(out)), "give --recovery"),
+        (("--recovery", '{"trigger_s": 0}', "--out", str(out)), "trigger_s must be > 0"),
+    ):
+        done = run("ppmc-export", str(source), *args)
+        assert done.returncode == 2 and message in done.stderr, done.stderr
+    assert source.read_bytes() == shipped.read_bytes() and out.read_bytes() == written
+    done = run("ppmc-export", str(tmp_path / "missing.onnx"), "--recovery", "--out", str(out))
+    assert done.returncode == 2 and "does not exist" in done.stderr
+    assert not list(tmp_path.glob("*.partial"))
+
+
 def test_onnx_matches_torch_over_10k_observations(tiny_run: Path, tmp_path: Path) -> None:
     from trainer.export import export_onnx
 
