@@ -110,6 +110,22 @@ class Terrain:
 
     def height(self, x_m: float, y_m: float) -> float:
         """Surface height at (x, y), interpolated on Bullet's triangles; ValueError off the map."""
+        tx, ty, (z00, z10, z01, z11) = self._cell(x_m, y_m)
+        if tx + ty <= 1.0:
+            return float(z00 + (z10 - z00) * tx + (z01 - z00) * ty)
+        return float(z11 + (z01 - z11) * (1.0 - tx) + (z10 - z11) * (1.0 - ty))
+
+    def slope(self, x_m: float, y_m: float) -> float:
+        """The ground's slope at (x, y): its rise per metre of run up the steepest way across
+        Bullet's triangle there. A wheel of friction mu climbs a slope of at most mu."""
+        tx, ty, (z00, z10, z01, z11) = self._cell(x_m, y_m)
+        rise_x, rise_y = (z10 - z00, z01 - z00) if tx + ty <= 1.0 else (z11 - z01, z11 - z10)
+        return math.hypot(rise_x, rise_y) / self.params.cell_m
+
+    def _cell(self, x_m: float, y_m: float) -> tuple[float, float, tuple[float, ...]]:
+        """(x, y) in its grid cell, as fractions of the cell, and the cell's corner heights
+        (z00, z10, z01, z11). Bullet splits each cell along one diagonal (tx + ty = 1); a plane
+        per triangle matches its surface. ValueError off the map."""
         if not self.contains(x_m, y_m):
             raise ValueError(f"({x_m:.2f}, {y_m:.2f}) m is off map {self.name!r}")
         cell = self.params.cell_m
@@ -117,13 +133,14 @@ class Terrain:
         fx = min((x_m + h) / cell, self.num_points - 1.000001)
         fy = min((y_m + h) / cell, self.num_points - 1.000001)
         ix, iy = int(fx), int(fy)
-        tx, ty = fx - ix, fy - iy
         z = self.heights_m
-        z00, z10, z01, z11 = z[iy, ix], z[iy, ix + 1], z[iy + 1, ix], z[iy + 1, ix + 1]
-        # Bullet splits each cell along one diagonal; a plane per triangle matches its surface.
-        if tx + ty <= 1.0:
-            return float(z00 + (z10 - z00) * tx + (z01 - z00) * ty)
-        return float(z11 + (z01 - z11) * (1.0 - tx) + (z10 - z11) * (1.0 - ty))
+        corners = (
+            float(z[iy, ix]),
+            float(z[iy, ix + 1]),
+            float(z[iy + 1, ix]),
+            float(z[iy + 1, ix + 1]),
+        )
+        return fx - ix, fy - iy, corners
 
 
 @cache

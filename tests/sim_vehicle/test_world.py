@@ -186,6 +186,28 @@ def test_height_query_matches_the_physics_surface() -> None:
             assert hit[3][2] == pytest.approx(world.terrain.height(x, y), abs=1e-4)
 
 
+def test_the_slope_is_the_rise_of_the_height_query_per_metre() -> None:
+    """On Map 3, at points inside one triangle: the height's central differences across 1 mm
+    give the slope; on flat ground it is zero."""
+    t = load_terrain("3")
+    rng = np.random.default_rng(2)
+    eps = 5e-4
+    slopes = []
+    for x, y in rng.uniform(-15, 15, (200, 2)):
+        tx, ty = (
+            ((x + t.half_extent_m) / t.params.cell_m) % 1,
+            ((y + t.half_extent_m) / t.params.cell_m) % 1,
+        )
+        if min(tx, ty, 1 - tx, 1 - ty, abs(tx + ty - 1)) < 0.02:
+            continue  # too near an edge of the triangle for the differences
+        dzdx = (t.height(x + eps, y) - t.height(x - eps, y)) / (2 * eps)
+        dzdy = (t.height(x, y + eps) - t.height(x, y - eps)) / (2 * eps)
+        assert t.slope(x, y) == pytest.approx(math.hypot(dzdx, dzdy), rel=1e-6, abs=1e-9)
+        slopes.append(t.slope(x, y))
+    assert len(slopes) > 100 and 0.1 < float(np.mean(slopes)) < 0.4  # Map 3: RMS slope 0.22
+    assert load_terrain("flat").slope(3.0, -2.0) == 0.0
+
+
 def test_generation_is_deterministic() -> None:
     a, b = Terrain(map_params("random:3")), Terrain(map_params("random:3"))
     assert np.array_equal(a.heights_m, b.heights_m)

@@ -57,18 +57,38 @@ def write_outputs(
         "recoveries": sum(r.recoveries for r in results),
         "trials_with_recoveries": sum(r.recoveries > 0 for r in results),
     }
-    trials = [
-        {k: v for k, v in asdict(r).items() if k != "path_xyz_m"} | {"spl": r.spl} for r in results
-    ]
+    trials = [trial_row(r) for r in results]
     doc = {"protocol": protocol, "rows": rows, "total": total, "trials": trials}
     (out / "results.json").write_text(json.dumps(doc, indent=1))
-    (out / "table.md").write_text(table_markdown(spec, rows, total))
+    (out / "table.md").write_text(table_markdown(spec, rows, total, trials))
     _figures(spec, results, out, settings)
     return doc
 
 
-def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]], total: dict[str, Any]) -> str:
-    """Table II of the paper (success per case and map), then SPL and mean time to finish."""
+def trial_row(result: TrialResult) -> dict[str, Any]:
+    """One trial as ``results.json`` holds it: every field but the path, its SPL, where it ended
+    and the ground's slope there (``Terrain.slope``): a rover stuck on a slope steeper than its
+    wheels' friction could not have climbed it."""
+    from sim_vehicle.terrain import load_terrain
+
+    x, y, _ = result.path_xyz_m[-1]
+    terrain = load_terrain(result.map)
+    slope = round(terrain.slope(x, y), 3) if terrain.contains(x, y) else None
+    return {k: v for k, v in asdict(result).items() if k != "path_xyz_m"} | {
+        "spl": result.spl,
+        "end_xy_m": [round(x, 3), round(y, 3)],
+        "end_ground_slope": slope,  # None: off the map
+    }
+
+
+def table_markdown(
+    spec: EvalSpec,
+    rows: Sequence[dict[str, Any]],
+    total: dict[str, Any],
+    trials: Sequence[dict[str, Any]] = (),
+) -> str:
+    """Table II of the paper (success per case and map), then SPL and mean time to finish, then
+    the failed ``trials`` (``trial_row``), one line each."""
     by = {(r["case"], r["map"]): r for r in rows}
     head = "| Test Case | Goal Coordinates | " + " | ".join(f"Map {m}" for m in spec.maps) + " |"
     rule = "|---|---|" + "---:|" * len(spec.maps)
@@ -101,6 +121,23 @@ def table_markdown(spec: EvalSpec, rows: Sequence[dict[str, Any]], total: dict[s
             f"{total['trials_with_recoveries']} of the {total['trials']} trials.",
             "",
         ]
+    failed = [t for t in trials if not t["success"]]
+    if failed:
+        lines += [
+            "Failed trials",
+            "",
+            "| Test Case | Map | Seed | Failure | Time (s) | Waypoints reached | Ended at (x, y) m "
+            "| Ground slope there |",
+            "|---|---|---:|---|---:|---:|---|---:|",
+        ]
+        for t in failed:
+            (x, y), slope = t["end_xy_m"], t["end_ground_slope"]
+            lines.append(
+                f"| {t['case']} | {t['map']} | {t['seed']} | {t['failure']} | {t['time_s']:.1f} "
+                f"| {t['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
+                f"| {'-' if slope is None else f'{slope:.2f}'} |"
+            )
+        lines.append("")
     return "\n".join(lines)
 
 
