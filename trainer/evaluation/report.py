@@ -130,11 +130,11 @@ def table_markdown(
             "| Ground slope there |",
             "|---|---|---:|---|---:|---:|---|---:|",
         ]
-        for t in failed:
-            (x, y), slope = t["end_xy_m"], t["end_ground_slope"]
+        for f in failed:
+            (x, y), slope = f["end_xy_m"], f["end_ground_slope"]
             lines.append(
-                f"| {t['case']} | {t['map']} | {t['seed']} | {t['failure']} | {t['time_s']:.1f} "
-                f"| {t['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
+                f"| {f['case']} | {f['map']} | {f['seed']} | {f['failure']} | {f['time_s']:.1f} "
+                f"| {f['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
                 f"| {'-' if slope is None else f'{slope:.2f}'} |"
             )
         lines.append("")
