@@ -130,11 +130,11 @@ def table_markdown(
             "| Ground slope there |",
             "|---|---|---:|---|---:|---:|---|---:|",
         ]
-        for f in failed:
-            (x, y), slope = f["end_xy_m"], f["end_ground_slope"]
+        for trial in failed:
+            (x, y), slope = trial["end_xy_m"], trial["end_ground_slope"]
             lines.append(
-                f"| {f['case']} | {f['map']} | {f['seed']} | {f['failure']} | {f['time_s']:.1f} "
-                f"| {f['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
+                f"| {trial['case']} | {trial['map']} | {trial['seed']} | {trial['failure']} | {trial['time_s']:.1f} "
+                f"| {trial['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
                 f"| {'-' if slope is None else f'{slope:.2f}'} |"
             )
         lines.append("")
