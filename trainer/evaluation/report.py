@@ -133,8 +133,8 @@ def table_markdown(
         for trial in failed:
             (x, y), slope = trial["end_xy_m"], trial["end_ground_slope"]
             lines.append(
-                f"| {trial['case']} | {trial['map']} | {trial['seed']} | {trial['failure']} | {trial['time_s']:.1f} "
-                f"| {trial['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
+                f"| {trial['case']} | {trial['map']} | {trial['seed']} | {trial['failure']} "
+                f"| {trial['time_s']:.1f} | {trial['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
                 f"| {'-' if slope is None else f'{slope:.2f}'} |"
             )
         lines.append("")
