@@ -120,6 +120,33 @@ class LowNoise(BaseCallback):
         return True
 
 
+class StallReflexAt(BaseCallback):
+    """Fits ``config.stall_reflex`` into the run's policy at the first rollout from its
+    ``at_steps`` on (``trainer.finetune.fit_reflex``); nothing for ``at_steps`` 0 (done when the
+    run starts). At a rollout's start, as ``LowNoise``, and by the same rule on resume: a
+    checkpoint past ``at_steps`` has the reflex in its weights already."""
+
+    def __init__(self, config: Any) -> None:
+        super().__init__()
+        self.config = config
+        self.steps = config.stall_reflex.at_steps if config.stall_reflex is not None else 0
+        self.done = False
+
+    def _on_training_start(self) -> None:
+        self.done = self.steps == 0 or self.num_timesteps > self.steps
+
+    def _on_rollout_start(self) -> None:
+        if not self.done and self.num_timesteps >= self.steps:
+            from trainer.finetune import fit_reflex
+
+            print(f"at {self.num_timesteps} steps: ", end="")
+            fit_reflex(self.model.policy, self.config)
+            self.done = True
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class EpisodeOutcomes(BaseCallback):
     """Logs how the last ``window`` training episodes ended (``rollout/outcome_success``,
     ``rollout/outcome_stuck``, ... for each of :data:`OUTCOMES`) at the end of each rollout.

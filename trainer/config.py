@@ -22,7 +22,7 @@ import yaml
 from sim_vehicle.terrain import map_params
 from trainer.env import PpmcSettings
 from trainer.evaluation.protocol import PAPER_CASES
-from trainer.reflex import StallReflex
+from trainer.reflex import StallReflex, has_stall_clock
 
 ALGOS = ("ppo", "a2c", "sac", "td3", "acktr")
 
@@ -74,8 +74,9 @@ class TrainConfig:
     policy started from ONNX has a fresh critic, whose first advantages are noise that would
     otherwise push a good policy around."""
     stall_reflex: StallReflex | None = None
-    """Fine-tuning an ``ego-21`` policy: fit a stall reflex into its weights before training
-    (``trainer.reflex``; a mapping of :class:`StallReflex` fields in YAML)."""
+    """Fit a stall reflex into an ``ego-21`` policy's weights (``trainer.reflex``; a mapping of
+    :class:`StallReflex` fields in YAML): before training, into ``init_from``'s weights, or at
+    ``at_steps`` into the run's own."""
     desaturate_steps: int = 0
     """Fine-tuning: fit the actor for this many steps (on states its deterministic policy visits)
     so that its means lie inside the action bounds, acting as before; done after
@@ -137,11 +138,13 @@ class TrainConfig:
             ):
                 raise ValueError(f"{name} must be a positive number, got {std!r}")
         std = self.init_action_std
+        reflex_at = self.stall_reflex.at_steps if self.stall_reflex is not None else 0
+        reflex_later = reflex_at > 0
         # Settings of the Gaussian actor-critic policies only; (name, in use, needs init_from).
         onnx_init = self.init_from is not None and self.init_from.endswith(".onnx")
         for name, used, needs_init in (
             ("init_action_std", std is not None, True),
-            ("stall_reflex", self.stall_reflex is not None, True),
+            ("stall_reflex", self.stall_reflex is not None, not reflex_later),
             ("desaturate_steps", self.desaturate_steps > 0, True),
             ("critic_warmup_steps", self.critic_warmup_steps > 0, False),
             ("low_noise_from_steps", self.low_noise_from_steps > 0, False),
@@ -151,6 +154,13 @@ class TrainConfig:
             if used and (no_init or self.algo not in ("ppo", "a2c", "acktr")):
                 needs = "init_from and " if needs_init else ""
                 raise ValueError(f"{name} needs {needs}algo ppo, a2c or acktr")
+        if self.stall_reflex is not None and not has_stall_clock(self.env.layout):
+            raise ValueError(f"stall_reflex: layout {self.env.layout!r} has no stall clock")
+        if reflex_later and reflex_at >= self.total_timesteps:
+            raise ValueError(
+                f"stall_reflex at_steps {reflex_at} is not before total_timesteps "
+                f"{self.total_timesteps}: the reflex would never be fitted"
+            )
 
     @property
     def num_envs(self) -> int:

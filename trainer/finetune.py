@@ -35,15 +35,22 @@ def init_model(model: Any, config: TrainConfig) -> None:
     if config.init_action_std is not None:
         with torch.no_grad():
             model.policy.log_std.fill_(math.log(config.init_action_std))
-    if config.stall_reflex is not None:
-        obs = visited_observations(model.policy, config.env, 4000, seed=config.seed)
-        fit = fit_stall_reflex(model.policy, config.env.layout, obs, config.stall_reflex)
-        print("stall reflex fitted: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
+    if config.stall_reflex is not None and config.stall_reflex.at_steps == 0:
+        fit_reflex(model.policy, config)
     if config.desaturate_steps:
         obs = visited_observations(model.policy, config.env, 10000, seed=config.seed + 1)
         steps = config.desaturate_steps
         fit = desaturate_actor(model.policy, config.env.layout, obs, steps)
         print("actor desaturated: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
+
+
+def fit_reflex(policy: Any, config: TrainConfig) -> None:
+    """Fit ``config.stall_reflex`` into ``policy`` on 4000 states its deterministic policy visits
+    in the training env, and say how well it fits."""
+    assert config.stall_reflex is not None
+    obs = visited_observations(policy, config.env, 4000, seed=config.seed)
+    fit = fit_stall_reflex(policy, config.env.layout, obs, config.stall_reflex)
+    print("stall reflex fitted: " + ", ".join(f"{k} {v:.3g}" for k, v in fit.items()))
 
 
 def init_actor_from_onnx(policy: Any, path: str | Path, env: PpmcSettings) -> None:

@@ -34,6 +34,9 @@ class StallReflex:
     after_s: float = 1.0
     keep_below_s: float = 0.3
     steps: int = 2000
+    at_steps: int = 0
+    """When: 0, into the weights a run starts from (``init_from``); N, into the run's own weights
+    at its first rollout from N steps on, so one run from random weights has the reflex too."""
 
     def __post_init__(self) -> None:
         if len(self.action) != 2 or not all(-1.0 <= a <= 1.0 for a in self.action):
@@ -47,6 +50,13 @@ class StallReflex:
             )
         if self.steps <= 0:
             raise ValueError(f"stall_reflex steps must be > 0, got {self.steps}")
+        if self.at_steps < 0:
+            raise ValueError(f"stall_reflex at_steps must be >= 0, got {self.at_steps}")
+
+
+def has_stall_clock(layout_name: str) -> bool:
+    """Whether the layout's last input is the stall clock a reflex is fitted on."""
+    return get_layout(layout_name).fields[-1].name == "stalled_time"
 
 
 def fit_stall_reflex(
@@ -58,9 +68,9 @@ def fit_stall_reflex(
     (``error_saturated``), and from the unfitted action at ``keep_below_s`` (``change_short``)."""
     import torch
 
-    layout = get_layout(layout_name)
-    if layout.fields[-1].name != "stalled_time":
+    if not has_stall_clock(layout_name):
         raise ValueError(f"layout {layout_name!r} has no stall clock to fit a reflex on")
+    layout = get_layout(layout_name)
     scale = layout.fields[-1].scale
     clock = layout.size - 1
     params = dict(policy.named_parameters())

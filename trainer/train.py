@@ -175,6 +175,7 @@ def train(
         EpisodeOutcomes,
         LowNoise,
         PeriodicEval,
+        StallReflexAt,
         TimeSplit,
     )
     from trainer.finetune import init_model
@@ -223,6 +224,7 @@ def train(
             EpisodeOutcomes(),
             CriticWarmup(config.critic_warmup_steps),
             LowNoise(config.low_noise_from_steps, config.low_noise_std),
+            StallReflexAt(config),
             TimeSplit(),
         ]
     )

@@ -226,6 +226,19 @@ def test_a_bad_init_action_std_is_refused(tmp_path: Path, raw: dict[str, object]
         ({"desaturate_steps": -1, "init_from": "m.zip"}, "desaturate_steps must be >= 0"),
         ({"stall_reflex": {"after": 1.0}, "init_from": "m.zip"}, "stall_reflex: .*unexpected"),
         ({"stall_reflex": {"after_s": 0.1}, "init_from": "m.zip"}, "keep_below_s < after_s"),
+        ({"stall_reflex": {"at_steps": -5}}, "at_steps must be >= 0"),
+        (
+            {
+                "stall_reflex": {"at_steps": 500},
+                "total_timesteps": 500,
+                "env": {"layout": "ego-21"},
+            },
+            "would never be fitted",
+        ),
+        (
+            {"stall_reflex": {"at_steps": 5}, "env": {"layout": "ego-20"}},
+            "layout 'ego-20' has no stall clock",
+        ),
     ],
 )
 def test_bad_warm_start_settings_are_refused(
@@ -233,6 +246,17 @@ def test_bad_warm_start_settings_are_refused(
 ) -> None:
     with pytest.raises(ValueError, match=message):
         _load(tmp_path, **raw)
+
+
+def test_a_stall_reflex_later_in_the_run_needs_no_init_from(tmp_path: Path) -> None:
+    config = _load(
+        tmp_path,
+        stall_reflex={"at_steps": 400_000},
+        total_timesteps=500_000,
+        env={"layout": "ego-21"},
+    )
+    assert config.stall_reflex is not None and config.stall_reflex.at_steps == 400_000
+    assert config.init_from is None
 
 
 def test_a_bad_low_noise_std_is_refused(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -104,3 +105,47 @@ def test_a_run_resumed_where_the_low_noise_phase_begins_gets_it(tmp_path: Path) 
     times = checkpoint_wall_times(run)
     assert sorted(times) == [128, 256, 384]
     assert 0 < times[128] < times[256] < times[384]  # type: ignore[operator]
+
+
+def test_a_stall_reflex_at_steps_is_fitted_then_and_once(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``stall_reflex: {at_steps: 128}``: fitted once, at the rollout that starts at 128 steps,
+    into the weights the run has then (here the ego-20 model's actor, which a fresh network's
+    near-zero action layer would not let it fit): the checkpoint at 128 steps does not back up
+    once stalled 1 s, the final model does (RL at a learning rate of 1e-5 hardly moves it after),
+    and a run resumed past 128 steps does not fit it again."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from trainer.env import PpmcSettings
+    from trainer.reflex import StallReflex, visited_observations
+    from trainer.train import train
+
+    common: dict[str, Any] = {
+        "env": PpmcSettings(map="flat", layout="ego-21"),
+        "n_envs": 2,
+        "eval_every_steps": 10**6,
+        "checkpoint_every_steps": 128,
+        "init_from": str(EGO20_MODEL),
+        "stall_reflex": StallReflex(action=(-1.0, -1.0), at_steps=128),
+        "hyperparams": {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": 1e-5},
+    }
+
+    def backs_up(model_path: Path) -> float:
+        """Mean distance from (-1, -1) on states the policy visits, its stall clock at 1 s."""
+        policy = PPO.load(model_path, device="cpu").policy
+        obs = visited_observations(policy, common["env"], 300, seed=5)
+        obs[:, -1] = 0.5
+        with torch.no_grad():
+            action = policy._predict(torch.as_tensor(obs), deterministic=True).clamp(-1, 1)
+        return float((action + 1.0).abs().mean())
+
+    run = tmp_path / "run"
+    final = train(TrainConfig(total_timesteps=256, **common), run, progress=False)
+    assert capsys.readouterr().out.count("at 128 steps: stall reflex fitted") == 1
+    assert backs_up(run / "checkpoints" / "model_128_steps.zip") > 0.5
+    assert backs_up(final) < 0.15
+    resumed = train(TrainConfig(total_timesteps=384, **common), run, resume=True, progress=False)
+    assert "stall reflex fitted" not in capsys.readouterr().out
+    assert backs_up(resumed) < 0.15
