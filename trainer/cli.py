@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+DEFAULT_MODEL = Path("models/clover_ppmc.onnx")
+
 
 def _fail(message: str) -> int:
     print(f"error: {message}", file=sys.stderr)
@@ -69,8 +71,8 @@ def export_main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--out",
         type=Path,
-        default=Path("models/clover_ppmc.onnx"),
-        help="ONNX file to write (default models/clover_ppmc.onnx)",
+        help="ONNX file to write (for a run, default models/clover_ppmc.onnx; for an exported "
+        ".onnx, required)",
     )
     parser.add_argument(
         "--parity-samples",
@@ -97,7 +99,7 @@ def export_main(argv: list[str] | None = None) -> int:
         return _rewrite_recovery(args.run, args.out, args.recovery, args.parity_samples)
     try:
         recovery = None if args.recovery is None else RecoverySettings.from_json(args.recovery)
-        out, contract = export_onnx(args.run, args.out, recovery)
+        out, contract = export_onnx(args.run, args.out or DEFAULT_MODEL, recovery)
         n = args.parity_samples
         obs = parity_observations(args.run, n - n // 2, n // 2)
         err = parity(args.run, out, obs)
@@ -113,7 +115,9 @@ def export_main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _rewrite_recovery(source: Path, out: Path, recovery_json: str | None, samples: int) -> int:
+def _rewrite_recovery(
+    source: Path, out: Path | None, recovery_json: str | None, samples: int
+) -> int:
     """``ppmc-export MODEL.onnx --recovery JSON --out NEW.onnx``: the rewrite, then both models
     run on ``samples`` random observations, which must give the same actions bit for bit."""
     import numpy as np
@@ -122,8 +126,8 @@ def _rewrite_recovery(source: Path, out: Path, recovery_json: str | None, sample
     from runtime.policy import Policy
     from trainer.export import rewrite_recovery
 
-    if recovery_json is None:
-        return _fail(f"{source} is an exported model: give --recovery [JSON] for its new recovery")
+    if recovery_json is None or out is None:
+        return _fail(f"{source} is an exported model: give --recovery [JSON] and --out NEW.onnx")
     try:
         recovery = RecoverySettings.from_json(recovery_json)
         written, contract = rewrite_recovery(source, out, recovery)

@@ -380,7 +380,8 @@ def test_an_exported_policy_gets_another_recovery_and_nothing_else_changes(
     written = out.read_bytes()
     for args, message in (
         (("--recovery", "--out", str(source)), "is the source model"),
-        (("--out", str(out)), "give --recovery"),
+        (("--out", str(out)), "give --recovery [JSON] and --out"),
+        (("--recovery",), "give --recovery [JSON] and --out"),
         (("--recovery", '{"trigger_s": 0}', "--out", str(out)), "trigger_s must be > 0"),
     ):
         done = run("ppmc-export", str(source), *args)

@@ -85,7 +85,7 @@ def table_markdown(
     spec: EvalSpec,
     rows: Sequence[dict[str, Any]],
     total: dict[str, Any],
-    trials: Sequence[dict[str, Any]] = (),
+    trials: Sequence[dict[str, Any]],
 ) -> str:
     """Table II of the paper (success per case and map), then SPL and mean time to finish, then
     the failed ``trials`` (``trial_row``), one line each."""
