@@ -90,61 +90,62 @@ class CheckpointTimes(BaseCallback):
         return True
 
 
-class LowNoise(BaseCallback):
-    """Sets the policy's action std to ``std`` at the first rollout from ``steps`` steps on
-    (``TrainConfig.low_noise_from_steps``; never for 0); the std goes on being learned.
+class OnceFromSteps(BaseCallback):
+    """Does :meth:`apply` once, at the first rollout from ``steps`` steps on (never for 0).
 
-    At a rollout's start, so that a whole rollout and its log-probabilities come from one std.
-    A run resumed past ``steps`` has it in its checkpoint already; one resumed at exactly
-    ``steps`` does not, since that checkpoint was written at the end of a step, before the next
-    rollout began.
+    At a rollout's start, so that a whole rollout and its log-probabilities come from one
+    policy. A run resumed past ``steps`` has the change in its checkpoint already; one resumed at
+    exactly ``steps`` does not, since that checkpoint was written at the end of a step, before
+    the next rollout began.
     """
 
-    def __init__(self, steps: int, std: float) -> None:
+    def __init__(self, steps: int) -> None:
         super().__init__()
         self.steps = steps
-        self.std = std
         self.done = False
+
+    def apply(self) -> None:
+        raise NotImplementedError
 
     def _on_training_start(self) -> None:
         self.done = self.steps == 0 or self.num_timesteps > self.steps
 
     def _on_rollout_start(self) -> None:
         if not self.done and self.num_timesteps >= self.steps:
-            policy: Any = self.model.policy  # a Gaussian actor-critic policy
-            with torch.no_grad():
-                policy.log_std.fill_(math.log(self.std))
+            self.apply()
             self.done = True
 
     def _on_step(self) -> bool:
         return True
 
 
-class StallReflexAt(BaseCallback):
-    """Fits ``config.stall_reflex`` into the run's policy at the first rollout from its
-    ``at_steps`` on (``trainer.finetune.fit_reflex``); nothing for ``at_steps`` 0 (done when the
-    run starts). At a rollout's start, as ``LowNoise``, and by the same rule on resume: a
-    checkpoint past ``at_steps`` has the reflex in its weights already."""
+class LowNoise(OnceFromSteps):
+    """Sets the policy's action std to ``std`` from ``steps`` steps on
+    (``TrainConfig.low_noise_from_steps``); the std goes on being learned."""
+
+    def __init__(self, steps: int, std: float) -> None:
+        super().__init__(steps)
+        self.std = std
+
+    def apply(self) -> None:
+        policy: Any = self.model.policy  # a Gaussian actor-critic policy
+        with torch.no_grad():
+            policy.log_std.fill_(math.log(self.std))
+
+
+class StallReflexAt(OnceFromSteps):
+    """Fits ``config.stall_reflex`` into the run's policy from its ``at_steps`` on
+    (``trainer.finetune.fit_reflex``); nothing for ``at_steps`` 0 (done when the run starts)."""
 
     def __init__(self, config: Any) -> None:
-        super().__init__()
+        super().__init__(config.stall_reflex.at_steps if config.stall_reflex is not None else 0)
         self.config = config
-        self.steps = config.stall_reflex.at_steps if config.stall_reflex is not None else 0
-        self.done = False
 
-    def _on_training_start(self) -> None:
-        self.done = self.steps == 0 or self.num_timesteps > self.steps
+    def apply(self) -> None:
+        from trainer.finetune import fit_reflex
 
-    def _on_rollout_start(self) -> None:
-        if not self.done and self.num_timesteps >= self.steps:
-            from trainer.finetune import fit_reflex
-
-            print(f"at {self.num_timesteps} steps: ", end="")
-            fit_reflex(self.model.policy, self.config)
-            self.done = True
-
-    def _on_step(self) -> bool:
-        return True
+        print(f"at {self.num_timesteps} steps: ", end="")
+        fit_reflex(self.model.policy, self.config)
 
 
 class EpisodeOutcomes(BaseCallback):

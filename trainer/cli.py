@@ -118,29 +118,20 @@ def export_main(argv: list[str] | None = None) -> int:
 def _rewrite_recovery(
     source: Path, out: Path | None, recovery_json: str | None, samples: int
 ) -> int:
-    """``ppmc-export MODEL.onnx --recovery JSON --out NEW.onnx``: the rewrite, then both models
-    run on ``samples`` random observations, which must give the same actions bit for bit."""
-    import numpy as np
-
+    """``ppmc-export MODEL.onnx --recovery JSON --out NEW.onnx`` (``trainer.export``'s
+    ``rewrite_recovery``, checked on ``samples`` random observations)."""
     from protocols.recovery import RecoverySettings
-    from runtime.policy import Policy
     from trainer.export import rewrite_recovery
 
     if recovery_json is None or out is None:
         return _fail(f"{source} is an exported model: give --recovery [JSON] and --out NEW.onnx")
     try:
         recovery = RecoverySettings.from_json(recovery_json)
-        written, contract = rewrite_recovery(source, out, recovery)
-        before, after = Policy(source, robot=None), Policy(written, robot=None)
+        written, _, err = rewrite_recovery(source, out, recovery, samples)
     except ValueError as exc:
         return _fail(str(exc))
-    rng = np.random.default_rng(0)
-    obs = rng.uniform(-1, 1, (samples, contract.layout.size)).astype(np.float32)
-    err = max(float(np.max(np.abs(before.act(o) - after.act(o)))) for o in obs)
     print(
         f"wrote {written} ({written.stat().st_size} bytes): {source.name} with the stall "
-        f"recovery {recovery.to_json()}; max |new - old| over {len(obs)} observations: {err:.2e}"
+        f"recovery {recovery.to_json()}; max |new - old| over {samples} observations: {err:.2e}"
     )
-    if err != 0.0:
-        return _fail(f"{written} acts differently from {source} ({err:.2e})")
     return 0

@@ -10,7 +10,7 @@ normalization to the consumer, which is where mismatches come from (SB3 #1211, r
 from __future__ import annotations
 
 import pickle
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -160,43 +160,60 @@ def export_onnx(
     meta["ppmc.model_file"] = trained.model_path.name
     if run is not None and (run / "git_rev.txt").is_file():
         meta["ppmc.git_rev"] = (run / "git_rev.txt").read_text().strip()
-    del proto.metadata_props[:]
-    for key, value in meta.items():
-        proto.metadata_props.add(key=key, value=value)
     proto.producer_name = "ppmc-export"
-    onnx.checker.check_model(proto)
+    _set_metadata(proto, meta)
     onnx.save(proto, str(out))
     return out, contract
 
 
 def rewrite_recovery(
-    source: str | Path, out: str | Path, recovery: RecoverySettings
-) -> tuple[Path, PolicyContract]:
+    source: str | Path, out: str | Path, recovery: RecoverySettings, samples: int
+) -> tuple[Path, PolicyContract, float]:
     """Copy the exported policy at ``source`` to ``out`` with ``recovery`` named in its contract:
     the graph and every other metadata entry as they were, so a shipped policy's recovery can be
     changed without the SB3 model it came from. The source must load as a policy this build
-    flies, and ``out`` must be another file (the source is never overwritten); ``out`` is written
-    whole or not at all. Returns its path and contract."""
+    flies, and ``out`` must be another file (the source is never overwritten). The copy must act
+    as the source does, bit for bit, on ``samples`` random observations before it takes
+    ``out``'s name, so ``out`` is written whole and right or not at all. Returns its path, its
+    contract and that largest difference (0)."""
     import onnx
 
     from runtime.policy import Policy
 
     source, out = Path(source), Path(out)
-    contract = Policy(source, robot=None).contract
+    before = Policy(source, robot=None)
     if out.resolve() == source.resolve():
         raise ValueError(f"--out {out} is the source model: write the rewritten one elsewhere")
     proto = onnx.load(str(source))
-    meta = {p.key: p.value for p in proto.metadata_props}
-    meta["ppmc.recovery"] = recovery.to_json()
+    _set_metadata(
+        proto,
+        {p.key: p.value for p in proto.metadata_props} | {"ppmc.recovery": recovery.to_json()},
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    onnx.save(proto, str(partial))
+    try:
+        after = Policy(partial, robot=None)
+        rng = np.random.default_rng(0)
+        obs = rng.uniform(-1, 1, (samples, before.contract.layout.size)).astype(np.float32)
+        err = max(float(np.max(np.abs(before.act(o) - after.act(o)))) for o in obs)
+        if err != 0.0:
+            raise ValueError(f"the copy acts differently from {source} ({err:.2e})")
+    except BaseException:
+        partial.unlink()
+        raise
+    partial.replace(out)
+    return out, after.contract, err
+
+
+def _set_metadata(proto: Any, meta: dict[str, str]) -> None:
+    """Make ``meta`` the ONNX model's whole metadata, then check the model."""
+    import onnx
+
     del proto.metadata_props[:]
     for key, value in meta.items():
         proto.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(proto)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(out.name + ".partial")
-    onnx.save(proto, str(partial))
-    partial.replace(out)
-    return out, replace(contract, recovery=recovery)
 
 
 def parity(
