@@ -41,8 +41,9 @@ class ObsField:
     scale: float
 
 
-Builder = Callable[[VehicleState, Vec2, Vec2, float, float], list[float]]
-"""(state, goal, next goal, elapsed s, stalled s) -> raw values, in the layout's order."""
+Builder = Callable[[VehicleState, Vec2, Vec2, float, float, Sequence[float]], list[float]]
+"""(state, goal, next goal, elapsed s, stalled s, ground scan m) -> raw values, in the layout's
+order."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,9 @@ class ObservationLayout:
     fields: tuple[ObsField, ...]
     raw: Builder = field(repr=False, compare=False)
     summary: str = ""
+    # Where the layout's ground scan is sampled (the heading frame's x forward, y left, m); the
+    # builder gets one height per point (see :func:`ground_scan_points`). Empty: no scan.
+    ground_points_m: tuple[Vec2, ...] = ()
 
     @property
     def size(self) -> int:
@@ -72,7 +76,12 @@ class ObservationLayout:
 
 
 def _paper29(
-    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+    state: VehicleState,
+    goal: Vec2,
+    next_goal: Vec2,
+    elapsed_s: float,
+    stalled_s: float,
+    ground_m: Sequence[float],
 ) -> list[float]:
     return [
         *state.wheel_speeds_rad_s,
@@ -135,7 +144,12 @@ PAPER_29 = ObservationLayout(
 
 
 def _ego20(
-    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+    state: VehicleState,
+    goal: Vec2,
+    next_goal: Vec2,
+    elapsed_s: float,
+    stalled_s: float,
+    ground_m: Sequence[float],
 ) -> list[float]:
     dx, dy = goal[0] - state.position_m[0], goal[1] - state.position_m[1]
     dist = math.hypot(dx, dy)
@@ -197,9 +211,14 @@ EGO_20 = ObservationLayout(
 
 
 def _ego21(
-    state: VehicleState, goal: Vec2, next_goal: Vec2, elapsed_s: float, stalled_s: float
+    state: VehicleState,
+    goal: Vec2,
+    next_goal: Vec2,
+    elapsed_s: float,
+    stalled_s: float,
+    ground_m: Sequence[float],
 ) -> list[float]:
-    return [*_ego20(state, goal, next_goal, elapsed_s, stalled_s), stalled_s]
+    return [*_ego20(state, goal, next_goal, elapsed_s, stalled_s, ground_m), stalled_s]
 
 
 EGO_21 = ObservationLayout(
@@ -215,8 +234,47 @@ EGO_21 = ObservationLayout(
     ),
 )
 
+
+def _ego36(
+    state: VehicleState,
+    goal: Vec2,
+    next_goal: Vec2,
+    elapsed_s: float,
+    stalled_s: float,
+    ground_m: Sequence[float],
+) -> list[float]:
+    return [*_ego20(state, goal, next_goal, elapsed_s, stalled_s, ground_m), *ground_m, stalled_s]
+
+
+# A fan ahead of the rover: 0.4, 0.8 and 1.2 m out (about 1.3 to 4 body lengths), 60 deg to
+# either side of its heading, so the slope it is about to climb and the ground it could turn to.
+_GROUND_UNIT = "m (relative to the ground under the rover)"
+_FAN = tuple((r_m, a_deg) for r_m in (0.4, 0.8, 1.2) for a_deg in (-60, -30, 0, 30, 60))
+
+EGO_36 = ObservationLayout(
+    name="ego-36",
+    version=1,
+    fields=(
+        *EGO_20.fields,
+        *(ObsField(f"ground_{r_m:g}m_{a_deg:+d}deg", _GROUND_UNIT, 0.5) for r_m, a_deg in _FAN),
+        EGO_21.fields[-1],
+    ),
+    raw=_ego36,
+    summary=(
+        "ego-20, then the ground ahead, then the stall clock. The ground is 15 heights of a scan "
+        "(a rover's hazard cameras or lidar make one), each relative to the ground under the "
+        "rover, at points of a fan ahead of it in its heading frame. The stalls left on rough "
+        "ground end on slopes near the most the wheels' friction climbs, which the ego-21 "
+        "policy cannot see coming."
+    ),
+    ground_points_m=tuple(
+        (r_m * math.cos(math.radians(a_deg)), r_m * math.sin(math.radians(a_deg)))
+        for r_m, a_deg in _FAN
+    ),
+)
+
 LAYOUTS: dict[str, ObservationLayout] = {
-    layout.name: layout for layout in (PAPER_29, EGO_20, EGO_21)
+    layout.name: layout for layout in (PAPER_29, EGO_20, EGO_21, EGO_36)
 }
 
 
@@ -228,6 +286,16 @@ def get_layout(name: str) -> ObservationLayout:
         raise ValueError(f"unknown observation layout {name!r}; known layouts: {known}") from None
 
 
+def ground_scan_points(layout: ObservationLayout, state: VehicleState) -> list[Vec2]:
+    """Where ``layout``'s ground scan is sampled for a rover at ``state``, in world (x, y) m.
+
+    The heading frame turns with the yaw alone, so the scan is level whatever the rover's roll
+    and pitch. Each height of the scan is the ground there minus the ground under the rover."""
+    x, y = state.position_m[0], state.position_m[1]
+    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
+    return [(x + c * px - s * py, y + s * px + c * py) for px, py in layout.ground_points_m]
+
+
 def observe(
     layout: ObservationLayout,
     state: VehicleState,
@@ -235,16 +303,25 @@ def observe(
     next_goal_xy_m: Vec2,
     elapsed_s: float,
     stalled_s: float,
+    ground_m: Sequence[float] = (),
 ) -> npt.NDArray[np.float32]:
     """The observation vector for ``layout``: raw values / scales, clipped into (-1, 1).
 
     ``next_goal_xy_m`` is the waypoint after ``goal_xy_m``; on the last leg pass the final
     waypoint for both. ``stalled_s`` is the caller's :class:`StallClock` (layouts without it
-    ignore it). Non-finite inputs give non-finite outputs on purpose, so a broken sensor
+    ignore it). ``ground_m`` is the ground scan at :func:`ground_scan_points`, one height per
+    point of ``layout.ground_points_m`` (ValueError otherwise; none for a layout without a
+    scan). Non-finite inputs give non-finite outputs on purpose, so a broken sensor
     is caught by the caller's check instead of being clipped into a plausible number.
     """
+    if len(ground_m) != len(layout.ground_points_m):
+        raise ValueError(
+            f"layout {layout.name!r} takes a ground scan of {len(layout.ground_points_m)} "
+            f"heights, got {len(ground_m)}"
+        )
     raw = np.asarray(
-        layout.raw(state, goal_xy_m, next_goal_xy_m, elapsed_s, stalled_s), dtype=np.float32
+        layout.raw(state, goal_xy_m, next_goal_xy_m, elapsed_s, stalled_s, ground_m),
+        dtype=np.float32,
     )
     scaled: npt.NDArray[np.float32] = np.clip(raw / layout.scales, -OBS_BOUND, OBS_BOUND)
     return scaled

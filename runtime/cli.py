@@ -915,6 +915,11 @@ def main(argv: list[str] | None = None) -> int:
         elif store.key_path.exists():
             key = read_signing_key(store.key_path)
         policy = Policy(settings.model_path)
+        if policy.contract.layout.ground_points_m:
+            raise PolicyError(
+                f"{settings.model_path.name}: layout {policy.contract.layout_name!r} observes a "
+                "ground scan, which the vehicle link does not carry (ppmc-eval flies it)"
+            )
     except (PolicyError, ValueError) as error:  # SigningKeyError, StateFileError included
         print(f"ppmc-runtime: {error}", file=sys.stderr)
         return 2

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cache
 
@@ -121,6 +122,19 @@ class Terrain:
         tx, ty, (z00, z10, z01, z11) = self._cell(x_m, y_m)
         rise_x, rise_y = (z10 - z00, z01 - z00) if tx + ty <= 1.0 else (z11 - z01, z11 - z10)
         return math.hypot(rise_x, rise_y) / self.params.cell_m
+
+    def scan(
+        self, centre_xy_m: Sequence[float], points_xy_m: Iterable[Sequence[float]]
+    ) -> list[float]:
+        """The ground at each point minus the ground at the centre (m): an exact ground scan.
+        A point beyond the map's edge reads the height at the nearest point of the edge."""
+        h = self.params.half_extent_m
+
+        def at(x_m: float, y_m: float) -> float:
+            return self.height(min(max(x_m, -h), h), min(max(y_m, -h), h))
+
+        base = at(centre_xy_m[0], centre_xy_m[1])
+        return [at(x_m, y_m) - base for x_m, y_m in points_xy_m]
 
     def _cell(self, x_m: float, y_m: float) -> tuple[float, float, tuple[float, ...]]:
         """(x, y) in its grid cell, as fractions of the cell, and the cell's corner heights

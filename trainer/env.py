@@ -61,7 +61,13 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from protocols.contract import ActionMapping, ObservationLayout, get_layout, observe
+from protocols.contract import (
+    ActionMapping,
+    ObservationLayout,
+    get_layout,
+    ground_scan_points,
+    observe,
+)
 from protocols.onboard import OnboardState
 from protocols.recovery import RecoverySettings, StallRecovery
 from protocols.state import StallClock, VehicleState, tilt_rad
@@ -338,11 +344,18 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         return self.waypoints[i], self.waypoints[min(i + 1, len(self.waypoints) - 1)]
 
     def _obs(self) -> npt.NDArray[np.float32]:
-        assert self._seen is not None
+        assert self._seen is not None and self._state is not None
         goal, next_goal = self._goals()
+        ground: Sequence[float] = ()
+        if self.layout.ground_points_m:
+            # The scan is the rover's own sensor's, so it is taken from where the rover truly
+            # is, not from where the estimate puts it: exact heights, no sensor model yet.
+            points = ground_scan_points(self.layout, self._state)
+            ground = self.terrain.scan(self._state.position_m, points)
         return observe(
-            self.layout, self._seen, goal, next_goal, self.elapsed_s, self._seen_stall.stalled_s
-        )
+            self.layout, self._seen, goal, next_goal, self.elapsed_s,
+            self._seen_stall.stalled_s, ground,
+        )  # fmt: skip
 
     def _sense(self) -> VehicleState:
         """What the rover knows after the world moved: its estimate from the readings that

@@ -12,11 +12,13 @@ from hypothesis import strategies as st
 from protocols.contract import (
     EGO_20,
     EGO_21,
+    EGO_36,
     LAYOUTS,
     PAPER_29,
     ActionMapping,
     PolicyContract,
     get_layout,
+    ground_scan_points,
     observe,
 )
 from protocols.state import StallClock, VehicleState, heading_error
@@ -50,7 +52,7 @@ def rover(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> VehicleState:
 @given(states, goal, goal, st.floats(0, 1e4))
 def test_every_layout_lies_strictly_inside_unit_interval(s, g, n, t) -> None:
     for layout in LAYOUTS.values():
-        obs = observe(layout, s, g, n, t, t)
+        obs = observe(layout, s, g, n, t, t, [-t] * len(layout.ground_points_m))
         assert obs.dtype == np.float32 and obs.shape == (layout.size,)
         assert np.all(np.abs(obs) < 1.0)
 
@@ -89,6 +91,36 @@ def test_ego21_is_ego20_plus_the_stall_clock() -> None:
         assert np.array_equal(obs[:20], base)
         assert obs[20] == pytest.approx(expected, abs=1e-5)
     assert [f.name for f in EGO_21.fields[:20]] == [f.name for f in EGO_20.fields]
+
+
+def test_ego36_is_ego20_then_the_ground_scan_then_the_stall_clock() -> None:
+    args = (rover(1, 2, 0.3), (4.0, 6.0), (-3.0, 5.0), 12.0)
+    ground = [0.05 * i - 0.3 for i in range(15)]  # -0.3 .. 0.4 m
+    obs = observe(EGO_36, *args, 1.0, ground)
+    assert np.array_equal(obs[:20], observe(EGO_20, *args, 0.0))
+    assert obs[20:35] == pytest.approx(np.array(ground) / 0.5, abs=1e-6)
+    assert obs[35] == pytest.approx(0.5)
+    assert EGO_36.fields[-1] == EGO_21.fields[-1]  # the reflex fit finds the clock last
+    for layout, scan in ((EGO_36, []), (EGO_36, ground[:14]), (EGO_21, ground)):
+        with pytest.raises(ValueError, match="takes a ground scan of"):
+            observe(layout, *args, 1.0, scan)
+
+
+def test_the_ground_scan_is_a_fan_ahead_in_the_heading_frame() -> None:
+    """Facing north from (1, 2), ahead is +y and the scan's right (negative angles) is +x;
+    roll and pitch do not tilt it."""
+    state = VehicleState(
+        0.0, (1.0, 2.0, 0.4), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3,
+        0.2, -0.3, math.pi / 2, (0.0,) * 4, (0.0,) * 4,
+    )  # fmt: skip
+    names = [f.name for f in EGO_36.fields[20:35]]
+    points = dict(zip(names, ground_scan_points(EGO_36, state), strict=True))
+    assert points["ground_0.4m_+0deg"] == pytest.approx((1.0, 2.4))
+    assert points["ground_1.2m_+0deg"] == pytest.approx((1.0, 3.2))
+    r = 0.8 * math.sin(math.radians(60))
+    assert points["ground_0.8m_-60deg"] == pytest.approx((1.0 + r, 2.4))
+    assert points["ground_0.8m_+60deg"] == pytest.approx((1.0 - r, 2.4))
+    assert ground_scan_points(EGO_21, state) == []
 
 
 def moving(speed_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0) -> VehicleState:

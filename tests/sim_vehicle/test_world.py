@@ -208,6 +208,20 @@ def test_the_slope_is_the_rise_of_the_height_query_per_metre() -> None:
     assert load_terrain("flat").slope(3.0, -2.0) == 0.0
 
 
+def test_the_ground_scan_is_the_height_query_relative_to_the_centre_and_the_edge_off_the_map():
+    t = load_terrain("3")
+    h = t.half_extent_m
+    points = [(1.0, 2.0), (-3.5, 0.25), (h + 2.0, 1.0), (-h - 1.0, -h - 3.0)]
+    base = t.height(0.5, -0.5)
+    assert t.scan((0.5, -0.5, 9.0), points) == [
+        t.height(1.0, 2.0) - base,
+        t.height(-3.5, 0.25) - base,
+        t.height(h, 1.0) - base,
+        t.height(-h, -h) - base,
+    ]
+    assert t.scan((0.5, -0.5), [(0.5, -0.5)]) == [0.0]
+
+
 def test_generation_is_deterministic() -> None:
     a, b = Terrain(map_params("random:3")), Terrain(map_params("random:3"))
     assert np.array_equal(a.heights_m, b.heights_m)

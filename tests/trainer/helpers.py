@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 EGO20_MODEL = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
+SHIPPED_MODEL = EGO20_MODEL.with_name("clover_ppmc.onnx")
 
 
 def fresh_policy(layout: str, net_arch: tuple[int, ...] = (80,) * 5) -> Any:

@@ -10,6 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import trainer
+from protocols.contract import EGO_36, ground_scan_points
 from protocols.recovery import RecoverySettings
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.world import CloverWorld
@@ -34,7 +35,7 @@ def test_check_env_passes_on_every_map(map_name: str) -> None:
     env.close()
 
 
-@pytest.mark.parametrize("layout", ["paper-29", "ego-20"])
+@pytest.mark.parametrize("layout", ["paper-29", "ego-20", "ego-36"])
 def test_layouts_set_the_observation_space(layout: str) -> None:
     env = CloverPpmcEnv(map="flat", layout=layout)
     obs, info = env.reset(seed=0)
@@ -305,6 +306,23 @@ def test_on_field_the_policy_sees_the_estimate_and_info_carries_both() -> None:
         assert info["estimate"] is info["truth"]
         assert info["seen_stalled_s"] == info["stalled_s"]
     paper.close()
+
+
+def test_the_ground_scan_is_taken_where_the_rover_truly_is() -> None:
+    """On Map 3 the ego-36 scan is the terrain's, around the true pose (not the estimate's),
+    every step, so it changes as the rover drives."""
+    env = CloverPpmcEnv(map="3", layout="ego-36")
+    obs, info = env.reset(seed=3)
+    scans = []
+    for _ in range(30):
+        truth = info["truth"]
+        expected = env.terrain.scan(truth.position_m, ground_scan_points(EGO_36, truth))
+        assert obs[20:35] == pytest.approx(np.clip(np.array(expected) / 0.5, -1, 1), abs=1e-6)
+        scans.append(obs[20:35])
+        obs, _, terminated, truncated, info = env.step(np.array([1.0, 0.8], dtype=np.float32))
+        assert not (terminated or truncated)
+    env.close()
+    assert np.abs(scans[-1] - scans[0]).max() > 0.02
 
 
 def test_info_carries_the_stall_clocks_of_the_truth_and_of_the_estimate() -> None:

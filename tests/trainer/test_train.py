@@ -8,30 +8,39 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.trainer.helpers import EGO20_MODEL, fresh_policy
+from tests.trainer.helpers import EGO20_MODEL, SHIPPED_MODEL, fresh_policy
 from trainer.config import TrainConfig
 from trainer.train import checkpoint_wall_times
 
 pytestmark = pytest.mark.slow
 
 
-def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before() -> None:
+@pytest.mark.parametrize(("model", "layout"), [(EGO20_MODEL, "ego-21"), (SHIPPED_MODEL, "ego-36")])
+def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before(
+    model: Path, layout: str
+) -> None:
+    """The inputs a layout adds (ego-21's stall clock; ego-36's ground scan, before the clock)
+    start at zero weight and the others keep theirs, wherever the new layout puts them."""
     import torch
 
+    from protocols.contract import get_layout
     from runtime.policy import Policy
     from trainer.env import PpmcSettings
     from trainer.finetune import init_actor_from_onnx
 
-    policy = fresh_policy("ego-21")
-    init_actor_from_onnx(policy, EGO20_MODEL, PpmcSettings(map="flat", layout="ego-21"))
-    obs = np.random.default_rng(0).uniform(-1, 1, (500, 21)).astype(np.float32)
+    policy = fresh_policy(layout)
+    init_actor_from_onnx(policy, model, PpmcSettings(map="flat", layout=layout))
+    before = Policy(model)
+    names = [f.name for f in get_layout(layout).fields]
+    kept = [names.index(f.name) for f in before.contract.layout.fields]
+    added = [i for i in range(len(names)) if i not in kept]
+    obs = np.random.default_rng(0).uniform(-1, 1, (500, len(names))).astype(np.float32)
     with torch.no_grad():
         ours = policy._predict(torch.as_tensor(obs), deterministic=True).clamp(-1, 1).numpy()
-    before = Policy(EGO20_MODEL)
-    theirs = np.stack([before.act(o[:20]) for o in obs])
-    assert np.max(np.abs(ours - theirs)) < 1e-5  # the stall clock's column starts at zero
+    theirs = np.stack([before.act(o[kept]) for o in obs])
+    assert np.max(np.abs(ours - theirs)) < 1e-5
     first = policy.state_dict()["mlp_extractor.policy_net.0.weight"]
-    assert torch.count_nonzero(first[:, 20]) == 0 and torch.count_nonzero(first[:, :20]) > 0
+    assert torch.count_nonzero(first[:, added]) == 0 and torch.count_nonzero(first[:, kept]) > 0
 
 
 @pytest.mark.parametrize(
