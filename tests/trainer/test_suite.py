@@ -60,7 +60,8 @@ def _eval(*args: str) -> subprocess.CompletedProcess[str]:
 def test_a_suite_runs_every_cell_writes_its_outputs_and_resumes(tmp_path: Path) -> None:
     suite = _suite(
         tmp_path,
-        "maps: [flat]\ncells:\n  nominal: {}\n  slippery: {perturb: {wheel_friction: 0.3}}\n",
+        "maps: [flat]\ncells:\n  nominal: {}\n  slippery: {perturb: {wheel_friction: 0.3}}\n"
+        "  ice: {perturb: {wheel_friction: 0.02}}\n",
     )
     cases = tmp_path / "cases.json"
     cases.write_text(json.dumps({"short": [[1.0, 0.5]]}))
@@ -69,11 +70,20 @@ def test_a_suite_runs_every_cell_writes_its_outputs_and_resumes(tmp_path: Path) 
     done = _eval(*args, "--out", str(out), "--no-progress")
     assert done.returncode == 0, done.stderr
     doc = json.loads((out / "results.json").read_text())
-    assert [c["cell"] for c in doc["cells"]] == ["nominal", "slippery"]
-    slippery = doc["cells"][1]
+    assert [c["cell"] for c in doc["cells"]] == ["nominal", "slippery", "ice"]
+    slippery, ice = doc["cells"][1:]
     assert slippery["profile"]["perturbations"] == {"wheel_friction": 0.3}
     assert slippery["trials"] == 2 and set(slippery["by_map"]) == {"flat"}
-    assert "| slippery | field: wheel_friction=0.3 |" in (out / "table.md").read_text()
+    # every trial is in results.json, with where it ended; on ice the wheels cannot pull
+    for cell in doc["cells"]:
+        rows = cell["trial_rows"]
+        assert [(r["cell"], r["seed"]) for r in rows] == [(cell["cell"], 0), (cell["cell"], 1)]
+        assert all(r["end_ground_slope"] == 0.0 and "path_xyz_m" not in r for r in rows)
+    assert ice["successes"] == 0 and {r["failure"] for r in ice["trial_rows"]} == {"stuck"}
+    table = (out / "table.md").read_text()
+    assert "| slippery | field: wheel_friction=0.3 |" in table
+    failed = table[table.index("Failed trials") :]
+    assert failed.count("| ice | short | flat |") == 2 and "| slippery |" not in failed
     assert (out / "suite_heatmap.png").stat().st_size > 5_000
     journal = out / "cells" / "slippery" / "trials.jsonl"
     before = journal.read_text()

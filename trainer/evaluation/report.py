@@ -121,23 +121,7 @@ def table_markdown(
             f"{total['trials_with_recoveries']} of the {total['trials']} trials.",
             "",
         ]
-    failed = [t for t in trials if not t["success"]]
-    if failed:
-        lines += [
-            "Failed trials",
-            "",
-            "| Test Case | Map | Seed | Failure | Time (s) | Waypoints reached | Ended at (x, y) m "
-            "| Ground slope there |",
-            "|---|---|---:|---|---:|---:|---|---:|",
-        ]
-        for trial in failed:
-            (x, y), slope = trial["end_xy_m"], trial["end_ground_slope"]
-            lines.append(
-                f"| {trial['case']} | {trial['map']} | {trial['seed']} | {trial['failure']} "
-                f"| {trial['time_s']:.1f} | {trial['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
-                f"| {'-' if slope is None else f'{slope:.2f}'} |"
-            )
-        lines.append("")
+    lines += failed_trials_table(trials)
     return "\n".join(lines)
 
 
@@ -237,3 +221,29 @@ def _fig5(
     fig.tight_layout()
     fig.savefig(fig_path, dpi=110)
     plt.close(fig)
+
+
+def failed_trials_table(trials: Sequence[dict[str, Any]], cell: bool = False) -> list[str]:
+    """The failed ones of ``trials`` (``trial_row``s) as Markdown lines, one trial each, with
+    where it ended and the ground's slope there; none if none failed. ``cell``: a first column
+    with each trial's suite cell."""
+    failed = [t for t in trials if not t["success"]]
+    if not failed:
+        return []
+    first, rule = ("| Cell ", "|---") if cell else ("", "")
+    lines = [
+        "Failed trials",
+        "",
+        f"{first}| Test Case | Map | Seed | Failure | Time (s) | Waypoints reached "
+        "| Ended at (x, y) m | Ground slope there |",
+        f"{rule}|---|---|---:|---|---:|---:|---|---:|",
+    ]
+    for trial in failed:
+        (x, y), slope = trial["end_xy_m"], trial["end_ground_slope"]
+        lead = f"| {trial['cell']} " if cell else ""
+        lines.append(
+            f"{lead}| {trial['case']} | {trial['map']} | {trial['seed']} | {trial['failure']} "
+            f"| {trial['time_s']:.1f} | {trial['waypoints_reached']} | ({x:.2f}, {y:.2f}) "
+            f"| {'-' if slope is None else f'{slope:.2f}'} |"
+        )
+    return [*lines, ""]

@@ -16,8 +16,9 @@ Each cell is a profile (``profile:``, default ``field``) with ``perturb:``'s set
 value is one line naming the cell and the key. Each cell runs the evaluation protocol (the
 cases, ``--trials`` per case and map, the trial seeds) into ``OUT/cells/NAME/trials.jsonl``, so
 ``--resume`` continues an interrupted suite cell by cell. ``OUT/results.json`` holds every cell's
-rows and full settings, ``OUT/table.md`` the cells' success, SPL and mean time, and
-``OUT/suite_heatmap.png`` the success rate per cell and map.
+rows, trials (``trial_rows``, as ``ppmc-eval``'s ``trials``) and full settings, ``OUT/table.md``
+the cells' success, SPL and mean time and the failed trials, and ``OUT/suite_heatmap.png`` the
+success rate per cell and map.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ import yaml
 
 from sim_vehicle.profiles import get_profile
 from trainer.evaluation.protocol import EvalSpec, TrialResult, summarize
+from trainer.evaluation.report import failed_trials_table, trial_row
 from trainer.evaluation.trials import evaluate
 
 _CELL_KEYS = frozenset({"profile", "perturb"})
@@ -142,6 +144,7 @@ def write_suite(
                     for m in spec.maps
                 },
                 "rows": rows,
+                "trial_rows": [trial_row(t) | {"cell": name} for t in trials],
             }
         )
     first = next(iter(specs.values()))
@@ -157,7 +160,8 @@ def write_suite(
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps(doc, indent=1))
-    (out / "table.md").write_text(suite_table(cells))
+    failed = failed_trials_table([t for c in cells for t in c["trial_rows"]], cell=True)
+    (out / "table.md").write_text("\n".join([suite_table(cells), *failed]))
     _heatmap(out / "suite_heatmap.png", cells, list(first.maps))
     return doc
 
