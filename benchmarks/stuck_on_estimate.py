@@ -25,7 +25,7 @@ import numpy as np
 
 from protocols.estimator import Estimator, EstimatorSettings
 from protocols.recovery import RecoverySettings, StallRecovery
-from protocols.state import STALL_SPEED_M_S, StallClock
+from protocols.state import STALL_SPEED_M_S
 from tests.protocols.test_estimator import (
     Profile,
     bog_down,
@@ -38,6 +38,7 @@ from tests.protocols.test_estimator import (
     spinning,
     stop_and_go,
     straight,
+    stuck_timeline,
 )
 
 STOP_S, END_S, FAILSAFE_S = 10.0, 20.0, 2.0
@@ -65,25 +66,15 @@ def stuck_figures(
     v = np.array([s.velocity_body_m_s[0] for s in states])
     below = np.flatnonzero((t >= STOP_S) & (np.abs(v) < STALL_SPEED_M_S))
     stuck = (t >= 12.0) & (t < END_S) & (np.arange(len(t)) % 10 == 0)
-    clock, recovery = StallClock(), StallRecovery(recovery_settings)
-    fired = recovered = END_S - STOP_S
-    for k in range(0, len(states), 10):  # the 0.1 s control period
-        if t[k] < 5.0 or t[k] >= END_S:
-            continue
-        recovery.act(states[k], (1.0, 1.0))
-        if t[k] < STOP_S:
-            continue
-        if recovery.active:
-            recovered = min(recovered, float(t[k]) - STOP_S)
-        if clock.update(states[k], 1.0, 0.1) >= FAILSAFE_S - 1e-9:
-            fired = float(t[k]) - STOP_S
-            break
+    recovered, fired = stuck_timeline(
+        states, t, StallRecovery(recovery_settings), STOP_S, END_S, FAILSAFE_S
+    )
     return {
         "first_below_s": float(t[below[0]]) - STOP_S if below.size else END_S - STOP_S,
         "stuck_speed_m_s": float(np.mean(np.abs(v[stuck]))),
         "clock_resets": float(np.mean(np.abs(v[stuck]) >= STALL_SPEED_M_S)),
-        "failsafe_s": fired,
-        "recovery_s": recovered,
+        "failsafe_s": END_S - STOP_S if fired is None else fired,
+        "recovery_s": END_S - STOP_S if recovered is None else recovered,
     }
 
 

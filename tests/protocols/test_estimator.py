@@ -502,6 +502,33 @@ def test_wheels_spinning_on_the_spot_are_seen_as_stopped_from_the_fixes() -> Non
     assert rmse(np.array(back)) < 0.015
 
 
+def stuck_timeline(
+    states: list[VehicleState],
+    t: np.ndarray,
+    recovery: StallRecovery,
+    stop_s: float = 10.0,
+    end_s: float = math.inf,
+    failsafe_s: float = 2.0,
+) -> tuple[float | None, float | None]:
+    """A rover driven full ahead from 5 s, at the 0.1 s control period, seen through the
+    estimate ``states`` (at times ``t``): how long after ``stop_s`` the stall recovery starts and
+    the runtime's stuck failsafe (``StallClock`` reaching ``failsafe_s``) fires. None: not
+    before ``end_s``."""
+    clock, recovered = StallClock(), None
+    for k in range(0, len(states), 10):
+        now = float(t[k])
+        if now < 5.0 or now >= end_s:
+            continue
+        recovery.act(states[k], (1.0, 1.0))
+        if now < stop_s:
+            continue
+        if recovered is None and recovery.active:
+            recovered = now - stop_s
+        if clock.update(states[k], 1.0, 0.1) >= failsafe_s - 1e-9:
+            return recovered, now - stop_s
+    return recovered, None
+
+
 @pytest.mark.parametrize("rim_speed_m_s", [0.084, 0.2])
 def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels(
     rim_speed_m_s: float,
@@ -516,20 +543,7 @@ def test_the_stuck_failsafe_fires_on_the_estimate_of_a_rover_spinning_its_wheels
             make_readings(truth, seed=seed, profile=Profile(heading=False)), rim_speed_m_s
         )
         _, states = run(readings)
-        clock, recovery = StallClock(), StallRecovery()
-        fired = recovered = None
-        for k in range(0, len(states), 10):  # the 0.1 s control period
-            t = float(truth.t[k])
-            if t < 5.0:
-                continue
-            recovery.act(states[k], (1.0, 1.0))
-            if t < 10.0:
-                continue
-            if recovered is None and recovery.active:
-                recovered = t - 10.0
-            if clock.update(states[k], 1.0, 0.1) >= 2.0 - 1e-9:
-                fired = t - 10.0
-                break
+        recovered, fired = stuck_timeline(states, truth.t, StallRecovery())
         # Measured: 2.5-3.6 s after the stop (the estimate under 2 cm/s after 0.5-1.6 s, then the
         # 2 s clock); with the 10 s fade 3.3-6.9 s at 0.084 m/s and never at 0.2 m/s. The
         # stall recovery's trigger comes first, 1.4-2.6 s after the stop.
