@@ -120,7 +120,7 @@ def write_suite(
     description: str,
 ) -> dict[str, Any]:
     """``results.json``, ``table.md`` and the heatmap; returns what results.json holds."""
-    cells = []
+    cells: list[dict[str, Any]] = []
     for name, spec in specs.items():
         trials = results[name]
         rows = [
