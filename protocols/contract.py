@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from protocols.recovery import RecoverySettings
+from protocols.sensors import GROUND_SCAN_FAN, GROUND_SCAN_POINTS_M
 from protocols.state import Vec2, VehicleState, heading_error, wrap_angle
 
 # Every observation value lies strictly inside (-1, 1): scaled values are clipped to this bound.
@@ -53,8 +54,8 @@ class ObservationLayout:
     fields: tuple[ObsField, ...]
     raw: Builder = field(repr=False, compare=False)
     summary: str = ""
-    # Where the layout's ground scan is sampled (the heading frame's x forward, y left, m); the
-    # builder gets one height per point (see :func:`ground_scan_points`). Empty: no scan.
+    # Where the layout's ground scan is sampled (the heading frame's x forward, y left, m;
+    # protocols.sensors.GROUND_SCAN_POINTS_M); the builder gets one height per point. Empty: none.
     ground_points_m: tuple[Vec2, ...] = ()
 
     @property
@@ -246,17 +247,17 @@ def _ego36(
     return [*_ego20(state, goal, next_goal, elapsed_s, stalled_s, ground_m), *ground_m, stalled_s]
 
 
-# A fan ahead of the rover: 0.4, 0.8 and 1.2 m out (about 1.3 to 4 body lengths), 60 deg to
-# either side of its heading, so the slope it is about to climb and the ground it could turn to.
 _GROUND_UNIT = "m (relative to the ground under the rover)"
-_FAN = tuple((r_m, a_deg) for r_m in (0.4, 0.8, 1.2) for a_deg in (-60, -30, 0, 30, 60))
 
 EGO_36 = ObservationLayout(
     name="ego-36",
     version=1,
     fields=(
         *EGO_20.fields,
-        *(ObsField(f"ground_{r_m:g}m_{a_deg:+d}deg", _GROUND_UNIT, 0.5) for r_m, a_deg in _FAN),
+        *(
+            ObsField(f"ground_{r_m:g}m_{a_deg:+d}deg", _GROUND_UNIT, 0.5)
+            for r_m, a_deg in GROUND_SCAN_FAN
+        ),
         EGO_21.fields[-1],
     ),
     raw=_ego36,
@@ -267,10 +268,7 @@ EGO_36 = ObservationLayout(
         "ground end on slopes near the most the wheels' friction climbs, which the ego-21 "
         "policy cannot see coming."
     ),
-    ground_points_m=tuple(
-        (r_m * math.cos(math.radians(a_deg)), r_m * math.sin(math.radians(a_deg)))
-        for r_m, a_deg in _FAN
-    ),
+    ground_points_m=GROUND_SCAN_POINTS_M,
 )
 
 LAYOUTS: dict[str, ObservationLayout] = {
@@ -286,16 +284,6 @@ def get_layout(name: str) -> ObservationLayout:
         raise ValueError(f"unknown observation layout {name!r}; known layouts: {known}") from None
 
 
-def ground_scan_points(layout: ObservationLayout, state: VehicleState) -> list[Vec2]:
-    """Where ``layout``'s ground scan is sampled for a rover at ``state``, in world (x, y) m.
-
-    The heading frame turns with the yaw alone, so the scan is level whatever the rover's roll
-    and pitch. Each height of the scan is the ground there minus the ground under the rover."""
-    x, y = state.position_m[0], state.position_m[1]
-    c, s = math.cos(state.yaw_rad), math.sin(state.yaw_rad)
-    return [(x + c * px - s * py, y + s * px + c * py) for px, py in layout.ground_points_m]
-
-
 def observe(
     layout: ObservationLayout,
     state: VehicleState,
@@ -309,8 +297,8 @@ def observe(
 
     ``next_goal_xy_m`` is the waypoint after ``goal_xy_m``; on the last leg pass the final
     waypoint for both. ``stalled_s`` is the caller's :class:`StallClock` (layouts without it
-    ignore it). ``ground_m`` is the ground scan at :func:`ground_scan_points`, one height per
-    point of ``layout.ground_points_m`` (ValueError otherwise; none for a layout without a
+    ignore it). ``ground_m`` is the ground scan (``protocols.sensors.GroundScan``), one height
+    per point of ``layout.ground_points_m`` (ValueError otherwise; none for a layout without a
     scan). Non-finite inputs give non-finite outputs on purpose, so a broken sensor
     is caught by the caller's check instead of being clipped into a plausible number.
     """

@@ -5,7 +5,8 @@ last one (:mod:`protocols.sensors`) and the period's end time. :class:`OnboardSt
 reading to the estimator at its arrival time, then asks for the estimate at the period's end:
 that estimate is what the policy observes and what the failsafes judge. The runtime does this
 with the readings ``ppmc-sim`` sends over JSON-SITL, the env with the ones its world sampled;
-same readings, same numbers (the wire carries floats exactly).
+same readings, same numbers (the wire carries floats exactly). :class:`GroundHold` keeps the
+readings' newest ground scan for a policy that observes one.
 
 The start. A rover set down at a surveyed heading knows its heading but not, to the centimetre,
 where it is: the estimator starts from the given yaw (``reset_yaw_std_rad``) with the position
@@ -16,10 +17,11 @@ it has one, which the runtime's estimator failsafe reads).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 from protocols.estimator import Estimator, EstimatorHealth, EstimatorSettings, Pose
-from protocols.sensors import PositionFix, SensorReading
+from protocols.sensors import GroundScan, PositionFix, SensorReading
 from protocols.state import VehicleState
 
 
@@ -63,3 +65,48 @@ class OnboardState:
     @property
     def health(self) -> EstimatorHealth:
         return self.estimator.health
+
+
+class GroundHold:
+    """The newest ground scan of the readings (``SensorReading.ground``), for a policy that
+    observes one (``ObservationLayout.ground_points_m``).
+
+    :meth:`heights` gives the held scan while it is at most ``max_age_s`` old at ``now``, and
+    NaN heights otherwise (none yet, or the sensor stopped), so the observation is not finite
+    and the caller's check holds the rover rather than feeding the policy old ground. A scan of
+    the wrong length, with a non-finite time or height, or older than the one held is refused
+    and counted (``refused``)."""
+
+    def __init__(self, num_points: int, max_age_s: float = 0.5) -> None:
+        if num_points < 0 or not max_age_s > 0:
+            raise ValueError(f"GroundHold needs num_points >= 0 and max_age_s > 0, got "
+                             f"{num_points}, {max_age_s}")  # fmt: skip
+        self.num_points = num_points
+        self.max_age_s = max_age_s
+        self.refused = 0
+        self._held: GroundScan | None = None
+
+    def reset(self) -> None:
+        self._held = None
+
+    def update(self, readings: Iterable[SensorReading]) -> None:
+        for reading in readings:
+            scan = reading.ground
+            if scan is None:
+                continue
+            heights = scan.heights_m
+            if (
+                len(heights) != self.num_points
+                or not math.isfinite(scan.time_s)
+                or not all(math.isfinite(h) for h in heights)
+                or (self._held is not None and scan.time_s <= self._held.time_s)
+            ):
+                self.refused += 1
+                continue
+            self._held = scan
+
+    def heights(self, now: float) -> tuple[float, ...]:
+        held = self._held
+        if held is None or not now - held.time_s <= self.max_age_s:
+            return (math.nan,) * self.num_points
+        return held.heights_m

@@ -24,7 +24,15 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
+from protocols.sensors import (
+    GROUND_SCAN_POINTS_M,
+    EncoderReading,
+    GroundScan,
+    HeadingFix,
+    ImuReading,
+    PositionFix,
+    SensorReading,
+)
 from protocols.state import Vec3, Vec4, VehicleState
 
 SERVO_MAGIC_16 = 18458
@@ -340,6 +348,7 @@ _PARTS: dict[str, tuple[type, tuple[tuple[str, int], ...]]] = {
     "encoders": (EncoderReading, (("wheel_speeds_rad_s", 4),)),
     "fix": (PositionFix, (("position_m", 3), ("std_m", 0))),
     "heading": (HeadingFix, (("yaw_rad", 0), ("std_rad", 0))),
+    "ground": (GroundScan, (("heights_m", len(GROUND_SCAN_POINTS_M)),)),
 }
 
 

@@ -68,7 +68,7 @@ from protocols.mavlink import (  # sets MAVLINK20 first
     statustext,
 )
 from protocols.mission import MissionItem, MissionResult
-from protocols.onboard import OnboardState
+from protocols.onboard import GroundHold, OnboardState
 from protocols.recovery import StallRecovery
 from protocols.sitl_json import LEFT_CHANNEL_INDEX, RIGHT_CHANNEL_INDEX, command_to_pwm
 from protocols.state import StallClock, VehicleState
@@ -291,6 +291,10 @@ class Runtime:
         self.stall = StallClock()
         recovery = policy.contract.recovery
         self.recovery = StallRecovery(recovery) if recovery else None
+        # The newest ground scan, for a layout that observes one (NaN while none is fresh: the
+        # observation's check then holds the rover).
+        points = len(self.layout.ground_points_m)
+        self.ground = GroundHold(points) if points else None
         self._state_time_s: float | None = None
         self._startup_notes = self._restore()
         self._saved = self._versions()
@@ -586,6 +590,7 @@ class Runtime:
                 self.recovery.reset()
         else:
             stalled_s = self.stall.update(state, throttle, dt_s)
+            ground = self.ground.heights(state.time_s) if self.ground is not None else ()
             obs = observe(
                 self.layout,
                 state,
@@ -593,9 +598,11 @@ class Runtime:
                 guidance.next_goal_xy_m,
                 guidance.elapsed_s,
                 stalled_s,
+                ground,
             )
             if not np.all(np.isfinite(obs)):
-                self._send(self.vehicle.policy_fault("input", now))
+                stale = not all(math.isfinite(h) for h in ground)
+                self._send(self.vehicle.policy_fault("ground scan" if stale else "input", now))
             else:
                 action = self.policy.act(obs)
                 command = wheel_command(action, self.mapping)
@@ -628,6 +635,10 @@ class Runtime:
             self._report_dropped.update(
                 self.dropped_parts, "vehicle: {} malformed sensor parts dropped"
             )
+        if self.ground is not None:
+            if restarted:
+                self.ground.reset()
+            self.ground.update(frame.readings)
         if self.onboard is None:
             if frame.truth is None:
                 self._no_source += 1
@@ -915,11 +926,6 @@ def main(argv: list[str] | None = None) -> int:
         elif store.key_path.exists():
             key = read_signing_key(store.key_path)
         policy = Policy(settings.model_path)
-        if policy.contract.layout.ground_points_m:
-            raise PolicyError(
-                f"{settings.model_path.name}: layout {policy.contract.layout_name!r} observes a "
-                "ground scan, which the vehicle link does not carry (ppmc-eval flies it)"
-            )
     except (PolicyError, ValueError) as error:  # SigningKeyError, StateFileError included
         print(f"ppmc-runtime: {error}", file=sys.stderr)
         return 2

@@ -5,10 +5,11 @@ A :class:`Profile` is what a run records about the rover's world beside the map 
 
 - ``paper``: the exact state, ideal motors, Earth gravity: the simulator as the paper ran it.
 - ``field``: a rover on Earth: an RTK-class fix, a MEMS IMU, wheel encoders, no heading sensor
-  (the estimator takes the heading from the course over ground), a motor lag and one control
-  period of command latency.
+  (the estimator takes the heading from the course over ground), a ground scan (for layouts
+  that observe one), a motor lag and one control period of command latency.
 - ``lunar``: no GNSS: dead reckoning on the encoders and the IMU, a heading sensor (sun sensor
-  or star tracker), a sparse map-matched absolute fix, lunar gravity; the same motors as field.
+  or star tracker), a sparse map-matched absolute fix, a ground scan, lunar gravity; the same
+  motors as field.
 
 **Perturbations.** Every key sets a value (none scales a previous perturbation), so applying
 ``a`` then ``b`` is applying ``a`` updated by ``b``, and the record says exactly what was run.
@@ -52,6 +53,7 @@ from sim_vehicle.motors import MotorSettings
 from sim_vehicle.sensors import (
     EncoderSettings,
     GnssSettings,
+    GroundScanSettings,
     HeadingSettings,
     ImuSettings,
     MapFixSettings,
@@ -354,7 +356,10 @@ PROFILES: Mapping[str, Profile] = MappingProxyType(
         "field": Profile(
             "field",
             sensors=SensorSuiteSettings(
-                imu=ImuSettings(), encoders=EncoderSettings(), gnss=GnssSettings()
+                imu=ImuSettings(),
+                encoders=EncoderSettings(),
+                gnss=GnssSettings(),
+                ground=GroundScanSettings(),
             ),
             motors=_FIELD_MOTORS,
         ),
@@ -365,6 +370,7 @@ PROFILES: Mapping[str, Profile] = MappingProxyType(
                 encoders=EncoderSettings(),
                 map_fix=MapFixSettings(),
                 heading=HeadingSettings(),
+                ground=GroundScanSettings(),
             ),
             motors=_FIELD_MOTORS,
             gravity_m_s2=LUNAR_GRAVITY_M_S2,

@@ -37,6 +37,9 @@ it from two successive states, as ``ppmc-sim``'s JSON reply does.
   outage window, and each lost with ``dropout_probability``. The fix reports its horizontal std.
 - *Heading*: the true yaw + white noise, wrapped, at its rate and latency.
 - Torques pass through exact with each encoder sample (the motor driver reports both).
+- *Ground scan*: the terrain's exact heights at the scan's points around the true pose
+  (``SensorSuite(ground=...)``), each + white noise, at its rate and latency; the first one,
+  of the rover at rest at the start, arrives at once (it has been scanning before).
 
 The reading has one fix slot and one heading slot; when calls are slower than a sensor, several
 of its measurements can arrive at once, and the newest is delivered (the others are counted as
@@ -56,14 +59,22 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, fields
 from types import MappingProxyType
 
 import numpy as np
 
 from protocols.geo import zyx_rotation
-from protocols.sensors import EncoderReading, HeadingFix, ImuReading, PositionFix, SensorReading
+from protocols.sensors import (
+    GROUND_SCAN_POINTS_M,
+    EncoderReading,
+    GroundScan,
+    HeadingFix,
+    ImuReading,
+    PositionFix,
+    SensorReading,
+)
 from protocols.state import Vec3, Vec4, VehicleState, wrap_angle
 
 _TIME_EPS_S = 1e-6
@@ -71,7 +82,7 @@ _TIME_EPS_S = 1e-6
 floating point, so a schedule instant and the call meant for it can differ in the last bits."""
 
 _G0_M_S2 = 9.80665  # standard gravity: datasheets' "g" in ranges and resolutions
-_SLOTS = ("imu", "encoders", "gnss", "map_fix", "heading")
+_SLOTS = ("imu", "encoders", "gnss", "map_fix", "heading", "ground")
 """The order the seed's child sequences are handed out in; fixed, so each sensor's noise does
 not depend on which others a suite has."""
 
@@ -253,6 +264,22 @@ class HeadingSettings:
 
 
 @dataclass(frozen=True)
+class GroundScanSettings:
+    """A terrain sensor: stereo hazard cameras (or a lidar) and the local elevation map made
+    from them, read at the points of ``protocols.sensors.GROUND_SCAN_POINTS_M``, 0.4-1.2 m
+    ahead. Each height gets its own white noise."""
+
+    rate_hz: float = 10.0  # one scan per control period; stereo cameras run at 10-30 Hz
+    latency_s: float = 0.1  # a frame's exposure, matching and the map's update
+    height_std_m: float = 0.02  # stereo depth of the RealSense D4xx class is good to ~2 % of
+    # range, 1-2.5 cm at 0.4-1.2 m, before the map averages frames (legged robots' training
+    # draws +-0.1 m uniform, for a coarser map under a walking robot's feet)
+
+    def __post_init__(self) -> None:
+        _check_all("ground", self, non_negative=("latency_s", "height_std_m"))
+
+
+@dataclass(frozen=True)
 class SensorSuiteSettings:
     """Which sensors a rover has (``None``: it has no such sensor) and one noise scale.
 
@@ -268,6 +295,7 @@ class SensorSuiteSettings:
     gnss: GnssSettings | None = None
     map_fix: MapFixSettings | None = None
     heading: HeadingSettings | None = None
+    ground: GroundScanSettings | None = None
     noise_scale: float = 1.0
 
     def __post_init__(self) -> None:
@@ -277,6 +305,7 @@ class SensorSuiteSettings:
             "gnss": GnssSettings,
             "map_fix": MapFixSettings,
             "heading": HeadingSettings,
+            "ground": GroundScanSettings,
         }
         for name, kind in kinds.items():
             value = getattr(self, name)
@@ -470,17 +499,20 @@ class _EncoderModel:
         )
 
 
+_Measurement = PositionFix | HeadingFix | GroundScan
+
+
 class _Delayed:
     """Measurements in flight: (arrival time, measurement); the newest arrived one is taken."""
 
     def __init__(self) -> None:
-        self._queue: deque[tuple[float, PositionFix | HeadingFix]] = deque()
+        self._queue: deque[tuple[float, _Measurement]] = deque()
         self.superseded = 0
 
-    def push(self, arrival_s: float, measurement: PositionFix | HeadingFix) -> None:
+    def push(self, arrival_s: float, measurement: _Measurement) -> None:
         self._queue.append((arrival_s, measurement))
 
-    def pop(self, t: float) -> PositionFix | HeadingFix | None:
+    def pop(self, t: float) -> _Measurement | None:
         out = None
         while self._queue and self._queue[0][0] <= t + _TIME_EPS_S:
             if out is not None:
@@ -554,18 +586,67 @@ class _HeadingModel:
         return heading
 
 
+class _GroundModel:
+    def __init__(
+        self,
+        s: GroundScanSettings,
+        noise_scale: float,
+        rng: np.random.Generator,
+        ground: Callable[[VehicleState], Sequence[float]],
+    ) -> None:
+        self._s = s
+        self._rng = rng
+        self._ground = ground
+        self._schedule = _Schedule(s.rate_hz)
+        self._std = s.height_std_m * noise_scale
+        self._delayed = _Delayed()
+        self._first = True
+
+    def counts(self) -> dict[str, int]:
+        return {
+            "ground_skipped": self._schedule.skipped,
+            "ground_superseded": self._delayed.superseded,
+        }
+
+    def sample(self, truth: VehicleState) -> GroundScan | None:
+        t = truth.time_s
+        if self._schedule.due(t):
+            exact = self._ground(truth)
+            noise = self._rng.standard_normal(len(exact)).tolist()
+            heights = tuple(h + n * self._std for h, n in zip(exact, noise, strict=True))
+            # A rover at rest has scanned its ground before it starts: the first scan is there
+            latency_s = 0.0 if self._first else self._s.latency_s
+            self._first = False
+            self._delayed.push(t + latency_s, GroundScan(t, heights))
+        scan = self._delayed.pop(t)
+        assert scan is None or isinstance(scan, GroundScan)
+        return scan
+
+
+def _flat_ground(_: VehicleState) -> list[float]:
+    return [0.0] * len(GROUND_SCAN_POINTS_M)
+
+
 class SensorSuite:
     """The rover's sensors over one episode: ``reset(seed)``, then ``sample`` in time order.
 
-    See the module docstring for the calling pattern and the error models.
+    See the module docstring for the calling pattern and the error models. ``ground`` gives
+    the ground scan's truth at a state (the world's: ``Terrain.scan`` at
+    ``protocols.sensors.ground_scan_points``); without it the ground is flat.
     """
 
-    def __init__(self, settings: SensorSuiteSettings, seed: int = 0) -> None:
+    def __init__(
+        self,
+        settings: SensorSuiteSettings,
+        seed: int = 0,
+        ground: Callable[[VehicleState], Sequence[float]] | None = None,
+    ) -> None:
         if not isinstance(settings, SensorSuiteSettings):
             raise ValueError(
                 f"SensorSuite needs SensorSuiteSettings, got {type(settings).__name__}"
             )
         self.settings = settings
+        self._ground_truth = ground or _flat_ground
         self.reset(seed)
 
     def reset(self, seed: int) -> None:
@@ -586,6 +667,9 @@ class SensorSuite:
         self._heading = (
             _HeadingModel(s.heading, k, rngs["heading"]) if s.heading is not None else None
         )
+        self._ground: _GroundModel | None = None
+        if s.ground is not None:
+            self._ground = _GroundModel(s.ground, k, rngs["ground"], self._ground_truth)
         self._last_t: float | None = None
 
     @property
@@ -595,7 +679,7 @@ class SensorSuite:
         rates = [
             x.rate_hz
             for x in (self.settings.imu, self.settings.encoders, self.settings.fix,
-                      self.settings.heading)
+                      self.settings.heading, self.settings.ground)
             if x is not None
         ]  # fmt: skip
         return 1.0 / max(rates) if rates else None
@@ -621,6 +705,8 @@ class SensorSuite:
             out.update(self._fix.counts(self._fix_name))
         if self._heading is not None:
             out.update(self._heading.counts())
+        if self._ground is not None:
+            out.update(self._ground.counts())
         return MappingProxyType(out)
 
     def sample(
@@ -645,7 +731,8 @@ class SensorSuite:
         encoders = self._encoders.sample(truth, wheel_angles_rad) if self._encoders else None
         fix = self._fix.sample(truth) if self._fix else None
         heading = self._heading.sample(truth) if self._heading else None
-        if imu is None and encoders is None and fix is None and heading is None:
+        ground = self._ground.sample(truth) if self._ground else None
+        if imu is None and encoders is None and fix is None and heading is None and ground is None:
             return None
         return SensorReading(
             time_s=t,
@@ -654,4 +741,5 @@ class SensorSuite:
             fix=fix,
             heading=heading,
             wheel_torques_nm=truth.wheel_torques_nm if encoders is not None else None,
+            ground=ground,
         )

@@ -22,7 +22,7 @@ from typing import Any
 import pybullet as p
 from pybullet_utils.bullet_client import BulletClient
 
-from protocols.sensors import SensorReading
+from protocols.sensors import SensorReading, ground_scan_points
 from protocols.state import VehicleState
 from sim_vehicle.motors import MotorModel
 from sim_vehicle.sensors import SensorSuite, SensorSuiteSettings, specific_force_body_m_s2
@@ -87,7 +87,9 @@ class CloverWorld:
             else MotorModel(s.motors, s.physics_dt_s, s.max_wheel_speed_rad_s)
         )
         self._com = s.com_offset_m if any(s.com_offset_m) else None
-        self._sensors = SensorSuite(sensors) if sensors is not None else None
+        self._sensors = (
+            SensorSuite(sensors, ground=self._exact_ground) if sensors is not None else None
+        )
         self._sample_steps = 0
         if self._sensors is not None:
             period = self._sensors.sample_period_s or s.physics_dt_s
@@ -278,6 +280,10 @@ class CloverWorld:
         reading = self._sensors.sample(state, force, self._angles)
         if reading is not None:
             self._readings.append(reading)
+
+    def _exact_ground(self, state: VehicleState) -> list[float]:
+        """The terrain's exact ground scan around ``state`` (the ground sensor's truth)."""
+        return self.terrain.scan(state.position_m, ground_scan_points(state))
 
     def readings(self) -> list[SensorReading]:
         """The sensor readings that arrived since the last call (or the reset), oldest first;

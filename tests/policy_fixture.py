@@ -96,15 +96,17 @@ def write_p_controller_onnx(path: str | Path, **kwargs: object) -> Path:
     return path
 
 
-def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None = None) -> Path:
-    """An ``ego-21`` policy whose action hangs on the stall clock (index 20), no goal seeking:
-    (left, right) = clip((0.5, 0) + clock x (0.5, 1), -1, 1). A pivot on a stopped side stalls
-    this chassis; as the clock rises the command straightens until the rover moves, the clock
-    drops to 0 and it stalls again. Its path is only right if the clock is. ``recovery``: the
-    stall recovery its contract names."""
-    contract = PolicyContract(layout_name="ego-21", recovery=recovery)
+def write_linear_onnx(
+    path: str | Path,
+    contract: PolicyContract,
+    gains: dict[int, tuple[float, float]],
+    bias: tuple[float, float],
+) -> Path:
+    """A policy acting on nothing but a few inputs: (left, right) = clip(bias + sum of
+    obs[i] x gains[i], -1, 1), as a contract-complete ONNX model at ``path``."""
     w = np.zeros((contract.layout.size, 2), dtype=np.float32)
-    w[20] = (0.5, 1.0)
+    for i, gain in gains.items():
+        w[i] = gain
     node = helper.make_node
     graph = helper.make_graph(
         nodes=[
@@ -112,7 +114,7 @@ def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None 
             node("Add", ["raw", "b"], ["biased"]),
             node("Clip", ["biased", "low", "high"], [ONNX_OUTPUT]),
         ],
-        name="ppmc_stall_escape",
+        name="ppmc_linear",
         inputs=[
             helper.make_tensor_value_info(
                 ONNX_INPUT, TensorProto.FLOAT, ["batch", contract.layout.size]
@@ -121,7 +123,7 @@ def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None 
         outputs=[helper.make_tensor_value_info(ONNX_OUTPUT, TensorProto.FLOAT, ["batch", 2])],
         initializer=[
             numpy_helper.from_array(w, "w"),
-            _const("b", [0.5, 0.0]),
+            _const("b", bias),
             _const("low", -1.0),
             _const("high", 1.0),
         ],
@@ -135,3 +137,23 @@ def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None 
     path = Path(path)
     onnx.save(model, str(path))
     return path
+
+
+def write_stall_escape_onnx(path: str | Path, recovery: RecoverySettings | None = None) -> Path:
+    """An ``ego-21`` policy whose action hangs on the stall clock (index 20), no goal seeking:
+    (left, right) = clip((0.5, 0) + clock x (0.5, 1), -1, 1). A pivot on a stopped side stalls
+    this chassis; as the clock rises the command straightens until the rover moves, the clock
+    drops to 0 and it stalls again. Its path is only right if the clock is. ``recovery``: the
+    stall recovery its contract names."""
+    contract = PolicyContract(layout_name="ego-21", recovery=recovery)
+    return write_linear_onnx(path, contract, {20: (0.5, 1.0)}, (0.5, 0.0))
+
+
+def write_ground_steer_onnx(path: str | Path) -> Path:
+    """An ``ego-36`` policy whose steering hangs on the ground scan, no goal seeking: half speed
+    ahead, turning away from the side whose ground 0.8 m out at 30 deg is higher (ego-36
+    indices 26 and 28, heights / 0.5 m). Its path is only right if the scan is."""
+    contract = PolicyContract(layout_name="ego-36")
+    names = [f.name for f in contract.layout.fields]
+    right, left = names.index("ground_0.8m_-30deg"), names.index("ground_0.8m_+30deg")
+    return write_linear_onnx(path, contract, {left: (3.0, -3.0), right: (-3.0, 3.0)}, (0.5, 0.5))

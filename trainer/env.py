@@ -61,15 +61,10 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from protocols.contract import (
-    ActionMapping,
-    ObservationLayout,
-    get_layout,
-    ground_scan_points,
-    observe,
-)
-from protocols.onboard import OnboardState
+from protocols.contract import ActionMapping, ObservationLayout, get_layout, observe
+from protocols.onboard import GroundHold, OnboardState
 from protocols.recovery import RecoverySettings, StallRecovery
+from protocols.sensors import ground_scan_points
 from protocols.state import StallClock, VehicleState, tilt_rad
 from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, Profile, get_profile
 from sim_vehicle.settings import SimSettings
@@ -322,8 +317,9 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.profile = s.profile
         self.world = CloverWorld(self.terrain, self.profile.sim_settings(s.physics),
                                  self.profile.sensors)  # fmt: skip
-        estimator = self.profile.estimator_settings()
-        self._onboard = OnboardState(estimator) if estimator is not None else None
+        self._onboard: OnboardState | None = None
+        self._ground: GroundHold | None = None
+        self._set_onboard(self.profile)
         self.dt_s = s.physics.control_period_s
         self.observation_space = gym.spaces.Box(-1.0, 1.0, (self.layout.size,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
@@ -347,11 +343,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         assert self._seen is not None and self._state is not None
         goal, next_goal = self._goals()
         ground: Sequence[float] = ()
-        if self.layout.ground_points_m:
-            # The scan is the rover's own sensor's, so it is taken from where the rover truly
-            # is, not from where the estimate puts it: exact heights, no sensor model yet.
-            points = ground_scan_points(self.layout, self._state)
-            ground = self.terrain.scan(self._state.position_m, points)
+        if self._ground is not None:
+            ground = self._ground.heights(self.world.time_s)
+        elif self.layout.ground_points_m:  # no ground sensor: the exact scan, as the truth
+            ground = self.terrain.scan(self._state.position_m, ground_scan_points(self._state))
         return observe(
             self.layout, self._seen, goal, next_goal, self.elapsed_s,
             self._seen_stall.stalled_s, ground,
@@ -363,7 +358,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         assert self._state is not None
         if self._onboard is None:
             return self._state
-        return self._onboard.update(self.world.readings(), self.world.time_s)
+        readings = self.world.readings()
+        if self._ground is not None:
+            self._ground.update(readings)
+        return self._onboard.update(readings, self.world.time_s)
 
     def _info(self) -> dict[str, Any]:
         assert self._state is not None and self._seen is not None
@@ -436,6 +434,8 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         if self._onboard is not None:
             sensor_seed = int(options.get("sensor_seed", rng.integers(2**31)))
             self._onboard.reset(yaw)
+        if self._ground is not None:
+            self._ground.reset()
         self._state = self.world.reset(float(start[0]), float(start[1]), yaw, sensor_seed)
         self._seen = self._sense()
         info = self._info()
@@ -447,8 +447,18 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         """This episode's world: ``profile``'s physics, motors and sensors, and an onboard
         estimator configured for it (its gravity: a rover knows where it drives)."""
         self.world.configure(profile.sim_settings(self.settings.physics), profile.sensors)
+        self._set_onboard(profile)
+
+    def _set_onboard(self, profile: Profile) -> None:
+        """The onboard estimator for ``profile`` (none without sensors) and, for a layout with a
+        ground scan, where it comes from: the profile's ground sensor, or (without one) the
+        exact scan."""
         estimator = profile.estimator_settings()
         self._onboard = OnboardState(estimator) if estimator is not None else None
+        sensors = profile.sensors
+        self._ground = None
+        if self.layout.ground_points_m and sensors is not None and sensors.ground is not None:
+            self._ground = GroundHold(len(self.layout.ground_points_m))
 
     def step(
         self, action: npt.NDArray[np.float32]

@@ -18,9 +18,9 @@ from protocols.contract import (
     ActionMapping,
     PolicyContract,
     get_layout,
-    ground_scan_points,
     observe,
 )
+from protocols.sensors import ground_scan_points
 from protocols.state import StallClock, VehicleState, heading_error
 
 finite = st.floats(-1e4, 1e4, allow_nan=False)
@@ -114,13 +114,13 @@ def test_the_ground_scan_is_a_fan_ahead_in_the_heading_frame() -> None:
         0.2, -0.3, math.pi / 2, (0.0,) * 4, (0.0,) * 4,
     )  # fmt: skip
     names = [f.name for f in EGO_36.fields[20:35]]
-    points = dict(zip(names, ground_scan_points(EGO_36, state), strict=True))
+    points = dict(zip(names, ground_scan_points(state), strict=True))
     assert points["ground_0.4m_+0deg"] == pytest.approx((1.0, 2.4))
     assert points["ground_1.2m_+0deg"] == pytest.approx((1.0, 3.2))
     r = 0.8 * math.sin(math.radians(60))
     assert points["ground_0.8m_-60deg"] == pytest.approx((1.0 + r, 2.4))
     assert points["ground_0.8m_+60deg"] == pytest.approx((1.0 - r, 2.4))
-    assert ground_scan_points(EGO_21, state) == []
+    assert EGO_36.ground_points_m and not EGO_21.ground_points_m
 
 
 def moving(speed_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0) -> VehicleState:

@@ -294,6 +294,7 @@ def test_a_reply_without_the_truth_is_valid_and_says_so() -> None:
 def _readings() -> list[Any]:
     from protocols.sensors import (
         EncoderReading,
+        GroundScan,
         HeadingFix,
         ImuReading,
         PositionFix,
@@ -309,6 +310,7 @@ def _readings() -> list[Any]:
         ),
         SensorReading(0.02, fix=PositionFix(-0.13, (1.0, 2.0, 0.3), 0.015)),
         SensorReading(0.03, heading=HeadingFix(-0.07, 3.1, 0.0087)),
+        SensorReading(0.04, ground=GroundScan(-0.06, tuple(0.01 * i - 1 / 3 for i in range(15)))),
     ]
 
 
@@ -331,12 +333,17 @@ def test_malformed_sensor_parts_are_dropped_and_counted_not_fatal() -> None:
         {"time_s": None, "encoders": {"time_s": 0.04, "wheel_speeds_rad_s": [1, None, 1, "x"]}},
         "not a reading",
         good[2] | {"wheel_torques_nm": [1, 2]},
+        good[3] | {"ground": {"time_s": 0.0, "heights_m": [0.0] * 14}},
+        good[3] | {"ground": {"time_s": 0.0, "heights_m": [0.0] * 14 + [None]}},
     ]
     readings, dropped = readings_from_json(bad)
-    # dropped: the short gyro, the string fix, the string reading and the short torques; the
-    # encoders keep their shape: null and "x" become NaN for the estimator to refuse
-    assert dropped == 4
-    assert len(readings) == 4
+    # dropped: the short gyro, the string fix, the string reading, the short torques and the
+    # short scan; the encoders and the scan keep their shape: null and "x" become NaN for the
+    # estimator and the ground hold to refuse
+    assert dropped == 5
+    assert len(readings) == 6
+    assert readings[4].ground is None
+    assert math.isnan(readings[5].ground.heights_m[-1])  # type: ignore[union-attr]
     assert readings[0].imu is None and readings[0].encoders is not None
     assert readings[1].fix is None
     assert math.isnan(readings[2].time_s)

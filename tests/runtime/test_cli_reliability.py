@@ -107,16 +107,12 @@ def bad_files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     onnx.save(model, str(v9))
     shape = d / "shape.onnx"
     onnx.save(p_controller_model(obs_size=29), str(shape))
-    ground = d / "ground.onnx"
-    onnx.save(p_controller_model(contract=PolicyContract(layout_name="ego-36"), obs_size=36),
-              str(ground))  # fmt: skip
     open_key = d / "open.key"
     open_key.write_text("passphrase\n")
     open_key.chmod(0o644)
     a_file = d / "file"
     a_file.write_text("")
-    return {"junk": junk, "v9": v9, "shape": shape, "ground": ground, "open_key": open_key,
-            "file": a_file}  # fmt: skip
+    return {"junk": junk, "v9": v9, "shape": shape, "open_key": open_key, "file": a_file}
 
 
 @pytest.mark.slow
@@ -128,7 +124,6 @@ def test_runtime_refuses_bad_models_keys_and_arguments(
         (["--model", str(bad_files["junk"])], "not a loadable ONNX model"),
         (["--model", str(bad_files["v9"])], "version 9 is not supported"),
         (["--model", str(bad_files["shape"])], "needs [batch, 20]"),
-        (["--model", str(bad_files["ground"])], "observes a ground scan"),
         (["--model", "/nonexistent.onnx"], "does not exist"),
         (["--model", model, "--signing-key", str(bad_files["open_key"])], "chmod 600"),
         (["--model", model, "--state-dir", str(bad_files["file"])], "--state-dir"),

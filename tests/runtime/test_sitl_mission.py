@@ -196,6 +196,53 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     assert np.abs(stack_path - replay).max() < 1e-6
 
 
+def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) -> None:
+    """An ego-36 policy that steers on nothing but the ground scan: over real UDP the scans go
+    from ppmc-sim's terrain sensor in its JSON replies to the runtime's observation, and the
+    stack's path equals the env's only if each observed scan is the env's, bit for bit."""
+    from tests.policy_fixture import write_ground_steer_onnx
+
+    model = write_ground_steer_onnx(tmp_path / "ground.onnx")
+    log = tmp_path / "path.csv"
+    with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
+        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 25_000, timeout_s=60)
+    texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
+    assert not any(t.startswith("Failsafe") for t in texts), texts
+    rows = _read_log(log)
+    driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
+    first = driving[0]
+    stack_rows = rows[first : first + len(driving)]
+    stack_path = np.array([(r["x_m"], r["y_m"]) for r in stack_rows])
+    replay = _env_trajectory(
+        model, [(8.0, 8.0)], (0.0, 0.0, 0.0), first - 1, through_pwm=True, steps=len(driving)
+    )
+    # The scan mattered: straight ahead the two sides' commands would be equal.
+    steer = max(abs(r["left_rad_s"] - r["right_rad_s"]) for r in stack_rows)
+    assert len(driving) > 150 and steer > 0.2, steer
+    assert np.abs(stack_path - replay).max() < 1e-6
+
+
+def test_without_a_ground_scan_an_ego36_policy_holds(tmp_path: Path) -> None:
+    """On paper ppmc-sim sends the exact state and no sensors, so no ground scan: the runtime
+    does not drive an ego-36 policy blind but HOLDs at once, saying why."""
+    from tests.policy_fixture import write_ground_steer_onnx
+
+    model = write_ground_steer_onnx(tmp_path / "ground.onnx")
+    with stack(model, ("--map", "1", "--sim-profile", "paper")) as (gcs, _):
+        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
+        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        text = gcs.wait("STATUSTEXT", lambda m: m.text.startswith("Failsafe"), timeout_s=30)
+        hold = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+        position = gcs.wait("LOCAL_POSITION_NED", lambda m: True)
+    assert text.text == "Failsafe: policy ground scan not finite, HOLD"
+    assert hold.custom_mode == 4
+    assert math.hypot(position.x, position.y) < 0.05
+
+
 def test_a_fix_outage_trips_the_estimate_failsafe_over_real_udp(
     p_controller_onnx: Path, tmp_path: Path
 ) -> None:

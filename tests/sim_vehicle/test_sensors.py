@@ -14,12 +14,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from protocols.sensors import SensorReading
+from protocols.sensors import SensorReading, ground_scan_points
 from protocols.state import VehicleState
 from sim_vehicle.profiles import get_profile
 from sim_vehicle.sensors import (
     EncoderSettings,
     GnssSettings,
+    GroundScanSettings,
     HeadingSettings,
     ImuSettings,
     MapFixSettings,
@@ -267,6 +268,36 @@ def test_heading_has_its_latency_noise_and_wraps() -> None:
     assert np.std(err) / 0.01 == pytest.approx(1.0, abs=0.05)  # 2000 samples; measured 1.008
 
 
+def test_a_ground_scan_has_its_rate_latency_and_noise_and_the_first_comes_at_once() -> None:
+    """The scan is of the truth where it was valid (here a ground that rises 0.1 m per metre
+    of x, read relative to the rover), 10 Hz, 0.1 s late but for the first."""
+    s = GroundScanSettings()
+
+    def ground(state: VehicleState) -> list[float]:
+        return [0.1 * (px - state.position_m[0]) for px, _ in ground_scan_points(state)]
+
+    suite = SensorSuite(SensorSuiteSettings(ground=s), seed=0, ground=ground)
+    readings = run(suite, 200.0)
+    got = [(r.time_s, r.ground) for r in readings if r.ground is not None]
+    assert len(got) == 2000  # the one valid at 200 s is in flight
+    assert got[0][0] == got[0][1].time_s == 0.0
+    assert all(g.time_s == pytest.approx(t - s.latency_s, abs=1e-9) for t, g in got[1:])
+    errors = np.array([np.subtract(g.heights_m, ground(truth(g.time_s, g.time_s))) for _, g in got])
+    assert errors.shape == (2000, 15)
+    # 30 000 draws: the std's error ~0.4 %
+    assert np.std(errors) / s.height_std_m == pytest.approx(1.0, abs=0.03)
+    assert suite.counts["ground_skipped"] == 0
+    assert SensorSuite(SensorSuiteSettings(ground=s)).sample(truth(0.0), REST_FORCE) is not None
+
+
+def test_a_ground_scan_leaves_the_other_sensors_noise_unchanged() -> None:
+    field = get_profile("field").sensors
+    assert field is not None and field.ground is not None
+    a = run(SensorSuite(field, 3), 2.0)
+    b = run(SensorSuite(replace(field, ground=None), 3), 2.0)
+    assert [replace(r, ground=None) for r in a] == b
+
+
 # -- suites -----------------------------------------------------------------------------------
 
 
@@ -442,6 +473,7 @@ def test_specific_force_matches_the_sitl_reply_at_rest_and_accelerating() -> Non
         (lambda: GnssSettings(outages_s=((5.0, 2.0),)), "outages_s"),
         (lambda: MapFixSettings(horizontal_std_m=math.nan), "horizontal_std_m"),
         (lambda: HeadingSettings(std_rad=-1.0), "std_rad"),
+        (lambda: GroundScanSettings(height_std_m=-0.01), "height_std_m"),
         (lambda: SensorSuiteSettings(noise_scale=-1.0), "noise_scale"),
         (lambda: SensorSuiteSettings(gnss=GnssSettings(), map_fix=MapFixSettings()), "map_fix"),
         (lambda: SensorSuiteSettings(imu=GnssSettings()), "imu"),  # type: ignore[arg-type]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -10,8 +11,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import trainer
-from protocols.contract import EGO_36, ground_scan_points
 from protocols.recovery import RecoverySettings
+from protocols.sensors import ground_scan_points
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.world import CloverWorld
 from trainer.env import CloverPpmcEnv, PpmcSettings, RewardWeights, leg_budgets_s
@@ -308,21 +309,35 @@ def test_on_field_the_policy_sees_the_estimate_and_info_carries_both() -> None:
     paper.close()
 
 
-def test_the_ground_scan_is_taken_where_the_rover_truly_is() -> None:
-    """On Map 3 the ego-36 scan is the terrain's, around the true pose (not the estimate's),
-    every step, so it changes as the rover drives."""
-    env = CloverPpmcEnv(map="3", layout="ego-36")
+def _scans(**settings: Any) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The ego-36 scans observed over 4 s on Map 3 (heights, m) and the exact scans of the
+    truths at each step (from the reset's on)."""
+    env = CloverPpmcEnv(map="3", layout="ego-36", **settings)
     obs, info = env.reset(seed=3)
-    scans = []
-    for _ in range(30):
-        truth = info["truth"]
-        expected = env.terrain.scan(truth.position_m, ground_scan_points(EGO_36, truth))
-        assert obs[20:35] == pytest.approx(np.clip(np.array(expected) / 0.5, -1, 1), abs=1e-6)
-        scans.append(obs[20:35])
+    scans, truths = [], [info["truth"]]
+    for _ in range(40):
+        scans.append(obs[20:35] * 0.5)
         obs, _, terminated, truncated, info = env.step(np.array([1.0, 0.8], dtype=np.float32))
+        truths.append(info["truth"])
         assert not (terminated or truncated)
     env.close()
-    assert np.abs(scans[-1] - scans[0]).max() > 0.02
+    exact = [np.array(env.terrain.scan(t.position_m, ground_scan_points(t))) for t in truths]
+    return scans, exact
+
+
+def test_the_ground_scan_is_the_ground_sensors_on_field_and_exact_on_paper() -> None:
+    """On Map 3 the ego-36 scan is of the ground around the true pose (not the estimate's):
+    on paper the exact one at each step; on field the ground sensor's, one control period
+    late (but for the first, at the start) and with its noise."""
+    scans, exact = _scans(sim_profile="paper")
+    assert max(np.abs(g - e).max() for g, e in zip(scans, exact, strict=False)) < 1e-6
+    assert np.abs(scans[-1] - scans[0]).max() > 0.02  # the ground moved under it
+    quiet, exact = _scans(perturb={"sensor_noise_scale": 0.0})
+    late = [exact[0], *exact]  # the scan observed at step k >= 1 is the one of step k - 1
+    assert max(np.abs(g - e).max() for g, e in zip(quiet, late, strict=False)) < 1e-6
+    noisy, _ = _scans()
+    errors = np.concatenate([g - e for g, e in zip(noisy, late, strict=False)])
+    assert 0.015 < np.std(errors) < 0.025 and np.abs(errors).max() < 0.1  # measured 0.0201, max 0.066
 
 
 def test_info_carries_the_stall_clocks_of_the_truth_and_of_the_estimate() -> None:
