@@ -337,7 +337,8 @@ def test_the_ground_scan_is_the_ground_sensors_on_field_and_exact_on_paper() -> 
     assert max(np.abs(g - e).max() for g, e in zip(quiet, late, strict=False)) < 1e-6
     noisy, _ = _scans()
     errors = np.concatenate([g - e for g, e in zip(noisy, late, strict=False)])
-    assert 0.015 < np.std(errors) < 0.025 and np.abs(errors).max() < 0.1  # measured 0.0201, max 0.066
+    # its 2 cm: measured 0.0201, at most 0.066
+    assert 0.015 < np.std(errors) < 0.025 and np.abs(errors).max() < 0.1
 
 
 def test_info_carries_the_stall_clocks_of_the_truth_and_of_the_estimate() -> None:
