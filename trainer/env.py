@@ -54,7 +54,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import gymnasium as gym
@@ -67,6 +67,7 @@ from protocols.recovery import RecoverySettings, StallRecovery
 from protocols.sensors import ground_scan_points
 from protocols.state import StallClock, VehicleState, tilt_rad
 from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, Profile, get_profile
+from sim_vehicle.sensors import SensorSuiteSettings
 from sim_vehicle.settings import SimSettings
 from sim_vehicle.terrain import Terrain, load_terrain, map_params
 from sim_vehicle.world import CloverWorld
@@ -316,7 +317,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         self.terrain: Terrain = load_terrain(s.map)
         self.profile = s.profile
         self.world = CloverWorld(self.terrain, self.profile.sim_settings(s.physics),
-                                 self.profile.sensors)  # fmt: skip
+                                 self._sensors(self.profile))  # fmt: skip
         self._onboard: OnboardState | None = None
         self._ground: GroundHold | None = None
         self._set_onboard(self.profile)
@@ -446,8 +447,16 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
     def _configure(self, profile: Profile) -> None:
         """This episode's world: ``profile``'s physics, motors and sensors, and an onboard
         estimator configured for it (its gravity: a rover knows where it drives)."""
-        self.world.configure(profile.sim_settings(self.settings.physics), profile.sensors)
+        self.world.configure(profile.sim_settings(self.settings.physics), self._sensors(profile))
         self._set_onboard(profile)
+
+    def _sensors(self, profile: Profile) -> SensorSuiteSettings | None:
+        """``profile``'s sensors, less the ground scan when the layout observes none (the
+        other sensors' noise does not depend on it; the scan would only cost time)."""
+        sensors = profile.sensors
+        if sensors is not None and sensors.ground is not None and not self.layout.ground_points_m:
+            return replace(sensors, ground=None)
+        return sensors
 
     def _set_onboard(self, profile: Profile) -> None:
         """The onboard estimator for ``profile`` (none without sensors) and, for a layout with a
