@@ -720,6 +720,8 @@ class Runtime:
                 counts = self.onboard.health.counts
                 summary = ", ".join(f"{k} {v}" for k, v in sorted(counts.items()))
                 print(f"ppmc-runtime: estimator: {summary or 'nothing counted'}", file=sys.stderr)
+            if self.ground is not None:
+                print(f"ppmc-runtime: ground scans refused {self.ground.refused}", file=sys.stderr)
             if self.logs is not None:
                 self.logs.close()
             self.link.close()

@@ -204,13 +204,14 @@ def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) ->
 
     model = write_ground_steer_onnx(tmp_path / "ground.onnx")
     log = tmp_path / "path.csv"
-    with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
+    with stack(model, ("--map", "1", "--log", str(log))) as (gcs, results):
         assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
         assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
         assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 25_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
     assert not any(t.startswith("Failsafe") for t in texts), texts
+    assert "ground scans refused 0" in results["runtime"][2]
     rows = _read_log(log)
     driving = [i for i, r in enumerate(rows) if (r["left_rad_s"], r["right_rad_s"]) != (0, 0)]
     first = driving[0]
