@@ -236,7 +236,9 @@ def test_without_a_ground_scan_an_ego36_policy_holds(tmp_path: Path) -> None:
         assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
         assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
         assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
-        text = gcs.wait("STATUSTEXT", lambda m: m.text.startswith("Failsafe"), timeout_s=30)
+        # the failsafe fires on the first driving period: maybe before the command's ACK
+        said = [m for m in gcs.seen if m.get_type() == "STATUSTEXT" and "Failsafe" in m.text]
+        text = said[0] if said else gcs.wait("STATUSTEXT", lambda m: "Failsafe" in m.text)
         hold = gcs.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
         position = gcs.wait("LOCAL_POSITION_NED", lambda m: True)
     assert text.text == "Failsafe: policy ground scan not finite, HOLD"
