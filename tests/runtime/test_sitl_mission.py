@@ -31,11 +31,16 @@ def _read_log(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def _fly(gcs, waypoints, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
+def _start(gcs, waypoints) -> None:  # type: ignore[no-untyped-def]
+    """Upload the mission, arm and switch to AUTO, each accepted."""
     assert gcs.upload(waypoints) == mavlink2.MAV_RESULT_ACCEPTED
     assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
     auto = RoverMode.AUTO  # ArduPilot's number, as MAVProxy sends it
     assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, auto) == mavlink2.MAV_RESULT_ACCEPTED
+
+
+def _fly(gcs, waypoints, timeout_s: float = 60.0):  # type: ignore[no-untyped-def]
+    _start(gcs, waypoints)
     return gcs.wait(
         "MISSION_CURRENT", lambda m: m.mission_state == mavlink2.MISSION_STATE_COMPLETE, timeout_s
     )
@@ -175,9 +180,7 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     model = write_stall_escape_onnx(tmp_path / "stall.onnx", settings)
     log = tmp_path / "path.csv"
     with stack(model, ("--map", "1", "--log", str(log))) as (gcs, _):
-        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        _start(gcs, [(8.0, 8.0)])
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 40_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
     acted = [t for t in texts if t.startswith(("Stalled: recovery maneuver", "No progress:"))]
@@ -205,9 +208,7 @@ def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) ->
     model = write_ground_steer_onnx(tmp_path / "ground.onnx")
     log = tmp_path / "path.csv"
     with stack(model, ("--map", "1", "--log", str(log))) as (gcs, results):
-        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        _start(gcs, [(8.0, 8.0)])
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 25_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
     assert not any(t.startswith("Failsafe") for t in texts), texts
@@ -233,9 +234,7 @@ def test_without_a_ground_scan_an_ego36_policy_holds(tmp_path: Path) -> None:
 
     model = write_ground_steer_onnx(tmp_path / "ground.onnx")
     with stack(model, ("--map", "1", "--sim-profile", "paper")) as (gcs, _):
-        assert gcs.upload([(8.0, 8.0)]) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        _start(gcs, [(8.0, 8.0)])
         # the failsafe fires on the first driving period: maybe before the command's ACK
         said = [m for m in gcs.seen if m.get_type() == "STATUSTEXT" and "Failsafe" in m.text]
         text = said[0] if said else gcs.wait("STATUSTEXT", lambda m: "Failsafe" in m.text)
@@ -255,9 +254,7 @@ def test_a_fix_outage_trips_the_estimate_failsafe_over_real_udp(
     sim_args = ("--map", "1", "--perturb", "fix_outage_s=4,1000")
     with stack(p_controller_onnx, sim_args, ("--estimator", "max_fix_gap_s=2")) as (gcs, res):
         gcs.wait("GPS_RAW_INT", lambda m: m.fix_type == mavlink2.GPS_FIX_TYPE_RTK_FIXED)
-        assert gcs.upload([(8.0, 0.0)]) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink2.MAV_RESULT_ACCEPTED
-        assert gcs.command(mavlink2.MAV_CMD_DO_SET_MODE, 1, 10) == mavlink2.MAV_RESULT_ACCEPTED
+        _start(gcs, [(8.0, 0.0)])
         text = gcs.wait(
             "STATUSTEXT", lambda m: m.text.startswith("Failsafe: estimate"), timeout_s=60
         )
