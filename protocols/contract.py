@@ -54,9 +54,14 @@ class ObservationLayout:
     fields: tuple[ObsField, ...]
     raw: Builder = field(repr=False, compare=False)
     summary: str = ""
-    # Where the layout's ground scan is sampled (the heading frame's x forward, y left, m;
-    # protocols.sensors.GROUND_SCAN_POINTS_M); the builder gets one height per point. Empty: none.
-    ground_points_m: tuple[Vec2, ...] = ()
+    # Whether the layout observes the ground scan (protocols.sensors.GroundScan): its builder
+    # then gets one height per point of GROUND_SCAN_POINTS_M.
+    ground_scan: bool = False
+
+    @property
+    def ground_size(self) -> int:
+        """How many ground-scan heights the layout takes: the scan's points, or 0."""
+        return len(GROUND_SCAN_POINTS_M) if self.ground_scan else 0
 
     @property
     def size(self) -> int:
@@ -268,7 +273,7 @@ EGO_36 = ObservationLayout(
         "ground end on slopes near the most the wheels' friction climbs, which the ego-21 "
         "policy cannot see coming."
     ),
-    ground_points_m=GROUND_SCAN_POINTS_M,
+    ground_scan=True,
 )
 
 LAYOUTS: dict[str, ObservationLayout] = {
@@ -298,13 +303,14 @@ def observe(
     ``next_goal_xy_m`` is the waypoint after ``goal_xy_m``; on the last leg pass the final
     waypoint for both. ``stalled_s`` is the caller's :class:`StallClock` (layouts without it
     ignore it). ``ground_m`` is the ground scan (``protocols.sensors.GroundScan``), one height
-    per point of ``layout.ground_points_m`` (ValueError otherwise; none for a layout without a
-    scan). Non-finite inputs give non-finite outputs on purpose, so a broken sensor
-    is caught by the caller's check instead of being clipped into a plausible number.
+    per point of ``GROUND_SCAN_POINTS_M`` for a layout that observes it, none otherwise
+    (``layout.ground_size``; ValueError for another length). Non-finite inputs give non-finite
+    outputs on purpose, so a broken sensor is caught by the caller's check instead of being
+    clipped into a plausible number.
     """
-    if len(ground_m) != len(layout.ground_points_m):
+    if len(ground_m) != layout.ground_size:
         raise ValueError(
-            f"layout {layout.name!r} takes a ground scan of {len(layout.ground_points_m)} "
+            f"layout {layout.name!r} takes a ground scan of {layout.ground_size} "
             f"heights, got {len(ground_m)}"
         )
     raw = np.asarray(

@@ -69,7 +69,7 @@ class OnboardState:
 
 class GroundHold:
     """The newest ground scan of the readings (``SensorReading.ground``), for a policy that
-    observes one (``ObservationLayout.ground_points_m``).
+    observes one (``ObservationLayout.ground_scan``).
 
     :meth:`heights` gives the held scan while it is at most ``max_age_s`` old at ``now``, and
     NaN heights otherwise (none yet, or the sensor stopped), so the observation is not finite

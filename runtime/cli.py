@@ -293,7 +293,7 @@ class Runtime:
         self.recovery = StallRecovery(recovery) if recovery else None
         # The newest ground scan, for a layout that observes one (NaN while none is fresh: the
         # observation's check then holds the rover).
-        points = len(self.layout.ground_points_m)
+        points = self.layout.ground_size
         self.ground = GroundHold(points) if points else None
         self._state_time_s: float | None = None
         self._startup_notes = self._restore()

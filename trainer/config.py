@@ -74,9 +74,9 @@ class TrainConfig:
     policy started from ONNX has a fresh critic, whose first advantages are noise that would
     otherwise push a good policy around."""
     stall_reflex: StallReflex | None = None
-    """Fit a stall reflex into an ``ego-21`` policy's weights (``trainer.reflex``; a mapping of
-    :class:`StallReflex` fields in YAML): before training, into ``init_from``'s weights, or at
-    ``at_steps`` into the run's own."""
+    """Fit a stall reflex into the weights of a policy whose layout has the stall clock (ego-21,
+    ego-36; ``trainer.reflex``; a mapping of :class:`StallReflex` fields in YAML): before
+    training, into ``init_from``'s weights, or at ``at_steps`` into the run's own."""
     desaturate_steps: int = 0
     """Fine-tuning: fit the actor for this many steps (on states its deterministic policy visits)
     so that its means lie inside the action bounds, acting as before; done after

@@ -346,7 +346,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         ground: Sequence[float] = ()
         if self._ground is not None:
             ground = self._ground.heights(self.world.time_s)
-        elif self.layout.ground_points_m:  # no ground sensor: the exact scan, as the truth
+        elif self.layout.ground_scan:  # no ground sensor: the exact scan, as the truth
             ground = self.terrain.scan(self._state.position_m, ground_scan_points(self._state))
         return observe(
             self.layout, self._seen, goal, next_goal, self.elapsed_s,
@@ -454,7 +454,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         """``profile``'s sensors, less the ground scan when the layout observes none (the
         other sensors' noise does not depend on it; the scan would only cost time)."""
         sensors = profile.sensors
-        if sensors is not None and sensors.ground is not None and not self.layout.ground_points_m:
+        if sensors is not None and sensors.ground is not None and not self.layout.ground_scan:
             return replace(sensors, ground=None)
         return sensors
 
@@ -464,10 +464,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         exact scan."""
         estimator = profile.estimator_settings()
         self._onboard = OnboardState(estimator) if estimator is not None else None
-        sensors = profile.sensors
+        sensors = self._sensors(profile)  # a ground sensor only for a layout that observes it
         self._ground = None
-        if self.layout.ground_points_m and sensors is not None and sensors.ground is not None:
-            self._ground = GroundHold(len(self.layout.ground_points_m))
+        if sensors is not None and sensors.ground is not None:
+            self._ground = GroundHold(self.layout.ground_size)
 
     def step(
         self, action: npt.NDArray[np.float32]

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from protocols.contract import get_layout
+from trainer.reflex import has_stall_clock
 
 
 def _mean(policy: Any, obs: Any) -> Any:
@@ -33,16 +33,15 @@ def desaturate_actor(
     seed: int = 0,
 ) -> dict[str, float]:
     """Fit ``policy``'s actor (an SB3 ActorCriticPolicy) so its means on ``observations``
-    [n, size] equal their clipped values; the critic and the std stay as they are. With an
-    ``ego-21`` layout, copies of the observations with the stall clock anywhere in its range
-    keep the stall reflex too. Returns the share of means beyond +-1.1 before and after
-    (``saturated_before``, ``saturated_after``) and the mean and largest change of the clipped
-    action (``change_mean``, ``change_max``)."""
+    [n, size] equal their clipped values; the critic and the std stay as they are. With a layout
+    whose last input is the stall clock (ego-21, ego-36), copies of the observations with the
+    clock anywhere in its range keep the stall reflex too. Returns the share of means beyond
+    +-1.1 before and after (``saturated_before``, ``saturated_after``) and the mean and largest
+    change of the clipped action (``change_mean``, ``change_max``)."""
     import torch
 
     obs = torch.as_tensor(observations, dtype=torch.float32)
-    layout = get_layout(layout_name)
-    if layout.fields[-1].name == "stalled_time":
+    if has_stall_clock(layout_name):
         rng = torch.Generator().manual_seed(seed)
         clocked = obs.clone()
         clocked[:, -1] = torch.rand(len(obs), generator=rng)

@@ -52,7 +52,7 @@ def rover(x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> VehicleState:
 @given(states, goal, goal, st.floats(0, 1e4))
 def test_every_layout_lies_strictly_inside_unit_interval(s, g, n, t) -> None:
     for layout in LAYOUTS.values():
-        obs = observe(layout, s, g, n, t, t, [-t] * len(layout.ground_points_m))
+        obs = observe(layout, s, g, n, t, t, [-t] * layout.ground_size)
         assert obs.dtype == np.float32 and obs.shape == (layout.size,)
         assert np.all(np.abs(obs) < 1.0)
 
@@ -120,7 +120,7 @@ def test_the_ground_scan_is_a_fan_ahead_in_the_heading_frame() -> None:
     r = 0.8 * math.sin(math.radians(60))
     assert points["ground_0.8m_-60deg"] == pytest.approx((1.0 + r, 2.4))
     assert points["ground_0.8m_+60deg"] == pytest.approx((1.0 - r, 2.4))
-    assert EGO_36.ground_points_m and not EGO_21.ground_points_m
+    assert (EGO_36.ground_size, EGO_21.ground_size) == (15, 0)
 
 
 def moving(speed_m_s: float = 0.0, yaw_rate_rad_s: float = 0.0) -> VehicleState:
