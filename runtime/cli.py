@@ -651,12 +651,12 @@ class Runtime:
         if restarted:  # the simulator restarted: the rover is back at its start pose
             first = min((r.time_s for r in frame.readings if math.isfinite(r.time_s)), default=0.0)
             self.onboard.reset(self.settings.start_yaw_rad, min(first, frame.time_s))
-        if not frame.readings:
+        if all(r.imu is None and r.encoders is None for r in frame.readings):
             self._no_source += 1
             self._report_no_source.update(
                 self._no_source,
-                "vehicle: {} frames without sensor readings (ppmc-sim --sim-profile paper has "
-                "none: use --state-source truth)",
+                "vehicle: {} frames without IMU or encoder readings (ppmc-sim --sim-profile "
+                "paper has none: use --state-source truth)",
             )
         return self.onboard.update(frame.readings, frame.time_s)
 

@@ -26,7 +26,9 @@ goes out only with ``--send-truth``: ArduPilot's position, velocity and attitude
 SITL needs: it makes its GPS and compass from them), the wheel speeds and torques, and
 ``ppmc_state``, the exact ``protocols.state.VehicleState`` in ENU (NED <-> ENU round trips lose
 the last bits of the yaw and the body velocity). The ``paper`` profile has no sensors and
-always sends the exact state. ArduPilot ignores the extra keys.
+always sends the exact state, with the exact ground scan around it in ``ppmc_sensors`` (for a
+policy that observes the ground ahead, as the env gives it there). ArduPilot ignores the extra
+keys.
 
 The ground-truth log (``--log``) is CSV with one row per stepped frame, the state after the step:
 ``time_s,x_m,y_m,z_m,yaw_rad,left_rad_s,right_rad_s`` (ENU; the wheel commands applied during the
@@ -48,7 +50,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from protocols.geo import enu_to_ned, enu_yaw_to_ned_heading
-from protocols.sensors import ImuReading, SensorReading
+from protocols.sensors import GroundScan, ImuReading, SensorReading
 from protocols.sitl_json import (
     EXACT_STATE_KEY,
     SENSORS_KEY,
@@ -240,9 +242,14 @@ class SimServer:
         self._previous, self._state = self._state, self.world.state()
         self.frames += 1
         self._log_row(self._state, command)
-        readings = self.world.readings() if self.settings.profile.sensors is not None else None
+        if self.settings.profile.sensors is not None:
+            readings = self.world.readings()
+        else:  # no sensors: the truth, and the exact ground scan with it
+            t = self._state.time_s
+            scan = GroundScan(t, tuple(self.world.exact_ground_scan(self._state)))
+            readings = [SensorReading(t, ground=scan)]
         self._held_imu = next(
-            (r.imu for r in reversed(readings or ()) if r.imu is not None), self._held_imu
+            (r.imu for r in reversed(readings) if r.imu is not None), self._held_imu
         )
         self._last_reply = state_reply(
             self._state,

@@ -32,6 +32,8 @@ The consumer of each:
   ``SensorSuiteSettings.noise_scale``.
 - ``fix_outage_s``: :class:`~sim_vehicle.sensors.SensorSuite`, ``START,END``: the position fix's
   ``outages_s`` (GNSS or map fix), no fix valid in [START, END) s.
+- ``ground_outage_s``: :class:`~sim_vehicle.sensors.SensorSuite`, ``START,END``: the terrain
+  sensor's ``outages_s``, no ground scan of [START, END) s.
 
 The five world keys are recorded in ``Profile.perturbations`` (and, for gravity, in
 ``gravity_m_s2``); :meth:`Profile.sim_settings` folds them and the motors into the world's
@@ -73,13 +75,16 @@ class _Key:
     allowed: str  # what the one-line error says is allowed
 
 
+_WINDOW = _Key("window", "START,END in seconds with 0 <= START < END (e.g. 20,40)")
+
 PERTURBATION_KEYS: Mapping[str, _Key] = MappingProxyType(
     {
         "com_offset_m": _Key(
             "offset", f"X,Y in metres, each within +-{_COM_LIMIT_M} (e.g. 0.02,-0.01)"
         ),
-        "fix_outage_s": _Key("window", "START,END in seconds with 0 <= START < END (e.g. 20,40)"),
+        "fix_outage_s": _WINDOW,
         "gravity_m_s2": _Key("positive", "a number > 0 in m/s^2 (e.g. 1.62)"),
+        "ground_outage_s": _WINDOW,
         "latency_s": _Key("non_negative", "a number >= 0 in seconds (e.g. 0.1)"),
         "mass_scale": _Key("positive", "a factor > 0 (e.g. 1.2)"),
         "motor_lag_s": _Key("non_negative", "a time constant >= 0 in seconds (e.g. 0.05)"),
@@ -246,6 +251,13 @@ class Profile:
                 elif sensors.map_fix is not None:
                     outage = replace(sensors.map_fix, outages_s=(value,))
                     sensors = replace(sensors, map_fix=outage)
+            elif key == "ground_outage_s":
+                assert isinstance(value, tuple)
+                if sensors is None or sensors.ground is None:
+                    raise ValueError(
+                        f"perturbation {key}: profile {self.name} has no ground sensor to lose"
+                    )
+                sensors = replace(sensors, ground=replace(sensors.ground, outages_s=(value,)))
             # wheel_friction, mass_scale, com_offset_m, motor_strength: recorded for the world
         merged = {**self.perturbations, **checked}
         return replace(

@@ -38,8 +38,9 @@ it from two successive states, as ``ppmc-sim``'s JSON reply does.
 - *Heading*: the true yaw + white noise, wrapped, at its rate and latency.
 - Torques pass through exact with each encoder sample (the motor driver reports both).
 - *Ground scan*: the terrain's exact heights at the scan's points around the true pose
-  (``SensorSuite(ground=...)``), each + white noise, at its rate and latency; the first one,
-  of the rover at rest at the start, arrives at once (it has been scanning before).
+  (``SensorSuite(ground=...)``), each + white noise, at its rate and latency, none for
+  instants inside an outage window; the first one, of the rover at rest at the start, arrives
+  at once (it has been scanning before).
 
 The reading has one fix slot and one heading slot; when calls are slower than a sensor, several
 of its measurements can arrive at once, and the newest is delivered (the others are counted as
@@ -274,9 +275,12 @@ class GroundScanSettings:
     height_std_m: float = 0.02  # stereo depth of the RealSense D4xx class is good to ~2 % of
     # range, 1-2.5 cm at 0.4-1.2 m, before the map averages frames (legged robots' training
     # draws +-0.1 m uniform, for a coarser map under a walking robot's feet)
+    outages_s: tuple[tuple[float, float], ...] = ()  # windows [start_s, end_s) with no scan:
+    # cameras blinded by the sun low ahead, or dust
 
     def __post_init__(self) -> None:
         _check_all("ground", self, non_negative=("latency_s", "height_std_m"))
+        _check_outages("ground", self.outages_s)
 
 
 @dataclass(frozen=True)
@@ -601,9 +605,11 @@ class _GroundModel:
         self._std = s.height_std_m * noise_scale
         self._delayed = _Delayed()
         self._first = True
+        self.outage = 0
 
     def counts(self) -> dict[str, int]:
         return {
+            "ground_outage": self.outage,
             "ground_skipped": self._schedule.skipped,
             "ground_superseded": self._delayed.superseded,
         }
@@ -611,13 +617,16 @@ class _GroundModel:
     def sample(self, truth: VehicleState) -> GroundScan | None:
         t = truth.time_s
         if self._schedule.due(t):
-            exact = self._ground(truth)
-            noise = self._rng.standard_normal(len(exact)).tolist()
-            heights = tuple(h + n * self._std for h, n in zip(exact, noise, strict=True))
+            noise = self._rng.standard_normal(len(GROUND_SCAN_POINTS_M)).tolist()
             # A rover at rest has scanned its ground before it starts: the first scan is there
             latency_s = 0.0 if self._first else self._s.latency_s
             self._first = False
-            self._delayed.push(t + latency_s, GroundScan(t, heights))
+            if any(a <= t < b for a, b in self._s.outages_s):
+                self.outage += 1
+            else:
+                exact = self._ground(truth)
+                heights = tuple(h + n * self._std for h, n in zip(exact, noise, strict=True))
+                self._delayed.push(t + latency_s, GroundScan(t, heights))
         scan = self._delayed.pop(t)
         assert scan is None or isinstance(scan, GroundScan)
         return scan

@@ -88,7 +88,7 @@ class CloverWorld:
         )
         self._com = s.com_offset_m if any(s.com_offset_m) else None
         self._sensors = (
-            SensorSuite(sensors, ground=self._exact_ground) if sensors is not None else None
+            SensorSuite(sensors, ground=self.exact_ground_scan) if sensors is not None else None
         )
         self._sample_steps = 0
         if self._sensors is not None:
@@ -281,7 +281,7 @@ class CloverWorld:
         if reading is not None:
             self._readings.append(reading)
 
-    def _exact_ground(self, state: VehicleState) -> list[float]:
+    def exact_ground_scan(self, state: VehicleState) -> list[float]:
         """The terrain's exact ground scan around ``state`` (the ground sensor's truth)."""
         return self.terrain.scan(state.position_m, ground_scan_points(state))
 

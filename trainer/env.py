@@ -64,7 +64,6 @@ import numpy.typing as npt
 from protocols.contract import ActionMapping, ObservationLayout, get_layout, observe
 from protocols.onboard import GroundHold, OnboardState
 from protocols.recovery import RecoverySettings, StallRecovery
-from protocols.sensors import ground_scan_points
 from protocols.state import StallClock, VehicleState, tilt_rad
 from sim_vehicle.profiles import DEFAULT_PROFILE, PerturbationValue, Profile, get_profile
 from sim_vehicle.sensors import SensorSuiteSettings
@@ -347,7 +346,7 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
         if self._ground is not None:
             ground = self._ground.heights(self.world.time_s)
         elif self.layout.ground_scan:  # no ground sensor: the exact scan, as the truth
-            ground = self.terrain.scan(self._state.position_m, ground_scan_points(self._state))
+            ground = self.world.exact_ground_scan(self._state)
         return observe(
             self.layout, self._seen, goal, next_goal, self.elapsed_s,
             self._seen_stall.stalled_s, ground,

@@ -84,6 +84,7 @@ def _env_trajectory(
     idle_steps: int,
     through_pwm: bool,
     steps: int | None = None,
+    profile: str = "field",
 ) -> np.ndarray:
     """(x, y) after each policy step of the in-process env, optionally replaying what the wire
     does: ``idle_steps`` neutral steps before the mission, actions quantized to 1 us PWM and
@@ -98,7 +99,11 @@ def _env_trajectory(
     contract = PolicyContract.from_metadata(session.get_modelmeta().custom_metadata_map)
     fails_off = {"stuck_time_s": 0.0, "max_turn_rad": 1e9} if steps is not None else {}
     env = CloverPpmcEnv(
-        map="1", layout=contract.layout_name, recovery=contract.recovery, **fails_off
+        map="1",
+        layout=contract.layout_name,
+        recovery=contract.recovery,
+        sim_profile=profile,
+        **fails_off,
     )
     try:
         obs, _ = env.reset(
@@ -199,15 +204,18 @@ def test_the_runtime_keeps_the_stall_clock_as_the_env_does(
     assert np.abs(stack_path - replay).max() < 1e-6
 
 
-def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) -> None:
+@pytest.mark.parametrize("profile", ["field", "paper"])
+def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path, profile: str) -> None:
     """An ego-36 policy that steers on nothing but the ground scan: over real UDP the scans go
-    from ppmc-sim's terrain sensor in its JSON replies to the runtime's observation, and the
-    stack's path equals the env's only if each observed scan is the env's, bit for bit."""
+    from ppmc-sim's terrain sensor (on paper, the exact scan beside the exact state) in its JSON
+    replies to the runtime's observation, and the stack's path equals the env's only if each
+    observed scan is the env's, bit for bit."""
     from tests.policy_fixture import write_ground_steer_onnx
 
     model = write_ground_steer_onnx(tmp_path / "ground.onnx")
     log = tmp_path / "path.csv"
-    with stack(model, ("--map", "1", "--log", str(log))) as (gcs, results):
+    sim_args = ("--map", "1", "--log", str(log), "--sim-profile", profile)
+    with stack(model, sim_args) as (gcs, results):
         _start(gcs, [(8.0, 8.0)])
         gcs.wait("GLOBAL_POSITION_INT", lambda m: m.time_boot_ms > 25_000, timeout_s=60)
     texts = [m.text for m in gcs.seen if m.get_type() == "STATUSTEXT"]
@@ -219,7 +227,13 @@ def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) ->
     stack_rows = rows[first : first + len(driving)]
     stack_path = np.array([(r["x_m"], r["y_m"]) for r in stack_rows])
     replay = _env_trajectory(
-        model, [(8.0, 8.0)], (0.0, 0.0, 0.0), first - 1, through_pwm=True, steps=len(driving)
+        model,
+        [(8.0, 8.0)],
+        (0.0, 0.0, 0.0),
+        first - 1,
+        through_pwm=True,
+        steps=len(driving),
+        profile=profile,
     )
     # The scan mattered: straight ahead the two sides' commands would be equal.
     steer = max(abs(r["left_rad_s"] - r["right_rad_s"]) for r in stack_rows)
@@ -228,12 +242,13 @@ def test_the_runtime_observes_the_ground_scan_as_the_env_does(tmp_path: Path) ->
 
 
 def test_without_a_ground_scan_an_ego36_policy_holds(tmp_path: Path) -> None:
-    """On paper ppmc-sim sends the exact state and no sensors, so no ground scan: the runtime
-    does not drive an ego-36 policy blind but HOLDs at once, saying why."""
+    """With the terrain sensor out from the start (``--perturb ground_outage_s``) no scan comes:
+    the runtime does not drive an ego-36 policy blind but HOLDs at once, saying why."""
     from tests.policy_fixture import write_ground_steer_onnx
 
     model = write_ground_steer_onnx(tmp_path / "ground.onnx")
-    with stack(model, ("--map", "1", "--sim-profile", "paper")) as (gcs, _):
+    sim_args = ("--map", "1", "--perturb", "ground_outage_s=0,1000")
+    with stack(model, sim_args) as (gcs, _):
         _start(gcs, [(8.0, 8.0)])
         # the failsafe fires on the first driving period: maybe before the command's ACK
         said = [m for m in gcs.seen if m.get_type() == "STATUSTEXT" and "Failsafe" in m.text]
@@ -243,6 +258,17 @@ def test_without_a_ground_scan_an_ego36_policy_holds(tmp_path: Path) -> None:
     assert text.text == "Failsafe: policy ground scan not finite, HOLD"
     assert hold.custom_mode == 4
     assert math.hypot(position.x, position.y) < 0.05
+
+
+def test_a_runtime_on_its_sensors_against_paper_says_they_are_missing(
+    p_controller_onnx: Path,
+) -> None:
+    """paper sends the exact state and a ground scan, none of the IMU and encoder readings the
+    estimator needs: a runtime told to use its sensors says so (the scan does not count)."""
+    sim_args = ("--map", "1", "--sim-profile", "paper")
+    with stack(p_controller_onnx, sim_args, ("--state-source", "sensors")) as (gcs, results):
+        gcs.wait("SYS_STATUS", lambda m: True)
+    assert "frames without IMU or encoder readings" in results["runtime"][2]
 
 
 def test_a_fix_outage_trips_the_estimate_failsafe_over_real_udp(

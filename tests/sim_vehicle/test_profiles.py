@@ -104,13 +104,16 @@ def test_apply_changes_motor_and_sensor_settings_and_records_every_key() -> None
         "wheel_friction": 0.4, "mass_scale": 1.2, "com_offset_m": "0.02,-0.01",
         "motor_strength": 0.8, "motor_lag_s": 0.2, "latency_s": 0.05,
         "sensor_noise_scale": 2, "gravity_m_s2": 3.7, "fix_outage_s": "20,40",
+        "ground_outage_s": "5,6",
     }.items()]  # fmt: skip
     perturbed = field.apply(parse_perturbations(items))
-    assert set(perturbed.perturbations) == set(PERTURBATION_KEYS)  # all nine recorded
+    assert set(perturbed.perturbations) == set(PERTURBATION_KEYS)  # all ten recorded
     assert perturbed.motors == MotorSettings(latency_s=0.05, time_constant_s=0.2)
     assert perturbed.sensors is not None and perturbed.sensors.noise_scale == 2.0
     assert perturbed.sensors.gnss is not None
     assert perturbed.sensors.gnss.outages_s == ((20.0, 40.0),)
+    assert perturbed.sensors.ground is not None
+    assert perturbed.sensors.ground.outages_s == ((5.0, 6.0),)
     assert perturbed.gravity_m_s2 == 3.7
     assert field.perturbations == {} and field.motors.time_constant_s == 0.05  # untouched
     sim = perturbed.sim_settings()
@@ -136,9 +139,9 @@ def test_apply_sets_values_so_applying_twice_is_applying_the_update() -> None:
     assert field.apply(a).apply(b).sensors.noise_scale == 3.0  # type: ignore[union-attr]
 
 
-@pytest.mark.parametrize("key", ["sensor_noise_scale", "fix_outage_s"])
+@pytest.mark.parametrize("key", ["sensor_noise_scale", "fix_outage_s", "ground_outage_s"])
 def test_sensor_perturbations_of_the_exact_state_are_refused(key: str) -> None:
-    value = (1.0, 2.0) if key == "fix_outage_s" else 2.0
+    value = (1.0, 2.0) if key.endswith("outage_s") else 2.0
     with pytest.raises(ValueError, match=f"perturbation {key}: profile paper"):
         get_profile("paper").apply({key: value})
 

@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from protocols.sensors import SensorReading, ground_scan_points
+from protocols.sensors import GroundScan, SensorReading, ground_scan_points
 from protocols.state import VehicleState
 from sim_vehicle.profiles import get_profile
 from sim_vehicle.sensors import (
@@ -288,6 +288,25 @@ def test_a_ground_scan_has_its_rate_latency_and_noise_and_the_first_comes_at_onc
     assert np.std(errors) / s.height_std_m == pytest.approx(1.0, abs=0.03)
     assert suite.counts["ground_skipped"] == 0
     assert SensorSuite(SensorSuiteSettings(ground=s)).sample(truth(0.0), REST_FORCE) is not None
+
+
+def test_no_ground_scan_comes_of_an_outage_and_the_others_keep_their_noise() -> None:
+    """An outage from the start holds back the first scan too; after it the scans are those of
+    the same seed without the outage, bit for bit (the noise is drawn all the same)."""
+    s = GroundScanSettings()
+
+    def scans(settings: GroundScanSettings) -> tuple[dict[float, GroundScan], SensorSuite]:
+        suite = SensorSuite(SensorSuiteSettings(ground=settings), seed=5)
+        got = {g.time_s: g for r in run(suite, 5.0) if (g := r.ground) is not None}
+        return got, suite
+
+    nominal, _ = scans(s)
+    lost, suite = scans(replace(s, outages_s=((0.0, 2.0),)))
+    assert min(lost) == pytest.approx(2.0)
+    assert lost == {t: g for t, g in nominal.items() if t >= min(lost)}
+    assert suite.counts["ground_outage"] == 20
+    with pytest.raises(ValueError, match="ground outages_s window"):
+        GroundScanSettings(outages_s=((3.0, 1.0),))
 
 
 def test_a_ground_scan_leaves_the_other_sensors_noise_unchanged() -> None:

@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 
 from protocols.geo import zyx_rotation
-from protocols.sitl_json import ServoPacket, StateReply
+from protocols.sensors import GroundScan, SensorReading, ground_scan_points
+from protocols.sitl_json import ServoPacket, StateReply, readings_from_json
 from runtime.vehicle_link import state_from_ned, state_from_reply
 from sim_vehicle.stack import REPO, Gcs, start_sim, stop
 from sim_vehicle.stack import child_env as _env
+from sim_vehicle.terrain import load_terrain
 
 
 class Client:
@@ -91,8 +93,6 @@ def _frames(port: int, n: int) -> list[bytes]:
 
 
 def test_without_send_truth_a_reply_carries_the_sensors_and_no_exact_state() -> None:
-    from protocols.sitl_json import readings_from_json
-
     runs = {}
     for seed in ("7", "7", "8"):
         proc, port = start_sim("--map", "1", "--sensor-seed", seed)
@@ -113,6 +113,25 @@ def test_without_send_truth_a_reply_carries_the_sensors_and_no_exact_state() -> 
     assert 28 <= len(fixes) <= 30 and all(f.std_m == 0.015 for f in fixes)
     # The noise is the seed's: the same seed gives the same bytes, another seed other bytes.
     assert runs["7"][0] == runs["7"][1] and runs["7"][0] != runs["8"][0]
+
+
+def test_paper_sends_the_exact_ground_scan_beside_the_exact_state() -> None:
+    """paper has no sensors: a reply's one reading is the exact ground scan at the exact state
+    (what the env observes there), for a policy that observes the ground ahead."""
+    proc, port = start_sim("--map", "3", "--sim-profile", "paper", "--start-x", "2")
+    try:
+        replies = _frames(port, 5)
+    finally:
+        assert stop(proc)[0] == 0
+    terrain = load_terrain("3")
+    for raw in replies:
+        exact = state_from_reply(StateReply.decode(raw))
+        (reading,), dropped = readings_from_json(json.loads(raw)["ppmc_sensors"])
+        scan = GroundScan(
+            exact.time_s, tuple(terrain.scan(exact.position_m, ground_scan_points(exact)))
+        )
+        assert dropped == 0 and reading == SensorReading(exact.time_s, ground=scan)
+        assert max(map(abs, scan.heights_m)) > 0.01  # Map 3 is not flat there
 
 
 def test_frame_rates_round_to_whole_physics_steps(sim: tuple[Client, Path, list[str]]) -> None:
