@@ -1,7 +1,7 @@
 """Does the onboard estimate see a stuck rover stop, and stay stopped? Per estimator variant.
 
     python -m benchmarks.stuck_on_estimate [--seeds 5] [--rims 0.04 0.084 0.15 0.2]
-                                           [--stuck-trigger-s 0]
+                                           [--stuck-trigger-s 0] [--stuck-window-s 0]
 
 (as a module, from the repository root: it builds its streams with the test's helpers)
 
@@ -103,8 +103,17 @@ def main() -> None:
         help="the stall recovery's trigger on the observed stall clock (RecoverySettings."
         "stuck_trigger_s; 0, the default: off, as the shipped policy's recovery)",
     )
+    parser.add_argument(
+        "--stuck-window-s",
+        type=float,
+        default=0.0,
+        help="with --stuck-trigger-s, also less than 2 cm of travel over this window "
+        "(RecoverySettings.stuck_window_s; 0, the default: the stall clock alone)",
+    )
     args = parser.parse_args()
-    recovery = RecoverySettings(stuck_trigger_s=args.stuck_trigger_s)
+    recovery = RecoverySettings(
+        stuck_trigger_s=args.stuck_trigger_s, stuck_window_s=args.stuck_window_s
+    )
     print(f"seeds 0-{args.seeds - 1}, rim speeds {args.rims} m/s; mean (max) over them")
     for name, settings in VARIANTS.items():
         rows = [

@@ -25,6 +25,10 @@ Two more options, off by default, close gaps between this trigger and the stuck 
 rad/s) but fast enough to pass as motion here (> 0.03 rad/s) is met before it fails; and
 ``mirror_stalled_s`` starts the maneuver again mirrored when it stalls itself: a rover stuck
 reversing up a slope does not get out by backing up further, but does by driving forward.
+``stuck_window_s`` makes that speed trigger also wait for the displacement test over a window
+shorter than ``window_s``: on an estimate whose speed swings in a slow pivot, the clock alone
+starts maneuvers the policy did not need, while the position over half a second still tells a
+rover pinned since then.
 How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
 docs/experiments/from-scratch.md.
 
@@ -72,6 +76,9 @@ class RecoverySettings:
     progress_drive_s: float = 4.0
     # A second stall trigger: the stuck criterion's own stall (StallClock) this long; 0: off.
     stuck_trigger_s: float = 0.0
+    # With it, also less than min_travel_m and min_turn_rad over this window (<= window_s);
+    # 0: the stall clock alone.
+    stuck_window_s: float = 0.0
     # A maneuver that has itself stalled this long starts again mirrored (every wheel command
     # negated: forward out of a slope it cannot back up); 0: off.
     mirror_stalled_s: float = 0.0
@@ -88,10 +95,17 @@ class RecoverySettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
-        for name in ("progress_window_s", "stuck_trigger_s", "mirror_stalled_s"):
+        for name in ("progress_window_s", "stuck_trigger_s", "stuck_window_s", "mirror_stalled_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"recovery {name} must be >= 0 (0: off), got {value!r}")
+        if self.stuck_window_s and not self.stuck_trigger_s:
+            raise ValueError("recovery stuck_window_s needs stuck_trigger_s (> 0) to act on")
+        if self.stuck_window_s > self.window_s:
+            raise ValueError(
+                f"recovery stuck_window_s must be <= window_s ({self.window_s!r}), "
+                f"got {self.stuck_window_s!r}"
+            )
         if not 0 < self.command_fraction <= 1:
             raise ValueError(
                 f"recovery command_fraction must be in (0, 1], got {self.command_fraction!r}"
@@ -222,16 +236,12 @@ class StallRecovery:
 
         out = self._maneuver_action(now)
         if out is None:
-            t0, x0, y0, yaw0 = self._poses[0]
-            full = now - t0 >= s.window_s - _EPS_S
-            still = (
-                full
-                and math.hypot(x - x0, y - y0) < s.min_travel_m
-                and abs(math.remainder(state.yaw_rad - yaw0, math.tau)) < s.min_turn_rad
-            )
             driven = fraction >= s.command_fraction
-            self.still_s = self.still_s + dt_s if still and driven else 0.0
+            still = driven and self._still_over(state, s.window_s)
+            self.still_s = self.still_s + dt_s if still else 0.0
             stuck = bool(s.stuck_trigger_s) and stalled_s >= s.stuck_trigger_s - _EPS_S
+            if stuck and s.stuck_window_s:
+                stuck = self._still_over(state, s.stuck_window_s)
             if stuck or self.still_s >= s.trigger_s - _EPS_S:
                 self.still_s = 0.0
                 self._stall.reset()
@@ -244,6 +254,19 @@ class StallRecovery:
         result = out if out is not None else (float(action[0]), float(action[1]))
         self._last_command = result
         return result
+
+    def _still_over(self, state: VehicleState, window_s: float) -> bool:
+        """Whether since ``window_s`` ago (the newest pose at least that old; False before
+        there is one) the rover moved less than ``min_travel_m`` and turned less than
+        ``min_turn_rad``."""
+        s, (x, y, _) = self.settings, state.position_m
+        for t0, x0, y0, yaw0 in reversed(self._poses):
+            if t0 <= state.time_s - window_s + _EPS_S:
+                return (
+                    math.hypot(x - x0, y - y0) < s.min_travel_m
+                    and abs(math.remainder(state.yaw_rad - yaw0, math.tau)) < s.min_turn_rad
+                )
+        return False
 
     def _drive_action(
         self, state: VehicleState, goal: tuple[float, float] | None

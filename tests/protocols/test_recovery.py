@@ -80,6 +80,26 @@ def test_the_stuck_trigger_catches_a_slow_pivot_the_stuck_criterion_would_fail()
     assert out[:10] == [POLICY] * 10 and out[10] == BACK  # driven since step 0's command
 
 
+def test_the_stuck_window_lets_the_speed_trigger_act_only_on_a_rover_that_stays_put() -> None:
+    # StallClock reads the state's speed (0 here) alone: a pivot at 0.1 rad/s is a stall to it
+    pivot = [(0.0, 0.01 * i) for i in range(30)]
+    clock_alone = StallRecovery(RecoverySettings(stuck_trigger_s=1.0))
+    assert drive(clock_alone, pivot)[10] == BACK
+    both = RecoverySettings(stuck_trigger_s=1.0, stuck_window_s=0.5)
+    assert BACK not in drive(StallRecovery(both), pivot)  # 0.05 rad in 0.5 s: it turns
+    # pinned after 0.5 s of that pivot: 0.5 s later the short window reads still, while the
+    # 1 s window of the displacement trigger still holds the pivot's start
+    pinned = pivot[:5] + [pivot[4]] * 25
+    out = drive(StallRecovery(both), pinned)
+    assert out[:10] == [POLICY] * 10 and out[10] == BACK
+    for bad, message in (
+        ({"stuck_window_s": 0.5}, "needs stuck_trigger_s"),
+        ({"stuck_trigger_s": 1.0, "stuck_window_s": 2.0}, "must be <= window_s"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            RecoverySettings(**bad)  # type: ignore[arg-type]
+
+
 def test_a_maneuver_that_stalls_itself_starts_again_mirrored_where_asked() -> None:
     still = [(0.0, 0.0)] * 30
     assert drive(StallRecovery(), still)[14:24] == [BACK] * 10
@@ -129,6 +149,7 @@ def test_progress_or_a_new_goal_keeps_the_watch_quiet_and_it_is_off_by_default()
     [
         ("progress_window_s", -1.0),
         ("stuck_trigger_s", -0.5),
+        ("stuck_window_s", -0.5),
         ("mirror_stalled_s", math.inf),
         ("min_progress_m", 0.0),
         ("progress_drive_s", math.inf),
@@ -152,6 +173,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         maneuvers=(((-0.5, -1.0, 2.0),),),
         progress_window_s=15.0,
         stuck_trigger_s=1.0,
+        stuck_window_s=0.5,
         mirror_stalled_s=0.5,
     )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
