@@ -26,9 +26,9 @@ rad/s) but fast enough to pass as motion here (> 0.03 rad/s) is met before it fa
 ``mirror_stalled_s`` starts the maneuver again mirrored when it stalls itself: a rover stuck
 reversing up a slope does not get out by backing up further, but does by driving forward.
 ``stuck_window_s`` makes that speed trigger also wait for the displacement test over a window
-shorter than ``window_s``: on an estimate whose speed swings in a slow pivot, the clock alone
-starts maneuvers the policy did not need, while the position over half a second still tells a
-rover pinned since then.
+shorter than ``window_s``: the clock alone also starts on a pivot or creep the policy may
+finish by itself (slower than StallClock's thresholds, but still moving), while the position
+over half a second tells a rover pinned since then nearly as soon.
 How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
 docs/experiments/from-scratch.md.
 
