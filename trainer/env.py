@@ -19,6 +19,7 @@ Reward: eq. 2 of the paper, weights configurable, each term in ``info["reward_te
 | Tr      | turning: |yaw rate| (rad/s)                             | -1/18          |
 | reach   | 1 on the step a waypoint is reached (not in the paper)  | 0              |
 | fail    | -1 on the step a fail criterion ends the episode (not in the paper) | 0  |
+| steep   | -(slope under the rover - ``steep_slope``), when positive (not in the paper) | 0 |
 
 What the policy sees. The world is a profile (``sim_profile``, ``perturb``:
 ``sim_vehicle.profiles``): on ``field`` and ``lunar`` the world runs the motor model and samples
@@ -101,6 +102,7 @@ class RewardWeights:
     turn: float = 1.0 / 18.0
     reach: float = 0.0
     fail: float = 0.0
+    steep: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -143,6 +145,9 @@ class PpmcSettings:
     # The rover judges arrival on its estimate; the truth may then lie this far outside the
     # reach box (a localization error) before the episode counts as a missed goal.
     goal_tolerance_m: float = 0.25
+    # The reward's ``steep`` term counts the ground's slope (``Terrain.slope``, rise per metre)
+    # under the rover beyond this: a wheel of friction mu climbs a slope of at most mu.
+    steep_slope: float = 0.4
     # The stall recovery (protocols.recovery) between the policy and the wheels; None: none.
     # A policy exported from this run carries it in its contract.
     recovery: RecoverySettings | None = None
@@ -189,6 +194,7 @@ class PpmcSettings:
             "start_jitter_m",
             "stuck_time_s",
             "goal_tolerance_m",
+            "steep_slope",
         ):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -502,7 +508,10 @@ class CloverPpmcEnv(gym.Env[npt.NDArray[np.float32], npt.NDArray[np.float32]]):
             "turn": -w.turn * turn,
             "reach": 0.0,
             "fail": 0.0,
+            "steep": 0.0,
         }
+        if w.steep and self.terrain.contains(x, y):
+            terms["steep"] = -w.steep * max(0.0, self.terrain.slope(x, y) - s.steep_slope)
         self._net_turn_rad += (state.yaw_rad - prev.yaw_rad + math.pi) % (2 * math.pi) - math.pi
 
         # Reaching is the rover's own judgement, on what it knows (the runtime's executor);

@@ -221,6 +221,21 @@ def test_stuck_fails_with_the_fail_penalty() -> None:
     env.close()
 
 
+def test_the_steep_term_counts_the_slope_under_the_rover_beyond_steep_slope() -> None:
+    env = CloverPpmcEnv(map="random:868", reward={"steep": 20.0}, steep_slope=0.4)
+    rises = []
+    for start in ((4.8, 2.85), (4.6, 2.7)):  # slopes 0.59 and 0.26 (Terrain.slope)
+        env.reset(seed=0, options={"waypoints": [(0.0, 0.0)], "start_xy_m": start})
+        *_, info = env.step(STOP)
+        x, y, _ = info["position_m"]
+        rises.append(env.terrain.slope(x, y) - 0.4)
+        assert info["reward_terms"]["steep"] == pytest.approx(-20.0 * max(0.0, rises[-1]))
+    assert rises[0] > 0.05 and rises[1] < 0  # the rover settles where it was put down
+    env.close()
+    with pytest.raises(ValueError, match="steep_slope"):
+        PpmcSettings(steep_slope=-0.1)
+
+
 def test_a_config_names_the_stall_recovery_and_it_survives_the_run_folder() -> None:
     settings = PpmcSettings.from_kwargs(recovery={"trigger_s": 1.0})
     assert settings.recovery == RecoverySettings(trigger_s=1.0)
