@@ -10,4 +10,3 @@ base: ground_scan_one_run.yaml
 env:
   reward:
     steep: 20.0
-  steep_slope: 0.4
