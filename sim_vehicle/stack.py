@@ -18,6 +18,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from functools import cache
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +36,17 @@ REPO = Path(__file__).resolve().parents[1]
 GCS_SYSTEM_ID, GCS_COMPONENT_ID = 255, 190
 
 
+@cache
+def _state_homes() -> tempfile.TemporaryDirectory[str]:
+    """The folder of this process's children's state folders, removed when it exits."""
+    return tempfile.TemporaryDirectory(prefix="ppmc-state-")
+
+
 def child_env() -> dict[str, str]:
     """The children's environment. Each call gets a fresh empty XDG_STATE_HOME, so a runtime
-    never restores a mission or key that another run left in ~/.local/state/ppmc."""
-    state_home = tempfile.mkdtemp(prefix="ppmc-state-")
+    never restores a mission or key that another run left in ~/.local/state/ppmc; all of them
+    lie in one temporary folder that goes when this process does."""
+    state_home = tempfile.mkdtemp(dir=_state_homes().name)
     env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1", XDG_STATE_HOME=state_home)
     env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
     return env
