@@ -29,6 +29,15 @@ reversing up a slope does not get out by backing up further, but does by driving
 shorter than ``window_s``: the clock alone also starts on a pivot or creep the policy may
 finish by itself (slower than StallClock's thresholds, but still moving), while the position
 over half a second tells a rover pinned since then nearly as soon.
+
+``pivot_trigger_s`` (off by default) catches a pivot that does not turn. With the two sides
+commanded in opposite directions a skid-steer rover's encoders say nothing of its ground speed
+(their mean reads a few cm/s while it stands), so on an estimate neither the stall clock nor
+the displacement test sees it pinned, and the stuck criterion fails it after 2 s; the gyro's
+yaw rate, which is what a pivot is for, reads true. So the maneuver also starts when the sides
+have been commanded that way for this long while the rover turned slower than StallClock's
+``STALL_YAW_RATE_RAD_S``.
+
 How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
 docs/experiments/from-scratch.md.
 
@@ -46,7 +55,7 @@ from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from protocols.state import StallClock, VehicleState
+from protocols.state import STALL_YAW_RATE_RAD_S, StallClock, VehicleState
 
 Step = tuple[float, float, float]
 """One leg of the maneuver: (left action, right action, duration in s)."""
@@ -82,6 +91,9 @@ class RecoverySettings:
     # A maneuver that has itself stalled this long starts again mirrored (every wheel command
     # negated: forward out of a slope it cannot back up); 0: off.
     mirror_stalled_s: float = 0.0
+    # A third stall trigger: the sides commanded in opposite directions (a pivot) this long
+    # while the yaw rate stays under StallClock's; 0: off.
+    pivot_trigger_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -95,7 +107,13 @@ class RecoverySettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"recovery {name} must be > 0, got {value!r}")
-        for name in ("progress_window_s", "stuck_trigger_s", "stuck_window_s", "mirror_stalled_s"):
+        for name in (
+            "progress_window_s",
+            "stuck_trigger_s",
+            "stuck_window_s",
+            "mirror_stalled_s",
+            "pivot_trigger_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"recovery {name} must be >= 0 (0: off), got {value!r}")
@@ -181,7 +199,8 @@ class StallRecovery:
     """One per vehicle (or env). Call :meth:`act` once per control step with the state the
     policy's observation was made from and the goal it was given; :meth:`reset` when a new
     mission or episode starts. ``started`` counts the stall maneuvers, ``drives`` the progress
-    watch's drives toward the goal, ``mirrors`` the maneuvers started again mirrored."""
+    watch's drives toward the goal, ``mirrors`` the maneuvers started again mirrored,
+    ``pivots`` those started while the pivot trigger held."""
 
     def __init__(self, settings: RecoverySettings | None = None) -> None:
         self.settings = settings or RecoverySettings()
@@ -201,9 +220,11 @@ class StallRecovery:
         self._goal: tuple[float, float] | None = None
         self._drive_until_s: float | None = None
         self.still_s = 0.0
+        self.pivot_s = 0.0
         self.started = 0
         self.drives = 0
         self.mirrors = 0
+        self.pivots = 0
 
     @property
     def active(self) -> bool:
@@ -242,8 +263,17 @@ class StallRecovery:
             stuck = bool(s.stuck_trigger_s) and stalled_s >= s.stuck_trigger_s - _EPS_S
             if stuck and s.stuck_window_s:
                 stuck = self._still_over(state, s.stuck_window_s)
-            if stuck or self.still_s >= s.trigger_s - _EPS_S:
-                self.still_s = 0.0
+            left, right = self._last_command
+            pinned_pivot = (
+                driven
+                and left * right < 0
+                and abs(state.angular_velocity_body_rad_s[2]) < STALL_YAW_RATE_RAD_S
+            )
+            self.pivot_s = self.pivot_s + dt_s if pinned_pivot else 0.0
+            pivot = bool(s.pivot_trigger_s) and self.pivot_s >= s.pivot_trigger_s - _EPS_S
+            if stuck or pivot or self.still_s >= s.trigger_s - _EPS_S:
+                self.pivots += pivot
+                self.still_s = self.pivot_s = 0.0
                 self._stall.reset()
                 self.started += 1
                 self._maneuver_start_s = now

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
@@ -100,6 +101,29 @@ def test_the_stuck_window_lets_the_speed_trigger_act_only_on_a_rover_that_stays_
             RecoverySettings(**bad)  # type: ignore[arg-type]
 
 
+def test_the_pivot_trigger_catches_a_pivot_that_does_not_turn_whatever_the_speed_reads() -> None:
+    # The encoders' mean of a pivot (-1, 0.5) reads 5 cm/s backing up, and so does an estimate
+    # of a rover that stands: a stall to neither other trigger.
+    def pivot(
+        recovery: StallRecovery, i: int, yaw_rate_rad_s: float, action: tuple[float, float]
+    ) -> tuple[float, float]:
+        state = at(0.1 * i, -0.005 * i, speed_m_s=-0.05)
+        state = replace(state, angular_velocity_body_rad_s=(0.0, 0.0, yaw_rate_rad_s))
+        return recovery.act(state, action)
+
+    for settings in (RecoverySettings(), RecoverySettings(pivot_trigger_s=1.0)):
+        recovery = StallRecovery(settings)
+        out = [pivot(recovery, i, 0.0, (-1.0, 0.5)) for i in range(30)]
+        assert (BACK in out) == bool(settings.pivot_trigger_s)
+    # driven as a pivot since step 0's command: at step 10 it has lasted 1 s
+    assert out[:10] == [(-1.0, 0.5)] * 10 and out[10] == BACK
+    assert (recovery.started, recovery.pivots) == (1, 1)
+    # turning at StallClock's rate or faster, or not a pivot, or not driven: the policy's own
+    for yaw_rate, action in ((-0.08, (-1.0, 0.5)), (0.0, (1.0, 0.5)), (0.0, (-0.15, 0.1))):
+        recovery = StallRecovery(RecoverySettings(pivot_trigger_s=1.0))
+        assert [pivot(recovery, i, yaw_rate, action) for i in range(30)] == [action] * 30
+
+
 def test_a_maneuver_that_stalls_itself_starts_again_mirrored_where_asked() -> None:
     still = [(0.0, 0.0)] * 30
     assert drive(StallRecovery(), still)[14:24] == [BACK] * 10
@@ -151,6 +175,7 @@ def test_progress_or_a_new_goal_keeps_the_watch_quiet_and_it_is_off_by_default()
         ("stuck_trigger_s", -0.5),
         ("stuck_window_s", -0.5),
         ("mirror_stalled_s", math.inf),
+        ("pivot_trigger_s", -1.0),
         ("min_progress_m", 0.0),
         ("progress_drive_s", math.inf),
         ("window_s", 0.0),
@@ -175,6 +200,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         stuck_trigger_s=1.0,
         stuck_window_s=0.5,
         mirror_stalled_s=0.5,
+        pivot_trigger_s=1.0,
     )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
