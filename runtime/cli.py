@@ -672,11 +672,12 @@ class Runtime:
         if self.recovery is None:
             return command
         r = self.recovery
-        started, drives, mirrors = r.started, r.drives, r.mirrors
+        started, drives, mirrors, pivots = r.started, r.drives, r.mirrors, r.pivots
         left, right = r.act(state, (float(action[0]), float(action[1])), goal_xy_m)
         texts = []
         if r.started > started:
-            texts.append(f"Stalled: recovery maneuver {r.started}")
+            why = " (pivot not turning)" if r.pivots > pivots else ""
+            texts.append(f"Stalled: recovery maneuver {r.started}{why}")
         if r.drives > drives:
             texts.append(f"No progress: driving toward the waypoint ({r.drives})")
         if r.mirrors > mirrors:
