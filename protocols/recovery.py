@@ -38,6 +38,12 @@ yaw rate, which is what a pivot is for, reads true. So the maneuver also starts 
 have been commanded that way for this long while the rover turned slower than StallClock's
 ``STALL_YAW_RATE_RAD_S``.
 
+``turn_toward_goal`` (off by default) turns the maneuver's pivots (legs whose sides are commanded
+in opposite directions) toward the goal's side, mirroring them where the goal is to the right:
+a policy that stalls turning toward its goal with the inner side nearly stopped (a rigid chassis
+that cannot skid) backs up and then, with a fixed counter-clockwise pivot, is turned further
+from the goal, drives back to the same spot and stalls again.
+
 How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
 docs/experiments/from-scratch.md.
 
@@ -94,6 +100,9 @@ class RecoverySettings:
     # A third stall trigger: the sides commanded in opposite directions (a pivot) this long
     # while the yaw rate stays under StallClock's; 0: off.
     pivot_trigger_s: float = 0.0
+    # Whether the maneuvers' pivots turn toward the goal's side (as given where it is to the
+    # left or unknown) rather than as given.
+    turn_toward_goal: bool = False
 
     def __post_init__(self) -> None:
         for name in (
@@ -123,6 +132,10 @@ class RecoverySettings:
             raise ValueError(
                 f"recovery stuck_window_s must be <= window_s ({self.window_s!r}), "
                 f"got {self.stuck_window_s!r}"
+            )
+        if not isinstance(self.turn_toward_goal, bool):
+            raise ValueError(
+                f"recovery turn_toward_goal must be true or false, got {self.turn_toward_goal!r}"
             )
         if not 0 < self.command_fraction <= 1:
             raise ValueError(
@@ -158,7 +171,7 @@ class RecoverySettings:
                     tuple(tuple(float(v) for v in step) for step in maneuver)
                     for maneuver in kwargs["maneuvers"]
                 )
-            for name in known - {"maneuvers"}:
+            for name in known - {"maneuvers", "turn_toward_goal"}:
                 if name in kwargs:
                     kwargs[name] = float(kwargs[name])
         except (TypeError, ValueError):
@@ -180,6 +193,14 @@ class RecoverySettings:
         except json.JSONDecodeError as exc:
             raise ValueError(f"recovery metadata is not JSON: {exc}") from None
         return cls.from_dict(d)
+
+
+def _goal_to_the_right(state: VehicleState, goal: tuple[float, float] | None) -> bool:
+    if goal is None:
+        return False
+    x, y, _ = state.position_m
+    bearing = math.atan2(goal[1] - y, goal[0] - x)
+    return math.remainder(bearing - state.yaw_rad, math.tau) < 0
 
 
 def heading_error_action(err_rad: float, turn_in_place_rad: float = 0.6) -> tuple[float, float]:
@@ -216,6 +237,7 @@ class StallRecovery:
         self._last_time_s: float | None = None
         self._maneuver_start_s: float | None = None
         self._mirrored = False
+        self._goal_right = False
         self._stall.reset()
         self._goal: tuple[float, float] | None = None
         self._drive_until_s: float | None = None
@@ -278,6 +300,7 @@ class StallRecovery:
                 self.started += 1
                 self._maneuver_start_s = now
                 self._mirrored = False
+                self._goal_right = s.turn_toward_goal and _goal_to_the_right(state, goal_xy_m)
                 out = self._maneuver_action(now)
         if out is None:
             out = drive
@@ -337,6 +360,8 @@ class StallRecovery:
         maneuvers = self.settings.maneuvers
         for left, right, duration_s in maneuvers[(self.started - 1) % len(maneuvers)]:
             if elapsed < duration_s - _EPS_S:
+                if self._goal_right and left * right < 0:
+                    left, right = right, left
                 return (-left, -right) if self._mirrored else (left, right)
             elapsed -= duration_s
         self._maneuver_start_s = None

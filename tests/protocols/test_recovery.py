@@ -124,6 +124,21 @@ def test_the_pivot_trigger_catches_a_pivot_that_does_not_turn_whatever_the_speed
         assert [pivot(recovery, i, yaw_rate, action) for i in range(30)] == [action] * 30
 
 
+def test_turn_toward_goal_pivots_toward_the_goal_side_where_asked() -> None:
+    # Pinned facing +x: the maneuver starts at step 14 (as above); its pivot at step 24.
+    for turn_toward_goal, goal, spin in (
+        (False, (5.0, -5.0), SPIN),
+        (True, (5.0, -5.0), (1.0, -1.0)),  # to the right: clockwise
+        (True, (-5.0, 1.0), SPIN),  # behind, to the left: as given
+        (True, None, SPIN),
+    ):
+        recovery = StallRecovery(RecoverySettings(turn_toward_goal=turn_toward_goal))
+        out = [recovery.act(at(0.1 * i), POLICY, goal) for i in range(30)]
+        assert out[14:29] == [BACK] * 10 + [spin] * 5, (turn_toward_goal, goal)
+    with pytest.raises(ValueError, match="true or false"):
+        RecoverySettings.from_dict({"turn_toward_goal": "yes"})
+
+
 def test_a_maneuver_that_stalls_itself_starts_again_mirrored_where_asked() -> None:
     still = [(0.0, 0.0)] * 30
     assert drive(StallRecovery(), still)[14:24] == [BACK] * 10
@@ -201,6 +216,7 @@ def test_it_travels_in_the_contract_metadata_and_bad_metadata_is_refused() -> No
         stuck_window_s=0.5,
         mirror_stalled_s=0.5,
         pivot_trigger_s=1.0,
+        turn_toward_goal=True,
     )
     contract = PolicyContract(layout_name="ego-21", recovery=custom)
     meta = contract.to_metadata()
