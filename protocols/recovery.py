@@ -44,8 +44,8 @@ a policy that stalls turning toward its goal with the inner side nearly stopped 
 that cannot skid) backs up and then, with a fixed counter-clockwise pivot, is turned further
 from the goal, drives back to the same spot and stalls again.
 
-How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md and
-docs/experiments/from-scratch.md.
+How each setting was chosen, and on which trials: docs/experiments/shipped-policy.md,
+docs/experiments/from-scratch.md and docs/experiments/robust-policy.md.
 
 The recovery is part of the policy's contract (``ppmc.recovery`` in the ONNX metadata), so the
 trainer's env, the evaluation and the onboard runtime all run this same code. It is sans-IO:
