@@ -2,7 +2,8 @@
 # the stall recovery's pivot trigger and turn toward the goal in the run's own recovery, so the
 # recovery it trains with is the one it is exported with. Added to the finished
 # ground_scan_steep run, the two options scored 243 of the 252 held-out trials against 234
-# (docs/experiments/robust-policy.md, "A pivot that does not turn"). The runs differ only there.
+# (docs/experiments/robust-policy.md, "A pivot that does not turn"); this run scored 245.
+# The runs differ only there.
 # `ppmc-train --config configs/experiments/ground_scan_steep_pivot.yaml --out runs/ground_scan_steep_pivot`
 base: ground_scan_steep.yaml
 env:
