@@ -195,12 +195,15 @@ class RecoverySettings:
         return cls.from_dict(d)
 
 
-def _goal_to_the_right(state: VehicleState, goal: tuple[float, float] | None) -> bool:
-    if goal is None:
-        return False
+def _heading_error(state: VehicleState, goal: tuple[float, float]) -> float:
+    """The goal's bearing off the nose, rad in [-pi, pi]: positive to the left."""
     x, y, _ = state.position_m
-    bearing = math.atan2(goal[1] - y, goal[0] - x)
-    return math.remainder(bearing - state.yaw_rad, math.tau) < 0
+    return math.remainder(math.atan2(goal[1] - y, goal[0] - x) - state.yaw_rad, math.tau)
+
+
+def _is_pivot(left: float, right: float) -> bool:
+    """Whether a command drives the two sides in opposite directions: a turn in place."""
+    return left * right < 0
 
 
 def heading_error_action(err_rad: float, turn_in_place_rad: float = 0.6) -> tuple[float, float]:
@@ -285,14 +288,14 @@ class StallRecovery:
             stuck = bool(s.stuck_trigger_s) and stalled_s >= s.stuck_trigger_s - _EPS_S
             if stuck and s.stuck_window_s:
                 stuck = self._still_over(state, s.stuck_window_s)
-            left, right = self._last_command
             pinned_pivot = (
-                driven
-                and left * right < 0
+                s.pivot_trigger_s
+                and driven
+                and _is_pivot(*self._last_command)
                 and abs(state.angular_velocity_body_rad_s[2]) < STALL_YAW_RATE_RAD_S
             )
             self.pivot_s = self.pivot_s + dt_s if pinned_pivot else 0.0
-            pivot = bool(s.pivot_trigger_s) and self.pivot_s >= s.pivot_trigger_s - _EPS_S
+            pivot = bool(pinned_pivot) and self.pivot_s >= s.pivot_trigger_s - _EPS_S
             if stuck or pivot or self.still_s >= s.trigger_s - _EPS_S:
                 self.pivots += pivot
                 self.still_s = self.pivot_s = 0.0
@@ -300,7 +303,11 @@ class StallRecovery:
                 self.started += 1
                 self._maneuver_start_s = now
                 self._mirrored = False
-                self._goal_right = s.turn_toward_goal and _goal_to_the_right(state, goal_xy_m)
+                self._goal_right = (
+                    s.turn_toward_goal
+                    and goal_xy_m is not None
+                    and _heading_error(state, goal_xy_m) < 0
+                )
                 out = self._maneuver_action(now)
         if out is None:
             out = drive
@@ -350,8 +357,7 @@ class StallRecovery:
             self.drives += 1
             self._drive_until_s = now + s.progress_drive_s
             self._progress.clear()
-        err = math.remainder(math.atan2(goal[1] - y, goal[0] - x) - state.yaw_rad, math.tau)
-        return heading_error_action(err)
+        return heading_error_action(_heading_error(state, goal))
 
     def _maneuver_action(self, now: float) -> tuple[float, float] | None:
         if self._maneuver_start_s is None:
@@ -360,7 +366,7 @@ class StallRecovery:
         maneuvers = self.settings.maneuvers
         for left, right, duration_s in maneuvers[(self.started - 1) % len(maneuvers)]:
             if elapsed < duration_s - _EPS_S:
-                if self._goal_right and left * right < 0:
+                if self._goal_right and _is_pivot(left, right):
                     left, right = right, left
                 return (-left, -right) if self._mirrored else (left, right)
             elapsed -= duration_s
