@@ -9,26 +9,38 @@ import pytest
 
 from protocols.recovery import RecoverySettings
 from runtime.policy import Policy
+from trainer.config import TrainConfig
 from trainer.env import CloverPpmcEnv, PpmcSettings
 from trainer.evaluation.protocol import run_trial
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
+CONFIGS = MODELS.with_name("configs")
 
 
-def test_shipped_policy_is_a_small_contract_checked_onnx_model() -> None:
+def test_shipped_policy_is_a_small_contract_checked_onnx_model_of_its_recipe() -> None:
+    """The shipped policy is what ``configs/clover_ppmc.yaml`` trains: its layout and the stall
+    recovery it trains with are the ones in the model's contract; the policies shipped before
+    it are kept beside it."""
     path = MODELS / "clover_ppmc.onnx"
     assert path.stat().st_size < 1_000_000
     onnx.checker.check_model(onnx.load(str(path)))
     policy = Policy(path)
-    assert policy.contract.layout_name == "ego-21"
+    recipe = TrainConfig.load(CONFIGS / "clover_ppmc.yaml")
+    assert recipe.init_from is None  # one run from random weights
+    assert policy.contract.layout_name == recipe.env.layout == "ego-36"
     assert policy.contract.robot == "CLOVER"
-    assert policy.contract.recovery == RecoverySettings()  # run by whoever flies it
-    before = Policy(MODELS / "clover_ppmc_ego20.onnx")  # the policy shipped before, kept
-    assert before.contract.layout_name == "ego-20"
+    assert policy.contract.recovery == recipe.env.recovery  # run by whoever flies it
+    assert policy.contract.recovery.pivot_trigger_s > 0 and policy.contract.recovery.turn_toward_goal
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
-    assert meta["ppmc.algo"] == "ppo" and meta["ppmc.training_run"]
-    card = (MODELS / "clover_ppmc.md").read_text()
-    assert "ppmc-train --config configs/" in card and "ppmc-eval" in card
+    assert meta["ppmc.algo"] == recipe.algo == "ppo" and meta["ppmc.training_run"]
+    paper = Policy(MODELS / "clover_ppmc_paper.onnx")  # shipped before, for the paper profile
+    assert paper.contract.layout_name == "ego-21"
+    assert paper.contract.recovery == RecoverySettings()
+    before = Policy(MODELS / "clover_ppmc_ego20.onnx")  # shipped before that
+    assert before.contract.layout_name == "ego-20"
+    for card in ("clover_ppmc.md", "clover_ppmc_paper.md"):
+        text = (MODELS / card).read_text()
+        assert "ppmc-train --config configs/" in text and "ppmc-eval" in text
 
 
 @pytest.mark.slow

@@ -1,4 +1,5 @@
-"""What the trainer tests share: the ego-20 policy shipped before, and a fresh SB3 policy."""
+"""What the trainer tests share: the ego-20 and ego-21 policies shipped before, and a fresh SB3
+policy."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 EGO20_MODEL = Path(__file__).resolve().parents[2] / "models" / "clover_ppmc_ego20.onnx"
-SHIPPED_MODEL = EGO20_MODEL.with_name("clover_ppmc.onnx")
+PAPER_MODEL = EGO20_MODEL.with_name("clover_ppmc_paper.onnx")
 
 
 def fresh_policy(layout: str, net_arch: tuple[int, ...] = (80,) * 5) -> Any:

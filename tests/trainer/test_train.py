@@ -8,14 +8,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.trainer.helpers import EGO20_MODEL, SHIPPED_MODEL, fresh_policy
+from tests.trainer.helpers import EGO20_MODEL, PAPER_MODEL, fresh_policy
 from trainer.config import TrainConfig
 from trainer.train import checkpoint_wall_times
 
 pytestmark = pytest.mark.slow
 
 
-@pytest.mark.parametrize(("model", "layout"), [(EGO20_MODEL, "ego-21"), (SHIPPED_MODEL, "ego-36")])
+@pytest.mark.parametrize(("model", "layout"), [(EGO20_MODEL, "ego-21"), (PAPER_MODEL, "ego-36")])
 def test_an_onnx_actor_starts_a_run_with_a_wider_layout_acting_as_before(
     model: Path, layout: str
 ) -> None:
