@@ -29,8 +29,9 @@ def test_shipped_policy_is_a_small_contract_checked_onnx_model_of_its_recipe() -
     assert recipe.init_from is None  # one run from random weights
     assert policy.contract.layout_name == recipe.env.layout == "ego-36"
     assert policy.contract.robot == "CLOVER"
-    assert policy.contract.recovery == recipe.env.recovery  # run by whoever flies it
-    assert policy.contract.recovery.pivot_trigger_s > 0 and policy.contract.recovery.turn_toward_goal
+    recovery = policy.contract.recovery  # run by whoever flies it
+    assert recovery == recipe.env.recovery
+    assert recovery.pivot_trigger_s > 0 and recovery.turn_toward_goal
     meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
     assert meta["ppmc.algo"] == recipe.algo == "ppo" and meta["ppmc.training_run"]
     paper = Policy(MODELS / "clover_ppmc_paper.onnx")  # shipped before, for the paper profile
