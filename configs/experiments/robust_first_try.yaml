@@ -1,9 +1,10 @@
-# Tried, superseded by robust_randomized.yaml: from_scratch.yaml on the `field` profile (the policy
-# observes the onboard estimate made from simulated sensors; the motors lag), with the world
+# Tried, superseded by robust_randomized.yaml: from_scratch.yaml on the `field` profile (the
+# policy observes the onboard estimate made from simulated sensors; the motors lag), with the world
 # drawn per episode over the robustness suite's quantities (configs/suites/robustness.yaml).
 # `ppmc-train --config configs/experiments/robust_first_try.yaml --out runs/clover_ppmc`
 # Trained once (as configs/clover_ppmc.yaml, now robust_randomized.yaml, at revision 97d49cb),
-# not shipped: behind the policy shipped then on the held-out maps (docs/experiments/robust-policy.md).
+# not shipped: behind the policy shipped then on the held-out maps
+# (docs/experiments/robust-policy.md).
 base: ../from_scratch.yaml
 env:
   sim_profile: field
