@@ -289,13 +289,13 @@ class StallRecovery:
             if stuck and s.stuck_window_s:
                 stuck = self._still_over(state, s.stuck_window_s)
             pinned_pivot = (
-                s.pivot_trigger_s
+                bool(s.pivot_trigger_s)
                 and driven
                 and _is_pivot(*self._last_command)
                 and abs(state.angular_velocity_body_rad_s[2]) < STALL_YAW_RATE_RAD_S
             )
             self.pivot_s = self.pivot_s + dt_s if pinned_pivot else 0.0
-            pivot = bool(pinned_pivot) and self.pivot_s >= s.pivot_trigger_s - _EPS_S
+            pivot = pinned_pivot and self.pivot_s >= s.pivot_trigger_s - _EPS_S
             if stuck or pivot or self.still_s >= s.trigger_s - _EPS_S:
                 self.pivots += pivot
                 self.still_s = self.pivot_s = 0.0
