@@ -1,0 +1,11 @@
+# The shipped recipe (ground_scan_steep_pivot.yaml) with the stall recovery's default maneuver,
+# back up 1 s then pivot 0.5 s (protocols/recovery.py), in training and in the export, instead
+# of the 2.5 s / 1 s one it inherits from from_scratch.yaml, which was picked on failed trials of
+# the paper's test (docs/experiments/from-scratch.md, "Seventh try"). The two runs differ only
+# in the maneuver; which one ships is decided on held-out trials (robust-policy.md, "The
+# maneuver, chosen on held-out trials").
+# `ppmc-train --config configs/experiments/ground_scan_steep_pivot_default_maneuver.yaml --out runs/gssp_default_maneuver`
+base: ground_scan_steep_pivot.yaml
+env:
+  recovery:
+    maneuvers: [[[-1.0, -1.0, 1.0], [-1.0, 1.0, 0.5]]]
