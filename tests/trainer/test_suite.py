@@ -27,7 +27,9 @@ def test_the_shipped_robustness_suite_holds_the_cells_it_promises() -> None:
     assert cells["friction_0.3"]["perturb"] == {"wheel_friction": 0.3}
     assert cells["lunar"]["profile"] == "lunar"
     assert cells["lunar_gravity"] == {"profile": "field", "perturb": {"gravity_m_s2": 1.62}}
-    assert len(cells["combined"]["perturb"]) >= 6 and len(cells) == 13
+    # 0.8 of a motor sized to the grip, 0.92 N m a wheel: 0.74 N m of the paper's 200 N m
+    assert cells["motor_torque_0.74Nm"]["perturb"]["motor_strength"] * 200.0 == pytest.approx(0.736)
+    assert len(cells["combined"]["perturb"]) >= 6 and len(cells) == 14
 
 
 @pytest.mark.parametrize(
