@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from sim_vehicle.settings import EARTH_GRAVITY_M_S2, SimSettings
 from trainer.evaluation.suite import load_suite
 
 REPO = Path(__file__).resolve().parents[2]
@@ -27,8 +28,12 @@ def test_the_shipped_robustness_suite_holds_the_cells_it_promises() -> None:
     assert cells["friction_0.3"]["perturb"] == {"wheel_friction": 0.3}
     assert cells["lunar"]["profile"] == "lunar"
     assert cells["lunar_gravity"] == {"profile": "field", "perturb": {"gravity_m_s2": 1.62}}
-    # 0.8 of a motor sized to the grip, 0.92 N m a wheel: 0.74 N m of the paper's 200 N m
-    assert cells["motor_torque_0.74Nm"]["perturb"]["motor_strength"] * 200.0 == pytest.approx(0.736)
+    # 0.8 of a motor sized to the wheels' grip (friction x weight x radius / 4), as a share of
+    # the paper's torque limit
+    rover = SimSettings()
+    grip_nm = rover.wheel_friction * rover.total_mass_kg * EARTH_GRAVITY_M_S2 * rover.wheel_radius_m
+    weak_nm = cells["motor_torque_0.74Nm"]["perturb"]["motor_strength"] * rover.max_wheel_torque_nm
+    assert weak_nm == pytest.approx(0.8 * grip_nm / 4, rel=1e-3)
     assert len(cells["combined"]["perturb"]) >= 6 and len(cells) == 14
 
 
