@@ -11,8 +11,8 @@ cells:
   com_5cm_forward: {perturb: {com_offset_m: [0.05, 0.0]}}
   motor_strength_0.8: {perturb: {motor_strength: 0.8}}   # of the paper's 200 N m: never binds
   # The torque that binds: 0.8 of a motor sized to the wheels' grip, friction 0.5 x the rover's
-  # weight x the wheel radius / 4 = 0.92 N m a wheel (the paper's 200 N m is 200 times that, and
-  # its 0.8 changes no trial). 0.74 N m a wheel holds the rover on gradients up to 0.44.
+  # weight x the wheel radius / 4 = 0.92 N m a wheel (the paper's 200 N m is over 200 times that,
+  # and its 0.8 changes no trial).
   motor_torque_0.74Nm: {perturb: {motor_strength: 0.00368}}
   motor_lag_0.1s: {perturb: {motor_lag_s: 0.1}}
   latency_0.2s: {perturb: {latency_s: 0.2}}
